@@ -204,12 +204,18 @@ mod tests {
         planes.insert(
             Plane::S,
             PlaneCalibration {
-                image_to_flange: ImageToFlange(Isometry3::new(Vector3::new(1.0, 2.0, 3.0), Vector3::new(0.3, -0.2, 0.1))),
+                image_to_flange: ImageToFlange(Isometry3::new(
+                    Vector3::new(1.0, 2.0, 3.0),
+                    Vector3::new(0.3, -0.2, 0.1),
+                )),
                 spacing: PixelSpacing::new(0.1, 0.11).expect("valid"),
             },
         );
         let c = Calibration {
-            needle: NeedleModel { tip_mm: Point3::new(1.0, 2.0, 150.0), direction: Vector3::z_axis() },
+            needle: NeedleModel {
+                tip_mm: Point3::new(1.0, 2.0, 150.0),
+                direction: Vector3::z_axis(),
+            },
             planes,
             probe: ProbeModel {
                 translation_direction: Vector3::z_axis(),

@@ -96,7 +96,8 @@ pub fn base_to_plane(
     p_base: &Point3<f64>,
 ) -> Point3<f64> {
     let img = probe.image_to_flange(image_to_flange_at_zero, motors.probe_mm, motors.probe_deg);
-    img.0.inverse_transform_point(&left.0.inverse_transform_point(p_base))
+    img.0
+        .inverse_transform_point(&left.0.inverse_transform_point(p_base))
 }
 
 #[cfg(test)]
@@ -143,10 +144,20 @@ mod tests {
     #[test]
     fn pixel_to_base_inverts_base_to_plane() {
         let p = probe();
-        let img = ImageToFlange(Isometry3::new(Vector3::new(3.0, 1.0, 50.0), Vector3::new(0.1, 0.2, 0.3)));
-        let left = LeftFlangeToBase(Isometry3::new(Vector3::new(400.0, 0.0, 300.0), Vector3::new(0.0, 1.0, 0.0)));
+        let img = ImageToFlange(Isometry3::new(
+            Vector3::new(3.0, 1.0, 50.0),
+            Vector3::new(0.1, 0.2, 0.3),
+        ));
+        let left = LeftFlangeToBase(Isometry3::new(
+            Vector3::new(400.0, 0.0, 300.0),
+            Vector3::new(0.0, 1.0, 0.0),
+        ));
         let sp = PixelSpacing::new(0.1, 0.12).expect("valid");
-        let m = MotorState { needle_mm: 0.0, probe_mm: 12.0, probe_deg: -20.0 };
+        let m = MotorState {
+            needle_mm: 0.0,
+            probe_mm: 12.0,
+            probe_deg: -20.0,
+        };
         let b = pixel_to_base(&left, &p, &img, &sp, &m, 123.0, 45.0);
         let back = base_to_plane(&left, &p, &img, &m, &b);
         assert!((back - sp.pixel_to_plane_mm(123.0, 45.0)).norm() < 1e-9);

@@ -1,1 +1,12 @@
-//! placeholder
+//! Session I/O (folders per `shared/spec/session-format.md`, PLUS `.mha` sequences),
+//! stage orchestration (detection, the five calibration procedures, validation) and reports.
+#![deny(clippy::unwrap_used)]
+
+pub mod atomic;
+pub mod calibrate;
+pub mod detection;
+pub mod error;
+pub mod mha;
+pub mod report;
+pub mod session;
+pub mod tracks;
