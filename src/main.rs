@@ -1,1 +1,46 @@
-fn main() {}
+//! `truscal`: calibrate a robot-held biplane TRUS probe and needle from ultrasound images.
+//!
+//! The binary is thin: argument parsing and printing; the work is in the workspace's crates.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod commands;
+
+/// Calibrate a robot-held biplane TRUS probe and needle from the ultrasound images.
+#[derive(Debug, Parser)]
+#[command(name = "truscal", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Write a synthetic calibration session with ground truth (truth.json, labels.csv).
+    Simulate(commands::simulate::Args),
+    /// Simulate a session and calibrate it end to end; print the parameters against the truth.
+    Demo(commands::demo::Args),
+    /// Calibrate one or more recorded sessions: calibration.json and tracks.csv per session.
+    Calibrate(commands::calibrate::Args),
+}
+
+fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Simulate(args) => commands::simulate::run(&args),
+        Command::Demo(args) => commands::demo::run(&args),
+        Command::Calibrate(args) => commands::calibrate::run(&args),
+    }
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("truscal: error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}

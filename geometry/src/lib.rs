@@ -5,13 +5,38 @@
 //! flange (needle), `L` left-arm flange (probe), `S`/`T` image planes (metric
 //! plane frame `x = u * sx`, `y = v * sy`, `z = 0`). Lengths are millimetres,
 //! angles degrees at the API unless a name says `_rad`.
+//!
+//! Solvers (one module per algorithm, each a free function with an options struct whose
+//! `Default` is documented, returning a report with residuals and inlier flags):
+//! [`pivot`] (needle tip, procedure 1), [`registration`] (image plane to left flange,
+//! procedure 2), [`line_fit`] (needle and probe translation directions, procedures 3-4),
+//! [`circle_fit`] (probe rotation axis and centre, procedure 5) and [`metrics`] (system
+//! error, eq. 8-10). [`robust`] holds the shared outlier rejection, [`solver`] the
+//! Levenberg-Marquardt plumbing.
 #![deny(clippy::unwrap_used)]
 
 pub mod calibration;
+pub mod circle_fit;
 pub mod error;
 pub mod frames;
 pub mod kinematics;
+pub mod line_fit;
+pub mod metrics;
+pub mod pivot;
+pub mod registration;
+pub mod robust;
+pub mod solver;
+#[cfg(test)]
+mod testutil;
 
+pub use circle_fit::{fit_circle, CircleFit, CircleFitOptions, CircleMethod};
 pub use error::GeometryError;
 pub use frames::{ImageToFlange, LeftFlangeToBase, PixelSpacing, Plane, RightFlangeToBase};
 pub use kinematics::{MotorState, NeedleModel, ProbeModel};
+pub use line_fit::{fit_line, LineFit, LineFitOptions};
+pub use metrics::{distances_mm, error_stats, ErrorStats};
+pub use pivot::{pivot_calibrate, PivotOptions, PivotReport};
+pub use registration::{
+    register_known_spacing, register_unknown_spacing, RegistrationOptions, RegistrationReport,
+};
+pub use solver::SolverReport;

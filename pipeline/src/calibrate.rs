@@ -1,1 +1,674 @@
-//! (in progress)
+//! The five calibration procedures of the seed paper, run in order on a session's
+//! poses and pixel tracks, and the system-error validation.
+//!
+//! 1. pivot: `P_t(0)` in `R` from the right-arm poses of `pivot/`;
+//! 2. probe-init: `L_T_S(0,0)` and `L_T_T(0,0)` by registering each imaged tip pixel
+//!    with the tip's position in `L`, `inv(B_T_L) * B_T_R * P_t(0)`;
+//! 3. needle-translation: the S-plane tip mapped into `R`,
+//!    `inv(B_T_R) * B_T_L * L_T_S(0,0) * p`, fitted by a line against `d_n`: `v_n`;
+//! 4. probe-translation: the displacement `inv(B_T_L) * B_T_R * P(d_n) - L_T_S(0,0) * p`
+//!    equals `d_p * v_p` (eq. 2 at `theta = 0`), fitted by a line against `d_p`: `v_p`;
+//! 5. probe-rotation: the T-plane points `L_T_T(0,0) * p` turn by `-theta` about `n`
+//!    through `c0` (the tip is still while the probe turns), fitted by a circle: `n`, `c0`.
+//!
+//! Validation compares, per recorded state, the tip from the needle's kinematics
+//! `B_T_R * P(d_n)` with the tip seen in the image mapped through the probe's kinematics
+//! `B_T_L * L_T_img(d_p, theta) * p` (the paper's eq. 8-10).
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Point3, Unit, Vector3};
+use serde::Serialize;
+use serde_json::{json, Value};
+use thiserror::Error;
+
+use truscal_geometry::calibration::{
+    Calibration, CalibrationJson, PlaneCalibration, StageJson, ValidationJson,
+};
+use truscal_geometry::circle_fit::{fit_circle, CircleFitOptions};
+use truscal_geometry::kinematics::pixel_to_base;
+use truscal_geometry::line_fit::{fit_line, LineFitOptions};
+use truscal_geometry::metrics::{error_stats, ErrorStats};
+use truscal_geometry::pivot::{pivot_calibrate, PivotOptions};
+use truscal_geometry::registration::{register_known_spacing, register_unknown_spacing, RegistrationOptions};
+use truscal_geometry::{GeometryError, LeftFlangeToBase, NeedleModel, Plane, ProbeModel, RightFlangeToBase};
+
+use crate::error::Warning;
+use crate::session::{PoseRow, Session, Stage, StageKind};
+use crate::tracks::Tracks;
+
+/// Motor readings closer to zero than this (mm or degrees) count as "at the initial position"
+/// (recorded motor values carry encoder noise of about 0.01 mm / 0.01 deg); a stage that
+/// assumes a motor at zero leaves out, with a warning, the states further off.
+pub const MOTOR_ZERO_TOLERANCE: f64 = 0.1;
+
+/// Options of the calibration run; each solver's own options inside.
+#[derive(Debug, Clone, Default)]
+pub struct CalibrateOptions {
+    /// Pivot calibration (procedure 1).
+    pub pivot: PivotOptions,
+    /// Image-to-flange registration (procedure 2).
+    pub registration: RegistrationOptions,
+    /// Line fits of the needle and probe translation tracks (procedures 3 and 4).
+    pub line: LineFitOptions,
+    /// Circle fit of the probe rotation track (procedure 5).
+    pub circle: CircleFitOptions,
+    /// Estimate the pixel spacing in probe-init even where `session.toml` gives it.
+    pub estimate_spacing: bool,
+}
+
+/// Why a calibration could not be produced.
+#[derive(Debug, Error)]
+pub enum CalibrateError {
+    /// A stage the calibration needs is missing from the session.
+    #[error("stage {stage}: missing from the session ({needed_for})")]
+    MissingStage {
+        /// The stage folder.
+        stage: &'static str,
+        /// What it is needed for.
+        needed_for: &'static str,
+    },
+    /// A stage's solver failed on its observations.
+    #[error("stage {stage}: {source}")]
+    Solver {
+        /// The stage folder.
+        stage: String,
+        /// The solver's error.
+        source: GeometryError,
+    },
+    /// A stage had no usable observations.
+    #[error("stage {stage}: {why}")]
+    NoData {
+        /// The stage folder.
+        stage: String,
+        /// What is missing.
+        why: String,
+    },
+}
+
+/// One observation: a recorded state with a pose pair and the pixel where the needle was seen.
+#[derive(Debug, Clone, Copy)]
+struct Observation<'a> {
+    row: &'a PoseRow,
+    right: RightFlangeToBase,
+    left: LeftFlangeToBase,
+    uv: (f64, f64),
+}
+
+/// The result of one stage's solver.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageResult {
+    /// Stage folder (for probe-init, `probe-init/S` or `probe-init/T`).
+    pub name: String,
+    /// Recorded states in the stage (for probe-init: with an image of this plane).
+    pub frames: usize,
+    /// States the solver used (found, and not rejected as outliers).
+    pub used: usize,
+    /// RMS residual of the fit, mm.
+    pub rms_mm: f64,
+    /// Largest inlier residual, mm.
+    pub max_mm: f64,
+    /// Frame ids of the states rejected as outliers.
+    pub outliers: Vec<i64>,
+    /// Frame ids and residuals (mm) of every state the solver saw.
+    pub residuals_mm: Vec<(i64, f64)>,
+    /// Solver-specific figures (spread, proportions, solver reports).
+    pub detail: Value,
+}
+
+/// The tip error of one validation state's frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct ValidationPoint {
+    /// Frame id.
+    pub frame: i64,
+    /// The plane the tip was seen in.
+    pub plane: Plane,
+    /// `|B_T_R P(d_n) - B_T_L L_T_img(d_p, theta) p|`, mm.
+    pub error_mm: f64,
+    /// The tip from the needle's kinematics, in `B`, mm.
+    pub tip_kinematic_mm: [f64; 3],
+    /// The tip seen in the image through the probe's kinematics, in `B`, mm.
+    pub tip_image_mm: [f64; 3],
+}
+
+/// The system error of one validation state.
+#[derive(Debug, Clone, Serialize)]
+pub struct ValidationResult {
+    /// The state's stage folder, e.g. `validation/combined`.
+    pub stage: String,
+    /// MAE / RMSE / SD over its frames.
+    pub stats: ErrorStats,
+    /// Per-frame errors.
+    pub points: Vec<ValidationPoint>,
+}
+
+/// Everything a calibration run produced.
+#[derive(Debug, Clone)]
+pub struct CalibrationRun {
+    /// The calibrated parameters.
+    pub calibration: Calibration,
+    /// Per-stage solver results, in procedure order.
+    pub stages: Vec<StageResult>,
+    /// Per-state system error.
+    pub validation: Vec<ValidationResult>,
+    /// Non-fatal problems (states left out, and why).
+    pub warnings: Vec<Warning>,
+}
+
+impl CalibrationRun {
+    /// The system error over all validation states together.
+    pub fn overall_validation(&self) -> ErrorStats {
+        let all: Vec<f64> = self
+            .validation
+            .iter()
+            .flat_map(|v| v.points.iter().map(|p| p.error_mm))
+            .collect();
+        error_stats(&all)
+    }
+
+    /// `calibration.json` in the spec's schema, with per-stage and per-state extras.
+    pub fn to_json(&self) -> CalibrationJson {
+        let mut j = self.calibration.to_json();
+        for s in &self.stages {
+            let mut extra = BTreeMap::new();
+            extra.insert("max_mm".into(), json!(s.max_mm));
+            extra.insert("outliers".into(), json!(s.outliers));
+            extra.insert("residuals_mm".into(), json!(s.residuals_mm));
+            extra.insert("detail".into(), s.detail.clone());
+            j.stages.insert(
+                s.name.clone(),
+                StageJson {
+                    frames: s.frames,
+                    used: s.used,
+                    rms_mm: s.rms_mm,
+                    extra,
+                },
+            );
+        }
+        for v in &self.validation {
+            let mut extra = BTreeMap::new();
+            extra.insert("max_mm".into(), json!(v.stats.max_mm));
+            extra.insert("median_mm".into(), json!(v.stats.median_mm));
+            extra.insert(
+                "errors_mm".into(),
+                json!(v
+                    .points
+                    .iter()
+                    .map(|p| json!({"frame": p.frame, "plane": p.plane, "error_mm": p.error_mm}))
+                    .collect::<Vec<_>>()),
+            );
+            j.validation.insert(
+                v.stage.clone(),
+                ValidationJson {
+                    n: v.stats.n,
+                    mae_mm: v.stats.mae_mm,
+                    rmse_mm: v.stats.rmse_mm,
+                    sd_mm: v.stats.sd_mm,
+                    extra,
+                },
+            );
+        }
+        let overall = self.overall_validation();
+        j.extra.insert("system_error".into(), json!(overall));
+        j
+    }
+}
+
+fn solver(stage: &str) -> impl Fn(GeometryError) -> CalibrateError + '_ {
+    move |source| CalibrateError::Solver {
+        stage: stage.to_string(),
+        source,
+    }
+}
+
+fn warn(stage: &Stage, row: &PoseRow, message: String) -> Warning {
+    Warning::new(stage.poses_file(), Some(row.line), message)
+}
+
+fn required<'a>(
+    session: &'a Session,
+    kind: StageKind,
+    needed_for: &'static str,
+) -> Result<&'a Stage, CalibrateError> {
+    session
+        .stages_of(kind)
+        .next()
+        .ok_or(CalibrateError::MissingStage {
+            stage: kind.folder(),
+            needed_for,
+        })
+}
+
+/// The rows of `stage` with both poses and a found needle in `plane` (the first, best point
+/// of the frame), leaving out with a warning the rows whose motors `must_be_zero` are not at zero.
+fn observations<'a>(
+    stage: &'a Stage,
+    tracks: &Tracks,
+    plane: Plane,
+    must_be_zero: &[Motor],
+    warnings: &mut Vec<Warning>,
+) -> (usize, Vec<Observation<'a>>) {
+    let mut frames = 0;
+    let mut out = Vec::new();
+    for row in &stage.rows {
+        if row.image(plane).is_none() {
+            continue;
+        }
+        frames += 1;
+        let (Some(right), Some(left)) = (row.right, row.left) else {
+            warnings.push(warn(
+                stage,
+                row,
+                format!("frame {}: no right or left pose: left out", row.frame),
+            ));
+            continue;
+        };
+        if let Some(m) = must_be_zero
+            .iter()
+            .find(|m| m.value(row).abs() > MOTOR_ZERO_TOLERANCE)
+        {
+            warnings.push(warn(
+                stage,
+                row,
+                format!(
+                    "frame {}: {} = {} is not at its initial position, which this stage assumes: left out",
+                    row.frame,
+                    m.name(),
+                    m.value(row)
+                ),
+            ));
+            continue;
+        }
+        let found = tracks.at_frame(&stage.name, row.frame, plane).find_map(|p| p.uv);
+        match found {
+            Some(uv) => out.push(Observation { row, right, left, uv }),
+            None => warnings.push(warn(
+                stage,
+                row,
+                format!("frame {} ({plane}): needle not found: left out", row.frame),
+            )),
+        }
+    }
+    (frames, out)
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Motor {
+    Needle,
+    ProbeTranslation,
+    ProbeRotation,
+}
+
+impl Motor {
+    fn value(self, row: &PoseRow) -> f64 {
+        let m = row.motors.state();
+        match self {
+            Motor::Needle => m.needle_mm,
+            Motor::ProbeTranslation => m.probe_mm,
+            Motor::ProbeRotation => m.probe_deg,
+        }
+    }
+    fn name(self) -> &'static str {
+        match self {
+            Motor::Needle => "needle_mm",
+            Motor::ProbeTranslation => "probe_mm",
+            Motor::ProbeRotation => "probe_deg",
+        }
+    }
+}
+
+fn stage_result(
+    name: &str,
+    frames: usize,
+    obs: &[Observation<'_>],
+    residuals: &[f64],
+    inliers: &[bool],
+    rms_mm: f64,
+    max_mm: f64,
+    detail: Value,
+) -> StageResult {
+    StageResult {
+        name: name.to_string(),
+        frames,
+        used: inliers.iter().filter(|&&k| k).count(),
+        rms_mm,
+        max_mm,
+        outliers: obs
+            .iter()
+            .zip(inliers)
+            .filter(|(_, &k)| !k)
+            .map(|(o, _)| o.row.frame)
+            .collect(),
+        residuals_mm: obs
+            .iter()
+            .zip(residuals)
+            .map(|(o, &r)| (o.row.frame, r))
+            .collect(),
+        detail,
+    }
+}
+
+/// Procedure 1: the needle tip `P_t(0)` in `R`.
+fn run_pivot(
+    session: &Session,
+    opts: &CalibrateOptions,
+) -> Result<(Point3<f64>, StageResult), CalibrateError> {
+    let stage = required(session, StageKind::Pivot, "needle tip P_t(0)")?;
+    let poses: Vec<RightFlangeToBase> = stage.rows.iter().filter_map(|r| r.right).collect();
+    let rep = pivot_calibrate(&poses, &opts.pivot).map_err(solver(&stage.name))?;
+    let rows: Vec<&PoseRow> = stage.rows.iter().filter(|r| r.right.is_some()).collect();
+    let result = StageResult {
+        name: stage.name.clone(),
+        frames: stage.rows.len(),
+        used: rep.inliers.iter().filter(|&&k| k).count(),
+        rms_mm: rep.rms_mm,
+        max_mm: rep.max_mm,
+        outliers: rows
+            .iter()
+            .zip(&rep.inliers)
+            .filter(|(_, &k)| !k)
+            .map(|(r, _)| r.frame)
+            .collect(),
+        residuals_mm: rows
+            .iter()
+            .zip(&rep.residuals_mm)
+            .map(|(r, &e)| (r.frame, e))
+            .collect(),
+        detail: json!({
+            "mean_mm": rep.mean_mm,
+            "rotation_spread_deg": rep.rotation_spread_deg,
+            "pivot_in_base_mm": [rep.pivot_in_base_mm.x, rep.pivot_in_base_mm.y, rep.pivot_in_base_mm.z],
+        }),
+    };
+    Ok((rep.tip_in_flange_mm, result))
+}
+
+/// Procedure 2 for one plane: `L_T_img(0, 0)` and the spacing.
+fn run_probe_init(
+    session: &Session,
+    tracks: &Tracks,
+    plane: Plane,
+    tip_mm: &Point3<f64>,
+    opts: &CalibrateOptions,
+    warnings: &mut Vec<Warning>,
+) -> Result<(PlaneCalibration, StageResult), CalibrateError> {
+    let stage = required(session, StageKind::ProbeInit, "image-to-flange transforms")?;
+    let name = format!("{}/{plane}", stage.name);
+    let zero = [Motor::Needle, Motor::ProbeTranslation, Motor::ProbeRotation];
+    let (frames, obs) = observations(stage, tracks, plane, &zero, warnings);
+    if frames == 0 {
+        return Err(CalibrateError::NoData {
+            stage: name,
+            why: format!("no {plane}-plane frames recorded"),
+        });
+    }
+    let pixels: Vec<(f64, f64)> = obs.iter().map(|o| o.uv).collect();
+    let points: Vec<Point3<f64>> = obs
+        .iter()
+        .map(|o| o.left.0.inverse_transform_point(&(o.right.0 * tip_mm)))
+        .collect();
+    let known = session.config.spacing(plane).filter(|_| !opts.estimate_spacing);
+    let rep = match known {
+        Some(spacing) => register_known_spacing(&pixels, &points, spacing, &opts.registration),
+        None => register_unknown_spacing(&pixels, &points, &opts.registration),
+    }
+    .map_err(solver(&name))?;
+    let detail = json!({
+        "spacing_estimated": known.is_none(),
+        "spacing_mm": [rep.spacing.sx_mm, rep.spacing.sy_mm],
+        "pixel_spread_ratio": rep.pixel_spread_ratio,
+        "solver": rep.solver,
+    });
+    let result = stage_result(
+        &name,
+        frames,
+        &obs,
+        &rep.residuals_mm,
+        &rep.inliers,
+        rep.rms_mm,
+        rep.max_mm,
+        detail,
+    );
+    Ok((
+        PlaneCalibration {
+            image_to_flange: rep.image_to_flange,
+            spacing: rep.spacing,
+        },
+        result,
+    ))
+}
+
+/// Procedure 3: the needle direction `v_n` in `R`.
+fn run_needle_translation(
+    session: &Session,
+    tracks: &Tracks,
+    s: &PlaneCalibration,
+    tip_mm: &Point3<f64>,
+    opts: &CalibrateOptions,
+    warnings: &mut Vec<Warning>,
+) -> Result<(Unit<Vector3<f64>>, StageResult), CalibrateError> {
+    let stage = required(session, StageKind::NeedleTranslation, "needle direction v_n")?;
+    let zero = [Motor::ProbeTranslation, Motor::ProbeRotation];
+    let (frames, obs) = observations(stage, tracks, Plane::S, &zero, warnings);
+    let points: Vec<Point3<f64>> = obs
+        .iter()
+        .map(|o| {
+            let in_l = s.image_to_flange.0 * s.spacing.pixel_to_plane_mm(o.uv.0, o.uv.1);
+            o.right.0.inverse_transform_point(&(o.left.0 * in_l))
+        })
+        .collect();
+    let commands: Vec<f64> = obs.iter().map(|o| Motor::Needle.value(o.row)).collect();
+    let fit = fit_line(&points, &commands, &opts.line).map_err(solver(&stage.name))?;
+    // Where the imaged track puts the tip at d_n = 0, against the pivot's P_t(0): a consistency check.
+    let mean_cmd = mean_of(&commands, &fit.inliers);
+    let at_zero = fit.point_mm - fit.direction.into_inner() * (mean_cmd * fit.mm_per_unit);
+    let detail = json!({
+        "spacing_proportion": fit.spacing_proportion,
+        "mm_per_mm": fit.mm_per_unit,
+        "tip_at_zero_vs_pivot_mm": (at_zero - tip_mm).norm(),
+    });
+    let result = stage_result(
+        &stage.name,
+        frames,
+        &obs,
+        &fit.residuals_mm,
+        &fit.inliers,
+        fit.rms_mm,
+        fit.max_mm,
+        detail,
+    );
+    Ok((fit.direction, result))
+}
+
+fn mean_of(values: &[f64], keep: &[bool]) -> f64 {
+    let (sum, n) = values
+        .iter()
+        .zip(keep)
+        .filter(|(_, &k)| k)
+        .fold((0.0, 0usize), |(s, n), (&v, _)| (s + v, n + 1));
+    if n == 0 {
+        0.0
+    } else {
+        sum / n as f64
+    }
+}
+
+/// Procedure 4: the probe translation direction `v_p` in `L`.
+fn run_probe_translation(
+    session: &Session,
+    tracks: &Tracks,
+    s: &PlaneCalibration,
+    needle: &NeedleModel,
+    opts: &CalibrateOptions,
+    warnings: &mut Vec<Warning>,
+) -> Result<(Unit<Vector3<f64>>, StageResult), CalibrateError> {
+    let stage = required(session, StageKind::ProbeTranslation, "probe direction v_p")?;
+    let (frames, obs) = observations(stage, tracks, Plane::S, &[Motor::ProbeRotation], warnings);
+    let displacements: Vec<Point3<f64>> = obs
+        .iter()
+        .map(|o| {
+            let tip_l = o
+                .left
+                .0
+                .inverse_transform_point(&needle.tip_in_base(&o.right, Motor::Needle.value(o.row)));
+            let seen_l = s.image_to_flange.0 * s.spacing.pixel_to_plane_mm(o.uv.0, o.uv.1);
+            Point3::from(tip_l - seen_l)
+        })
+        .collect();
+    let commands: Vec<f64> = obs.iter().map(|o| Motor::ProbeTranslation.value(o.row)).collect();
+    let fit = fit_line(&displacements, &commands, &opts.line).map_err(solver(&stage.name))?;
+    let detail = json!({ "spacing_proportion": fit.spacing_proportion, "mm_per_mm": fit.mm_per_unit });
+    let result = stage_result(
+        &stage.name,
+        frames,
+        &obs,
+        &fit.residuals_mm,
+        &fit.inliers,
+        fit.rms_mm,
+        fit.max_mm,
+        detail,
+    );
+    Ok((fit.direction, result))
+}
+
+/// Procedure 5: the rotation axis `n` and centre `c0` in `L`.
+fn run_probe_rotation(
+    session: &Session,
+    tracks: &Tracks,
+    t: &PlaneCalibration,
+    v_p: &Unit<Vector3<f64>>,
+    opts: &CalibrateOptions,
+    warnings: &mut Vec<Warning>,
+) -> Result<(Unit<Vector3<f64>>, Point3<f64>, StageResult), CalibrateError> {
+    let stage = required(session, StageKind::ProbeRotation, "rotation axis n and centre c0")?;
+    let (frames, obs) = observations(stage, tracks, Plane::T, &[], warnings);
+    // L_T_T(d_p, theta) p = d_p v_p + Rot(theta) (L_T_T(0,0) p): undo the translation so the
+    // points turn about the axis through c0 (at d_p = 0) by -theta.
+    let points: Vec<Point3<f64>> = obs
+        .iter()
+        .map(|o| {
+            t.image_to_flange.0 * t.spacing.pixel_to_plane_mm(o.uv.0, o.uv.1)
+                + v_p.into_inner() * Motor::ProbeTranslation.value(o.row)
+        })
+        .collect();
+    let angles: Vec<f64> = obs.iter().map(|o| -Motor::ProbeRotation.value(o.row)).collect();
+    let fit = fit_circle(&points, &angles, &opts.circle).map_err(solver(&stage.name))?;
+    let detail = json!({
+        "radius_mm": fit.radius_mm,
+        "angle_proportion": fit.angle_proportion,
+        "solver": fit.solver,
+    });
+    let result = stage_result(
+        &stage.name,
+        frames,
+        &obs,
+        &fit.residuals_mm,
+        &fit.inliers,
+        fit.rms_mm,
+        fit.max_mm,
+        detail,
+    );
+    Ok((fit.axis, fit.center_mm, result))
+}
+
+/// The system error of every validation state.
+fn run_validation(
+    session: &Session,
+    tracks: &Tracks,
+    cal: &Calibration,
+    warnings: &mut Vec<Warning>,
+) -> Vec<ValidationResult> {
+    let mut out = Vec::new();
+    for stage in session.stages_of(StageKind::Validation) {
+        let mut points = Vec::new();
+        for plane in Plane::ALL {
+            let Some(pc) = cal.planes.get(&plane) else {
+                continue;
+            };
+            let (_, obs) = observations(stage, tracks, plane, &[], warnings);
+            for o in obs {
+                let motors = o.row.motors.state();
+                let kin = cal.needle.tip_in_base(&o.right, motors.needle_mm);
+                let seen = pixel_to_base(
+                    &o.left,
+                    &cal.probe,
+                    &pc.image_to_flange,
+                    &pc.spacing,
+                    &motors,
+                    o.uv.0,
+                    o.uv.1,
+                );
+                points.push(ValidationPoint {
+                    frame: o.row.frame,
+                    plane,
+                    error_mm: (kin - seen).norm(),
+                    tip_kinematic_mm: [kin.x, kin.y, kin.z],
+                    tip_image_mm: [seen.x, seen.y, seen.z],
+                });
+            }
+        }
+        points.sort_by_key(|p| (p.frame, p.plane));
+        let errors: Vec<f64> = points.iter().map(|p| p.error_mm).collect();
+        out.push(ValidationResult {
+            stage: stage.name.clone(),
+            stats: error_stats(&errors),
+            points,
+        });
+    }
+    out
+}
+
+/// Runs the five procedures in order and the validation on `session` with the pixel `tracks`.
+///
+/// Fails when a procedure cannot run (its stage is missing or its solver fails), naming the
+/// stage: a calibration missing a parameter is never produced. States left out (no pose,
+/// needle not found, motors not where the stage needs them) are reported as warnings.
+pub fn calibrate(
+    session: &Session,
+    tracks: &Tracks,
+    opts: &CalibrateOptions,
+) -> Result<CalibrationRun, CalibrateError> {
+    let mut warnings = Vec::new();
+    let mut stages = Vec::new();
+
+    let (tip_mm, pivot) = run_pivot(session, opts)?;
+    stages.push(pivot);
+
+    let mut planes = BTreeMap::new();
+    for plane in Plane::ALL {
+        let (pc, result) = run_probe_init(session, tracks, plane, &tip_mm, opts, &mut warnings)?;
+        planes.insert(plane, pc);
+        stages.push(result);
+    }
+    let (s, t) = (planes[&Plane::S], planes[&Plane::T]);
+
+    let (v_n, result) = run_needle_translation(session, tracks, &s, &tip_mm, opts, &mut warnings)?;
+    stages.push(result);
+    let needle = NeedleModel {
+        tip_mm,
+        direction: v_n,
+    };
+
+    let (v_p, result) = run_probe_translation(session, tracks, &s, &needle, opts, &mut warnings)?;
+    stages.push(result);
+
+    let (n, c0, result) = run_probe_rotation(session, tracks, &t, &v_p, opts, &mut warnings)?;
+    stages.push(result);
+
+    let calibration = Calibration {
+        needle,
+        planes,
+        probe: ProbeModel {
+            translation_direction: v_p,
+            rotation_axis: n,
+            rotation_center_mm: c0,
+        },
+    };
+    let validation = run_validation(session, tracks, &calibration, &mut warnings);
+    Ok(CalibrationRun {
+        calibration,
+        stages,
+        validation,
+        warnings,
+    })
+}

@@ -8,5 +8,7 @@ pub mod detection;
 pub mod error;
 pub mod mha;
 pub mod report;
+pub mod run;
 pub mod session;
 pub mod tracks;
+pub mod truth;

@@ -1,1 +1,901 @@
-//! (in progress)
+//! PLUS sequence metafile reader (`.mha`, `.seq.mha`, `.igs.mha`, and `.mhd` with a separate data file).
+//!
+//! Layout: a text header of `Key = value` lines ending with `ElementDataFile = LOCAL` (or a data file
+//! name), then the pixels, zlib-compressed when `CompressedData = True` (`CompressedDataSize` bytes).
+//! `DimSize = W H N`. Per-frame fields are `Seq_FrameNNNN_<Name> = value` lines; they are kept as
+//! strings per frame, with typed helpers for transforms (16 row-major numbers, mm), statuses,
+//! timestamps and plain numbers (`ProbeRotation` in degrees, `ProbePosition` in mm).
+//!
+//! Frames are returned in PLUS's `MF` orientation (x toward the marked side of the transducer, y away
+//! from the transducer), as PLUS does on reading: `UltrasoundImageOrientation = MN` is a vertical flip
+//! (`y_MF = (H - 1) - y_file`), `UF` a horizontal flip, `UN` both. PLUS's result files (segmentation
+//! baselines) use MF pixel coordinates.
+//!
+//! Only 8-bit single-channel pixels (`MET_UCHAR`) are read. Garbage or truncated input returns an
+//! [`MhaError`] naming the file (and the header line where one is at fault); it never panics.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+
+use flate2::read::ZlibDecoder;
+use image::GrayImage;
+
+/// Largest header accepted, in bytes (PLUS headers with thousands of frames are a few MB).
+const MAX_HEADER_BYTES: usize = 256 << 20;
+/// Largest decoded pixel payload accepted, in bytes (guards allocations against garbage headers).
+const MAX_PIXEL_BYTES: u64 = 8 << 30;
+
+/// Errors of the PLUS sequence reader. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum MhaError {
+    /// The file (or its external data file) could not be opened or read.
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A header line is malformed or has an unsupported value (`line` is 1-based).
+    #[error("{path}:{line}: {message}")]
+    Header {
+        path: PathBuf,
+        line: usize,
+        message: String,
+    },
+    /// A required header key is missing (the header ended at `line`).
+    #[error("{path}: header (ending at line {line}) has no `{key}`")]
+    MissingKey {
+        path: PathBuf,
+        line: usize,
+        key: &'static str,
+    },
+    /// The pixel data is shorter than `DimSize` says, or the zlib stream is corrupt.
+    #[error("{path}: pixel data: {message}")]
+    Data { path: PathBuf, message: String },
+    /// A per-frame field exists but does not parse as the requested type.
+    #[error("{path}: frame {frame}: field `{field}` = `{value}`: {message}")]
+    Field {
+        path: PathBuf,
+        frame: usize,
+        field: String,
+        value: String,
+        message: &'static str,
+    },
+    /// A frame index past the end of the sequence was requested.
+    #[error("{path}: frame {frame} out of range (sequence has {count} frames)")]
+    FrameOutOfRange {
+        path: PathBuf,
+        frame: usize,
+        count: usize,
+    },
+}
+
+/// `UltrasoundImageOrientation` of the stored frames (first letter: x toward the Marked or Unmarked
+/// side; second letter: y toward the Far or Near side from the transducer).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Orientation {
+    /// x toward the marked side, y away from the transducer (PLUS's reference orientation).
+    MF,
+    /// x toward the marked side, y toward the transducer (vertical flip to MF).
+    MN,
+    /// x toward the unmarked side, y away from the transducer (horizontal flip to MF).
+    UF,
+    /// x toward the unmarked side, y toward the transducer (both flips to MF).
+    UN,
+}
+
+impl Orientation {
+    fn parse(s: &str) -> Option<Orientation> {
+        match s.trim().to_ascii_uppercase().as_str() {
+            "MF" => Some(Orientation::MF),
+            "MN" => Some(Orientation::MN),
+            "UF" => Some(Orientation::UF),
+            "UN" => Some(Orientation::UN),
+            _ => None,
+        }
+    }
+
+    /// (flip x, flip y) that maps a stored frame to MF.
+    fn flips(self) -> (bool, bool) {
+        match self {
+            Orientation::MF => (false, false),
+            Orientation::MN => (false, true),
+            Orientation::UF => (true, false),
+            Orientation::UN => (true, true),
+        }
+    }
+
+    /// Maps a pixel (column, row; pixel centres at integers) of a stored `width x height` frame to MF.
+    /// The mapping is its own inverse.
+    pub fn to_mf_px(self, u: f64, v: f64, width: u32, height: u32) -> (f64, f64) {
+        let (fx, fy) = self.flips();
+        let u = if fx { f64::from(width) - 1.0 - u } else { u };
+        let v = if fy { f64::from(height) - 1.0 - v } else { v };
+        (u, v)
+    }
+}
+
+/// Parsed header of a sequence file (everything but the pixels).
+#[derive(Debug, Clone)]
+pub struct SequenceHeader {
+    /// The file the header was read from.
+    pub path: PathBuf,
+    /// Frame width in pixels.
+    pub width: u32,
+    /// Frame height in pixels.
+    pub height: u32,
+    /// Number of frames (`DimSize` third value; 1 for 2-D images).
+    pub frame_count: usize,
+    /// Orientation of the stored pixels (frames are returned reoriented to MF).
+    pub orientation: Orientation,
+    /// All header keys except the per-frame `Seq_Frame...` fields, verbatim (values trimmed).
+    pub keys: BTreeMap<String, String>,
+    /// Per-frame fields: `fields[i]["ProbeToReferenceTransform"]` is the value of
+    /// `Seq_Frame000i_ProbeToReferenceTransform`, trimmed.
+    pub fields: Vec<BTreeMap<String, String>>,
+    compressed: bool,
+    compressed_size: Option<u64>,
+    data_file: Option<PathBuf>,
+    header_lines: usize,
+}
+
+/// A whole sequence in memory, frames in MF orientation.
+#[derive(Debug, Clone)]
+pub struct Sequence {
+    /// Frame width in pixels.
+    pub width: u32,
+    /// Frame height in pixels.
+    pub height: u32,
+    /// Frames, reoriented to MF (PLUS's convention), 8-bit gray.
+    pub frames: Vec<GrayImage>,
+    /// Per-frame fields by name without the `Seq_FrameNNNN_` prefix (values as strings).
+    pub fields: Vec<BTreeMap<String, String>>,
+    /// Orientation the pixels were stored in (before reorientation to MF).
+    pub orientation: Orientation,
+    /// The parsed header (global keys, file path).
+    pub header: SequenceHeader,
+}
+
+/// Reads a whole PLUS sequence file; frames come back in MF orientation.
+pub fn read_sequence(path: &Path) -> Result<Sequence, MhaError> {
+    let mut reader = SequenceReader::open(path)?;
+    let mut frames = Vec::with_capacity(reader.header.frame_count.min(1 << 16));
+    for frame in reader.by_ref() {
+        frames.push(frame?);
+    }
+    let header = reader.header;
+    Ok(Sequence {
+        width: header.width,
+        height: header.height,
+        frames,
+        fields: header.fields.clone(),
+        orientation: header.orientation,
+        header,
+    })
+}
+
+/// Reads only the header of a sequence file (cheap: no pixel data is decoded).
+pub fn read_header(path: &Path) -> Result<SequenceHeader, MhaError> {
+    let file = File::open(path).map_err(|source| MhaError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut buf = BufReader::new(file);
+    parse_header(&mut buf, path)
+}
+
+/// Streaming reader: yields frames one at a time (MF orientation), decompressing on the fly.
+pub struct SequenceReader {
+    /// The parsed header.
+    pub header: SequenceHeader,
+    data: Box<dyn Read>,
+    next: usize,
+    failed: bool,
+}
+
+impl std::fmt::Debug for SequenceReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SequenceReader")
+            .field("header", &self.header)
+            .field("next", &self.next)
+            .finish()
+    }
+}
+
+impl SequenceReader {
+    /// Opens a sequence file and parses its header; pixel data is read by iterating.
+    pub fn open(path: &Path) -> Result<SequenceReader, MhaError> {
+        let io_err = |source| MhaError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::open(path).map_err(io_err)?;
+        let mut buf = BufReader::with_capacity(1 << 16, file);
+        let header = parse_header(&mut buf, path)?;
+        let raw: Box<dyn Read> = match &header.data_file {
+            None => Box::new(buf),
+            Some(p) => Box::new(BufReader::new(File::open(p).map_err(|source| MhaError::Io {
+                path: p.clone(),
+                source,
+            })?)),
+        };
+        let data: Box<dyn Read> = if header.compressed {
+            match header.compressed_size {
+                Some(n) => Box::new(ZlibDecoder::new(raw.take(n))),
+                None => Box::new(ZlibDecoder::new(raw)),
+            }
+        } else {
+            raw
+        };
+        Ok(SequenceReader {
+            header,
+            data,
+            next: 0,
+            failed: false,
+        })
+    }
+
+    fn read_frame(&mut self) -> Result<GrayImage, MhaError> {
+        let h = &self.header;
+        let n = h.width as usize * h.height as usize;
+        let mut pixels = vec![0u8; n];
+        let mut got = 0usize;
+        while got < n {
+            match self.data.read(&mut pixels[got..]) {
+                Ok(0) => break,
+                Ok(k) => got += k,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => {
+                    return Err(MhaError::Data {
+                        path: h.path.clone(),
+                        message: format!("frame {}: {e}", self.next),
+                    })
+                }
+            }
+        }
+        if got < n {
+            return Err(MhaError::Data {
+                path: h.path.clone(),
+                message: format!(
+                    "truncated: frame {} of {} has {got} of {n} bytes ({} compressed)",
+                    self.next,
+                    h.frame_count,
+                    if h.compressed { "zlib" } else { "not" }
+                ),
+            });
+        }
+        if h.compressed && self.next + 1 == h.frame_count {
+            // Finish the zlib stream so a truncated or corrupt tail (checksum) is reported.
+            let mut tail = [0u8; 64];
+            loop {
+                match self.data.read(&mut tail) {
+                    Ok(0) => break,
+                    Ok(_) => continue, // extra bytes after the last frame: ignored
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                    Err(e) => {
+                        return Err(MhaError::Data {
+                            path: h.path.clone(),
+                            message: format!("zlib stream after the last frame: {e}"),
+                        })
+                    }
+                }
+            }
+        }
+        let (fx, fy) = h.orientation.flips();
+        let w = h.width as usize;
+        if fy {
+            let hh = h.height as usize;
+            for r in 0..hh / 2 {
+                let (top, bottom) = pixels.split_at_mut((hh - 1 - r) * w);
+                top[r * w..(r + 1) * w].swap_with_slice(&mut bottom[..w]);
+            }
+        }
+        if fx {
+            for row in pixels.chunks_exact_mut(w) {
+                row.reverse();
+            }
+        }
+        GrayImage::from_raw(h.width, h.height, pixels).ok_or_else(|| MhaError::Data {
+            path: h.path.clone(),
+            message: "frame buffer size mismatch".into(),
+        })
+    }
+}
+
+impl Iterator for SequenceReader {
+    type Item = Result<GrayImage, MhaError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed || self.next >= self.header.frame_count {
+            return None;
+        }
+        let r = self.read_frame();
+        if r.is_err() {
+            self.failed = true;
+        }
+        self.next += 1;
+        Some(r)
+    }
+}
+
+fn parse_bool(v: &str) -> Option<bool> {
+    match v.trim().to_ascii_lowercase().as_str() {
+        "true" | "1" => Some(true),
+        "false" | "0" => Some(false),
+        _ => None,
+    }
+}
+
+/// Parses the text header up to and including the `ElementDataFile` line; leaves `buf` positioned
+/// at the first data byte.
+fn parse_header<R: BufRead>(buf: &mut R, path: &Path) -> Result<SequenceHeader, MhaError> {
+    let io_err = |source| MhaError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let herr = |line: usize, message: String| MhaError::Header {
+        path: path.to_path_buf(),
+        line,
+        message,
+    };
+    let mut keys = BTreeMap::new();
+    let mut frame_fields: Vec<(usize, usize, String, String)> = Vec::new(); // (line, frame, name, value)
+    let mut line_bytes = Vec::with_capacity(256);
+    let mut line_no = 0usize;
+    let mut total = 0usize;
+    let data_file: Option<String>;
+    let mut dims: Option<(usize, Vec<u64>)> = None;
+    let mut ndims: Option<(usize, usize)> = None;
+    let mut compressed = false;
+    let mut compressed_size = None;
+    let mut orientation = None;
+    let mut element_type: Option<(usize, String)> = None;
+    loop {
+        line_bytes.clear();
+        let n = buf.read_until(b'\n', &mut line_bytes).map_err(io_err)?;
+        if n == 0 {
+            return Err(herr(line_no, "end of file before `ElementDataFile`".into()));
+        }
+        line_no += 1;
+        total += n;
+        if total > MAX_HEADER_BYTES {
+            return Err(herr(
+                line_no,
+                "header too long (no `ElementDataFile` line?)".into(),
+            ));
+        }
+        let text = std::str::from_utf8(&line_bytes)
+            .map_err(|_| herr(line_no, "header line is not text (UTF-8)".into()))?;
+        let text = text.trim_end_matches(['\n', '\r']);
+        if text.trim().is_empty() {
+            continue;
+        }
+        let Some((k, v)) = text.split_once('=') else {
+            return Err(herr(
+                line_no,
+                format!("expected `Key = value`, found `{}`", truncate(text)),
+            ));
+        };
+        let key = k.trim();
+        let value = v.trim();
+        if key.is_empty() {
+            return Err(herr(line_no, "empty key".into()));
+        }
+        if let Some(rest) = key.strip_prefix("Seq_Frame") {
+            let digits = rest.bytes().take_while(u8::is_ascii_digit).count();
+            let name = rest[digits..].strip_prefix('_');
+            match (rest[..digits].parse::<usize>(), name) {
+                (Ok(i), Some(name)) if !name.is_empty() => {
+                    frame_fields.push((line_no, i, name.to_string(), value.to_string()));
+                    continue;
+                }
+                _ => {
+                    return Err(herr(
+                        line_no,
+                        format!("malformed per-frame key `{}`", truncate(key)),
+                    ))
+                }
+            }
+        }
+        match key {
+            "NDims" => {
+                let d = value
+                    .parse::<usize>()
+                    .map_err(|_| herr(line_no, format!("NDims `{}` is not an integer", truncate(value))))?;
+                ndims = Some((line_no, d));
+            }
+            "DimSize" => {
+                let d: Result<Vec<u64>, _> = value.split_whitespace().map(str::parse::<u64>).collect();
+                let d =
+                    d.map_err(|_| herr(line_no, format!("DimSize `{}` is not integers", truncate(value))))?;
+                if !(2..=3).contains(&d.len()) {
+                    return Err(herr(
+                        line_no,
+                        format!("DimSize needs 2 or 3 values, has {}", d.len()),
+                    ));
+                }
+                dims = Some((line_no, d));
+            }
+            "CompressedData" => {
+                compressed = parse_bool(value)
+                    .ok_or_else(|| herr(line_no, format!("CompressedData `{}`", truncate(value))))?;
+            }
+            "CompressedDataSize" => {
+                compressed_size = Some(value.parse::<u64>().map_err(|_| {
+                    herr(
+                        line_no,
+                        format!("CompressedDataSize `{}` is not an integer", truncate(value)),
+                    )
+                })?);
+            }
+            "UltrasoundImageOrientation" => {
+                orientation = Some(Orientation::parse(value).ok_or_else(|| {
+                    herr(
+                        line_no,
+                        format!(
+                            "UltrasoundImageOrientation `{}` (MF, MN, UF, UN)",
+                            truncate(value)
+                        ),
+                    )
+                })?);
+            }
+            "ElementType" => element_type = Some((line_no, value.to_string())),
+            "ElementNumberOfChannels" => {
+                if value != "1" {
+                    return Err(herr(
+                        line_no,
+                        format!("only 1 channel is supported, not `{}`", truncate(value)),
+                    ));
+                }
+            }
+            _ => {}
+        }
+        let is_data = key == "ElementDataFile";
+        keys.insert(key.to_string(), value.to_string());
+        if is_data {
+            data_file = Some(value.to_string());
+            break;
+        }
+    }
+    let end = line_no;
+    let missing = |key| MhaError::MissingKey {
+        path: path.to_path_buf(),
+        line: end,
+        key,
+    };
+    let (dim_line, dims) = dims.ok_or_else(|| missing("DimSize"))?;
+    if let Some((l, nd)) = ndims {
+        if nd != dims.len() {
+            return Err(herr(
+                l,
+                format!("NDims = {nd} but DimSize has {} values", dims.len()),
+            ));
+        }
+    }
+    match &element_type {
+        None => return Err(missing("ElementType")),
+        Some((l, t)) if t != "MET_UCHAR" => {
+            return Err(herr(
+                *l,
+                format!("ElementType `{}` not supported (MET_UCHAR only)", truncate(t)),
+            ))
+        }
+        _ => {}
+    }
+    let (w, h) = (dims[0], dims[1]);
+    let count = dims.get(2).copied().unwrap_or(1);
+    let too_big = || herr(dim_line, format!("DimSize {w} x {h} x {count} is too large"));
+    let width = u32::try_from(w).map_err(|_| too_big())?;
+    let height = u32::try_from(h).map_err(|_| too_big())?;
+    let bytes = w
+        .checked_mul(h)
+        .and_then(|x| x.checked_mul(count))
+        .ok_or_else(too_big)?;
+    if bytes > MAX_PIXEL_BYTES || (bytes > 0 && (w == 0 || h == 0)) {
+        return Err(too_big());
+    }
+    if (w == 0 || h == 0) && count > 0 {
+        return Err(herr(dim_line, format!("DimSize {w} x {h} has an empty frame")));
+    }
+    let frame_count = usize::try_from(count).map_err(|_| too_big())?;
+    let mut fields = vec![BTreeMap::new(); frame_count];
+    for (line, i, name, value) in frame_fields {
+        let slot = fields.get_mut(i).ok_or_else(|| {
+            herr(
+                line,
+                format!("per-frame field for frame {i}, but DimSize has {count} frames"),
+            )
+        })?;
+        slot.insert(name, value);
+    }
+    let data_file = match data_file.as_deref() {
+        Some("LOCAL") | None => None,
+        Some(name) => {
+            if name.split_whitespace().count() != 1 || name.starts_with("LIST") {
+                return Err(herr(
+                    end,
+                    format!("ElementDataFile `{}` not supported", truncate(name)),
+                ));
+            }
+            Some(path.parent().unwrap_or(Path::new(".")).join(name))
+        }
+    };
+    Ok(SequenceHeader {
+        path: path.to_path_buf(),
+        width,
+        height,
+        frame_count,
+        orientation: orientation.unwrap_or(Orientation::MF),
+        keys,
+        fields,
+        compressed,
+        compressed_size,
+        data_file,
+        header_lines: end,
+    })
+}
+
+fn truncate(s: &str) -> String {
+    if s.chars().count() > 60 {
+        let t: String = s.chars().take(60).collect();
+        format!("{t}...")
+    } else {
+        s.to_string()
+    }
+}
+
+impl SequenceHeader {
+    /// Number of header lines (the data starts after this line).
+    pub fn header_lines(&self) -> usize {
+        self.header_lines
+    }
+
+    /// Whether the pixel data is zlib-compressed.
+    pub fn is_compressed(&self) -> bool {
+        self.compressed
+    }
+
+    fn field(&self, frame: usize, name: &str) -> Result<Option<&str>, MhaError> {
+        let f = self.fields.get(frame).ok_or_else(|| MhaError::FrameOutOfRange {
+            path: self.path.clone(),
+            frame,
+            count: self.frame_count,
+        })?;
+        Ok(f.get(name).map(String::as_str))
+    }
+
+    fn field_err(&self, frame: usize, name: &str, value: &str, message: &'static str) -> MhaError {
+        MhaError::Field {
+            path: self.path.clone(),
+            frame,
+            field: name.to_string(),
+            value: truncate(value),
+            message,
+        }
+    }
+
+    /// The 4x4 transform `<name>` (e.g. `ProbeToReferenceTransform`; the `Transform` suffix may be
+    /// omitted) of a frame as 16 row-major numbers, translation in mm. `Ok(None)` if absent.
+    pub fn transform(&self, frame: usize, name: &str) -> Result<Option<[f64; 16]>, MhaError> {
+        let key = transform_key(name);
+        let Some(v) = self.field(frame, &key)? else {
+            return Ok(None);
+        };
+        let mut m = [0.0; 16];
+        let mut it = v.split_whitespace();
+        for slot in m.iter_mut() {
+            let tok = it
+                .next()
+                .ok_or_else(|| self.field_err(frame, &key, v, "fewer than 16 numbers"))?;
+            *slot = tok
+                .parse()
+                .map_err(|_| self.field_err(frame, &key, v, "not a number"))?;
+        }
+        if it.next().is_some() {
+            return Err(self.field_err(frame, &key, v, "more than 16 numbers"));
+        }
+        Ok(Some(m))
+    }
+
+    /// `<name>TransformStatus` of a frame: `Some(true)` for `OK`, `Some(false)` for anything else
+    /// (`INVALID`), `None` if absent.
+    pub fn transform_ok(&self, frame: usize, name: &str) -> Result<Option<bool>, MhaError> {
+        let key = format!("{}Status", transform_key(name));
+        Ok(self.field(frame, &key)?.map(|v| v.eq_ignore_ascii_case("OK")))
+    }
+
+    /// A frame's single-number field (e.g. `Timestamp` in s, `ProbeRotation` in degrees,
+    /// `ProbePosition` in mm). `Ok(None)` if absent.
+    pub fn number(&self, frame: usize, name: &str) -> Result<Option<f64>, MhaError> {
+        let Some(v) = self.field(frame, name)? else {
+            return Ok(None);
+        };
+        let mut it = v.split_whitespace();
+        let x = it
+            .next()
+            .ok_or_else(|| self.field_err(frame, name, v, "empty"))?
+            .parse::<f64>()
+            .map_err(|_| self.field_err(frame, name, v, "not a number"))?;
+        if it.next().is_some() {
+            return Err(self.field_err(frame, name, v, "more than one number"));
+        }
+        Ok(Some(x))
+    }
+
+    /// A frame's `Timestamp` field in seconds. `Ok(None)` if absent.
+    pub fn timestamp_s(&self, frame: usize) -> Result<Option<f64>, MhaError> {
+        self.number(frame, "Timestamp")
+    }
+}
+
+fn transform_key(name: &str) -> String {
+    if name.ends_with("Transform") {
+        name.to_string()
+    } else {
+        format!("{name}Transform")
+    }
+}
+
+impl Sequence {
+    /// See [`SequenceHeader::transform`].
+    pub fn transform(&self, frame: usize, name: &str) -> Result<Option<[f64; 16]>, MhaError> {
+        self.header.transform(frame, name)
+    }
+
+    /// See [`SequenceHeader::transform_ok`].
+    pub fn transform_ok(&self, frame: usize, name: &str) -> Result<Option<bool>, MhaError> {
+        self.header.transform_ok(frame, name)
+    }
+
+    /// See [`SequenceHeader::number`].
+    pub fn number(&self, frame: usize, name: &str) -> Result<Option<f64>, MhaError> {
+        self.header.number(frame, name)
+    }
+
+    /// See [`SequenceHeader::timestamp_s`].
+    pub fn timestamp_s(&self, frame: usize) -> Result<Option<f64>, MhaError> {
+        self.header.timestamp_s(frame)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use flate2::write::ZlibEncoder;
+    use flate2::Compression;
+    use std::io::Write;
+
+    const W: u32 = 5;
+    const H: u32 = 4;
+    const N: usize = 3;
+
+    fn pixels() -> Vec<u8> {
+        (0..W as usize * H as usize * N)
+            .map(|i| (i * 7 % 251) as u8)
+            .collect()
+    }
+
+    fn header(orient: &str, compressed: Option<usize>) -> String {
+        let mut s = String::from("ObjectType = Image\nNDims = 3\nBinaryData = True\n");
+        match compressed {
+            Some(n) => s += &format!("CompressedData = True\nCompressedDataSize = {n}\n"),
+            None => s += "CompressedData = False\n",
+        }
+        for i in 0..N {
+            s += &format!(
+                "Seq_Frame{i:04}_ProbeToReferenceTransform = 1 0 0 {}.5 0 1 0 0 0 0 1 0 0 0 0 1 \n",
+                i
+            );
+            s += &format!(
+                "Seq_Frame{i:04}_ProbeToReferenceTransformStatus = {}\n",
+                ["OK", "INVALID", "OK"][i]
+            );
+            s += &format!("Seq_Frame{i:04}_ProbeRotation = {} \n", i as f64 * -0.5);
+            s += &format!("Seq_Frame{i:04}_Timestamp = 00{i}.1\r\n");
+        }
+        s += &format!("UltrasoundImageOrientation = {orient}\nDimSize = {W} {H} {N}   \n");
+        s += "ElementType = MET_UCHAR\nElementDataFile = LOCAL\n";
+        s
+    }
+
+    fn write(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, bytes).unwrap();
+        p
+    }
+
+    fn zlib(data: &[u8]) -> Vec<u8> {
+        let mut e = ZlibEncoder::new(Vec::new(), Compression::default());
+        e.write_all(data).unwrap();
+        e.finish().unwrap()
+    }
+
+    fn file_px(f: usize, x: u32, y: u32) -> u8 {
+        pixels()[f * (W * H) as usize + (y * W + x) as usize]
+    }
+
+    #[test]
+    fn raw_mf_round_trip_and_fields() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut bytes = header("MF", None).into_bytes();
+        bytes.extend_from_slice(&pixels());
+        let p = write(dir.path(), "a.seq.mha", &bytes);
+        let s = read_sequence(&p).unwrap();
+        assert_eq!((s.width, s.height, s.frames.len()), (W, H, N));
+        assert_eq!(s.orientation, Orientation::MF);
+        for f in 0..N {
+            for y in 0..H {
+                for x in 0..W {
+                    assert_eq!(s.frames[f].get_pixel(x, y)[0], file_px(f, x, y));
+                }
+            }
+        }
+        let t = s.transform(2, "ProbeToReference").unwrap().unwrap();
+        assert_eq!(t[3], 2.5);
+        assert_eq!(t[15], 1.0);
+        assert_eq!(
+            s.transform_ok(0, "ProbeToReferenceTransform").unwrap(),
+            Some(true)
+        );
+        assert_eq!(s.transform_ok(1, "ProbeToReference").unwrap(), Some(false));
+        assert_eq!(s.number(2, "ProbeRotation").unwrap(), Some(-1.0));
+        assert_eq!(s.timestamp_s(1).unwrap(), Some(1.1));
+        assert_eq!(s.number(0, "Nope").unwrap(), None);
+        assert!(matches!(
+            s.number(9, "Timestamp"),
+            Err(MhaError::FrameOutOfRange { .. })
+        ));
+        assert_eq!(s.header.keys.get("DimSize").map(String::as_str), Some("5 4 3"));
+        assert!(!s.header.keys.keys().any(|k| k.starts_with("Seq_Frame")));
+    }
+
+    #[test]
+    fn zlib_and_orientations_flip_to_mf() {
+        let dir = tempfile::tempdir().unwrap();
+        let z = zlib(&pixels());
+        for (o, fx, fy) in [
+            ("MN", false, true),
+            ("UF", true, false),
+            ("UN", true, true),
+            ("MF", false, false),
+        ] {
+            let mut bytes = header(o, Some(z.len())).into_bytes();
+            bytes.extend_from_slice(&z);
+            let p = write(dir.path(), &format!("{o}.igs.mha"), &bytes);
+            let s = read_sequence(&p).unwrap();
+            assert_eq!(s.frames.len(), N);
+            for f in 0..N {
+                for y in 0..H {
+                    for x in 0..W {
+                        let xf = if fx { W - 1 - x } else { x };
+                        let yf = if fy { H - 1 - y } else { y };
+                        assert_eq!(
+                            s.frames[f].get_pixel(x, y)[0],
+                            file_px(f, xf, yf),
+                            "{o} {f} {x} {y}"
+                        );
+                    }
+                }
+            }
+            let (u, v) = s.orientation.to_mf_px(1.0, 0.0, W, H);
+            assert_eq!((u, v), (if fx { 3.0 } else { 1.0 }, if fy { 3.0 } else { 0.0 }));
+        }
+    }
+
+    #[test]
+    fn streaming_reader_yields_frames() {
+        let dir = tempfile::tempdir().unwrap();
+        let z = zlib(&pixels());
+        let mut bytes = header("MN", Some(z.len())).into_bytes();
+        bytes.extend_from_slice(&z);
+        let p = write(dir.path(), "s.mha", &bytes);
+        let r = SequenceReader::open(&p).unwrap();
+        assert_eq!(r.header.frame_count, N);
+        let frames: Vec<_> = r.collect::<Result<_, _>>().unwrap();
+        assert_eq!(frames.len(), N);
+        assert_eq!(frames[1].get_pixel(0, 0)[0], file_px(1, 0, H - 1));
+        let h = read_header(&p).unwrap();
+        assert!(h.is_compressed());
+        assert_eq!(h.fields.len(), N);
+    }
+
+    #[test]
+    fn truncated_raw_and_zlib_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut raw = header("MF", None).into_bytes();
+        raw.extend_from_slice(&pixels()[..(W * H) as usize + 3]);
+        let p = write(dir.path(), "t.mha", &raw);
+        let e = read_sequence(&p).unwrap_err();
+        assert!(matches!(e, MhaError::Data { .. }), "{e}");
+        assert!(e.to_string().contains("t.mha"), "{e}");
+
+        let z = zlib(&pixels());
+        for cut in [0, 1, 5, z.len() / 2, z.len() - 1] {
+            let mut bytes = header("MF", Some(z.len())).into_bytes();
+            bytes.extend_from_slice(&z[..cut]);
+            let p = write(dir.path(), "tz.mha", &bytes);
+            assert!(
+                matches!(read_sequence(&p), Err(MhaError::Data { .. })),
+                "cut {cut}"
+            );
+        }
+        // header cut before ElementDataFile
+        let h = header("MF", None);
+        let p = write(dir.path(), "th.mha", &h.as_bytes()[..h.len() - 30]);
+        assert!(matches!(read_sequence(&p), Err(MhaError::Header { .. })));
+    }
+
+    #[test]
+    fn garbage_headers_name_the_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let cases = [
+            ("NDims = 3\nno equals sign here\n", 2),
+            ("DimSize = 5 x 3\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n", 1),
+            ("DimSize = 5 4 1\nElementType = MET_FLOAT\nElementDataFile = LOCAL\n", 2),
+            ("DimSize = 5 4 1\nUltrasoundImageOrientation = XY\n", 2),
+            ("DimSize = 99999999 99999999 99999\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n", 1),
+            ("DimSize = 5 4 1\nSeq_Frame0007_Timestamp = 1\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n", 2),
+            ("NDims = 2\nDimSize = 5 4 1\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n", 1),
+        ];
+        for (i, (text, line)) in cases.iter().enumerate() {
+            let p = write(dir.path(), &format!("g{i}.mha"), text.as_bytes());
+            match read_sequence(&p) {
+                Err(MhaError::Header { line: l, path, .. }) => {
+                    assert_eq!(l, *line, "case {i}");
+                    assert_eq!(path, p);
+                }
+                other => panic!("case {i}: {other:?}"),
+            }
+        }
+        let p = write(dir.path(), "m.mha", b"NDims = 3\nElementDataFile = LOCAL\n");
+        assert!(matches!(
+            read_sequence(&p),
+            Err(MhaError::MissingKey { key: "DimSize", .. })
+        ));
+        let p = write(dir.path(), "bin.mha", &[0xff, 0xfe, 0x00, b'\n', 1, 2, 3]);
+        assert!(matches!(read_sequence(&p), Err(MhaError::Header { line: 1, .. })));
+        assert!(matches!(
+            read_sequence(&dir.path().join("none.mha")),
+            Err(MhaError::Io { .. })
+        ));
+    }
+
+    #[test]
+    fn bad_field_values_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = "DimSize = 2 2 1\nSeq_Frame0000_XTransform = 1 2 3\nSeq_Frame0000_R = abc\n\
+                    ElementType = MET_UCHAR\nElementDataFile = LOCAL\n";
+        let mut bytes = text.as_bytes().to_vec();
+        bytes.extend_from_slice(&[1, 2, 3, 4]);
+        let p = write(dir.path(), "f.mha", &bytes);
+        let s = read_sequence(&p).unwrap();
+        assert!(matches!(s.transform(0, "X"), Err(MhaError::Field { .. })));
+        assert!(matches!(s.number(0, "R"), Err(MhaError::Field { .. })));
+        assert_eq!(s.frames[0].as_raw(), &vec![1, 2, 3, 4]);
+    }
+
+    #[test]
+    fn random_garbage_never_panics() {
+        let dir = tempfile::tempdir().unwrap();
+        let z = zlib(&pixels());
+        let mut good = header("MN", Some(z.len())).into_bytes();
+        good.extend_from_slice(&z);
+        let mut state = 12345u64;
+        for k in 0..200 {
+            let mut b = good.clone();
+            for _ in 0..(1 + k % 8) {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let i = (state >> 33) as usize % b.len();
+                b[i] = (state >> 13) as u8;
+            }
+            let cut = (state >> 20) as usize % (b.len() + 1);
+            let p = write(dir.path(), "r.mha", &b[..cut.max(b.len() * (k % 2))]);
+            let _ = read_sequence(&p);
+        }
+    }
+}

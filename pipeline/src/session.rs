@@ -1,1 +1,1423 @@
-//! (in progress)
+//! Reading a calibration session folder (`shared/spec/session-format.md`, version 1).
+//!
+//! [`load_session`] reads `session.toml`, every known stage folder (`pivot`, `probe-init`,
+//! `needle-translation`, `probe-translation`, `probe-rotation`) and every `validation/<state>/`
+//! folder: each stage's `poses.csv` into typed [`PoseRow`]s and its optional `labels.csv`
+//! into [`Labels`]. Frames are read on demand with [`load_frame`].
+//!
+//! Errors name the file and the 1-based line (line 1 of a CSV file is its header) and the
+//! column or TOML key. Non-fatal problems (missing stage, unknown key or column) are
+//! collected as [`Warning`]s in [`Session::warnings`].
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs;
+use std::ops::Range;
+use std::path::{Component, Path, PathBuf};
+
+use image::{DynamicImage, GrayImage};
+use toml::de::{DeTable, DeValue};
+use toml::Spanned;
+use truscal_geometry::frames::isometry_from_ros;
+use truscal_geometry::{LeftFlangeToBase, MotorState, PixelSpacing, Plane, RightFlangeToBase};
+
+use crate::error::{PipelineError, Warning};
+use crate::tracks::{parse_labels, Labels};
+
+/// The `format` value of `session.toml` this version reads.
+pub const SESSION_FORMAT: &str = "session/1";
+
+/// A plane's region in a larger capture, in pixels of that capture.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RoiPx {
+    /// Left column of the region.
+    pub x0: u32,
+    /// Top row of the region.
+    pub y0: u32,
+    /// Width in pixels (> 0).
+    pub width: u32,
+    /// Height in pixels (> 0).
+    pub height: u32,
+}
+
+/// One plane's `[planes.S]` / `[planes.T]` table of `session.toml`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlaneConfig {
+    /// Pixel spacing, mm/px; `None`: to be estimated in probe-init.
+    pub spacing: Option<PixelSpacing>,
+    /// The plane's region in a larger capture (`roi_px = [x0, y0, width, height]`).
+    pub roi_px: Option<RoiPx>,
+    /// The convex array's fan apex `(u, v)` in pixels (may lie outside the image).
+    pub apex_px: Option<[f64; 2]>,
+}
+
+/// The `[needle]` table of `session.toml`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct NeedleConfig {
+    /// Needle outer diameter in mm (finite, > 0), when given.
+    pub diameter_mm: Option<f64>,
+}
+
+/// The contents of `session.toml`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SessionConfig {
+    /// The format version, always [`SESSION_FORMAT`] once parsed.
+    pub format: String,
+    /// The planes' tables that are present.
+    pub planes: BTreeMap<Plane, PlaneConfig>,
+    /// The needle table (all fields `None` when absent).
+    pub needle: NeedleConfig,
+}
+
+impl SessionConfig {
+    /// The configuration of `plane` (all fields `None` when its table is absent).
+    pub fn plane(&self, plane: Plane) -> PlaneConfig {
+        self.planes.get(&plane).copied().unwrap_or_default()
+    }
+
+    /// The pixel spacing of `plane` in mm/px, when given.
+    pub fn spacing(&self, plane: Plane) -> Option<PixelSpacing> {
+        self.plane(plane).spacing
+    }
+
+    /// Parses the text of a `session.toml`; `file` only names it in errors and warnings.
+    ///
+    /// Unknown keys give a warning naming the key; wrong types and values are errors with the line.
+    pub fn parse(text: &str, file: &Path) -> Result<(Self, Vec<Warning>), PipelineError> {
+        let doc = DeTable::parse(text).map_err(|e| PipelineError::TomlSyntax {
+            path: file.to_path_buf(),
+            line: e.span().map(|s| line_of(text, s.start)),
+            message: e.message().trim().to_string(),
+        })?;
+        let mut cx = TomlCx {
+            text,
+            file,
+            warnings: Vec::new(),
+        };
+        let root = doc.get_ref();
+        let format = root.iter().find(|(k, _)| k.get_ref() == "format");
+        let Some((_, fv)) = format else {
+            return Err(PipelineError::BadValue {
+                path: file.to_path_buf(),
+                line: None,
+                key: "format".into(),
+                message: format!("missing (expected format = {SESSION_FORMAT:?})"),
+            });
+        };
+        let found = fv
+            .get_ref()
+            .as_str()
+            .ok_or_else(|| cx.bad("format", fv, format!("expected a string like {SESSION_FORMAT:?}")))?;
+        if found != SESSION_FORMAT {
+            return Err(PipelineError::UnsupportedFormat {
+                path: file.to_path_buf(),
+                line: cx.line(fv.span()),
+                found: found.to_string(),
+                expected: SESSION_FORMAT,
+            });
+        }
+        let mut cfg = SessionConfig {
+            format: found.to_string(),
+            ..Default::default()
+        };
+        for (k, v) in root.iter() {
+            match k.get_ref().as_ref() {
+                "format" => {}
+                "planes" => {
+                    for (pk, pv) in cx.table(v, "planes")?.iter() {
+                        let plane = match pk.get_ref().as_ref() {
+                            "S" => Plane::S,
+                            "T" => Plane::T,
+                            other => {
+                                cx.unknown(&format!("planes.{other}"), pk);
+                                continue;
+                            }
+                        };
+                        let pc = cx.plane(pv, plane)?;
+                        cfg.planes.insert(plane, pc);
+                    }
+                }
+                "needle" => {
+                    for (nk, nv) in cx.table(v, "needle")?.iter() {
+                        match nk.get_ref().as_ref() {
+                            "diameter_mm" => {
+                                let key = "needle.diameter_mm";
+                                let d = cx.number(nv, key)?;
+                                if !(d.is_finite() && d > 0.0) {
+                                    return Err(cx.bad(key, nv, format!("{d} mm must be finite and > 0")));
+                                }
+                                cfg.needle.diameter_mm = Some(d);
+                            }
+                            other => cx.unknown(&format!("needle.{other}"), nk),
+                        }
+                    }
+                }
+                other => cx.unknown(other, k),
+            }
+        }
+        Ok((cfg, cx.warnings))
+    }
+}
+
+/// 1-based line of byte `offset` in `text`.
+fn line_of(text: &str, offset: usize) -> usize {
+    let end = offset.min(text.len());
+    text.as_bytes()[..end].iter().filter(|&&b| b == b'\n').count() + 1
+}
+
+/// Context for walking a parsed `session.toml`.
+struct TomlCx<'a> {
+    text: &'a str,
+    file: &'a Path,
+    warnings: Vec<Warning>,
+}
+
+type TomlValue<'i> = Spanned<DeValue<'i>>;
+
+impl TomlCx<'_> {
+    fn line(&self, span: Range<usize>) -> Option<usize> {
+        Some(line_of(self.text, span.start))
+    }
+
+    fn bad(&self, key: &str, v: &TomlValue<'_>, message: String) -> PipelineError {
+        PipelineError::BadValue {
+            path: self.file.to_path_buf(),
+            line: self.line(v.span()),
+            key: key.to_string(),
+            message,
+        }
+    }
+
+    fn unknown<T>(&mut self, key: &str, k: &Spanned<T>) {
+        let line = self.line(k.span());
+        self.warnings.push(Warning::new(
+            self.file,
+            line,
+            format!("unknown key {key} ignored (not part of {SESSION_FORMAT})"),
+        ));
+    }
+
+    fn table<'v, 'i>(&self, v: &'v TomlValue<'i>, key: &str) -> Result<&'v DeTable<'i>, PipelineError> {
+        v.get_ref().as_table().ok_or_else(|| {
+            self.bad(
+                key,
+                v,
+                format!("expected a table, found {}", v.get_ref().type_str()),
+            )
+        })
+    }
+
+    fn number(&self, v: &TomlValue<'_>, key: &str) -> Result<f64, PipelineError> {
+        toml_number(v.get_ref()).ok_or_else(|| {
+            self.bad(
+                key,
+                v,
+                format!("expected a number, found {}", v.get_ref().type_str()),
+            )
+        })
+    }
+
+    /// An array of exactly `n` numbers.
+    fn numbers(&self, v: &TomlValue<'_>, key: &str, n: usize, what: &str) -> Result<Vec<f64>, PipelineError> {
+        let wrong = || {
+            self.bad(
+                key,
+                v,
+                format!("expected {what}, found {}", describe(v.get_ref())),
+            )
+        };
+        let arr = v.get_ref().as_array().ok_or_else(wrong)?;
+        if arr.len() != n {
+            return Err(wrong());
+        }
+        arr.iter()
+            .map(|x| toml_number(x.get_ref()).ok_or_else(wrong))
+            .collect()
+    }
+
+    fn plane(&mut self, v: &TomlValue<'_>, plane: Plane) -> Result<PlaneConfig, PipelineError> {
+        let mut pc = PlaneConfig::default();
+        for (k, v) in self.table(v, &format!("planes.{plane}"))?.iter() {
+            let key = format!("planes.{plane}.{}", k.get_ref());
+            match k.get_ref().as_ref() {
+                "spacing_mm" => {
+                    let s = self.numbers(v, &key, 2, "an array of 2 numbers [sx, sy]")?;
+                    let spacing = PixelSpacing::new(s[0], s[1]).map_err(|_| PipelineError::BadSpacing {
+                        path: self.file.to_path_buf(),
+                        line: self.line(v.span()),
+                        key: key.clone(),
+                        sx_mm: s[0],
+                        sy_mm: s[1],
+                    })?;
+                    pc.spacing = Some(spacing);
+                }
+                "roi_px" => {
+                    let what = "an array of 4 non-negative integers [x0, y0, width, height]";
+                    let r = self.numbers(v, &key, 4, what)?;
+                    let ok = r
+                        .iter()
+                        .all(|x| x.fract() == 0.0 && (0.0..=f64::from(u32::MAX)).contains(x));
+                    if !ok || r[2] < 1.0 || r[3] < 1.0 {
+                        return Err(self.bad(
+                            &key,
+                            v,
+                            format!("expected {what} with width, height > 0, found {r:?}"),
+                        ));
+                    }
+                    pc.roi_px = Some(RoiPx {
+                        x0: r[0] as u32,
+                        y0: r[1] as u32,
+                        width: r[2] as u32,
+                        height: r[3] as u32,
+                    });
+                }
+                "apex_px" => {
+                    let a = self.numbers(v, &key, 2, "an array of 2 numbers [u, v]")?;
+                    if !a.iter().all(|x| x.is_finite()) {
+                        return Err(self.bad(&key, v, format!("apex {a:?} must be finite")));
+                    }
+                    pc.apex_px = Some([a[0], a[1]]);
+                }
+                _ => self.unknown(&key, k),
+            }
+        }
+        Ok(pc)
+    }
+}
+
+/// A TOML integer or float as `f64`.
+fn toml_number(v: &DeValue<'_>) -> Option<f64> {
+    match v {
+        DeValue::Integer(i) => i64::from_str_radix(i.as_str(), i.radix()).ok().map(|x| x as f64),
+        DeValue::Float(f) => f.as_str().replace('_', "").parse().ok(),
+        _ => None,
+    }
+}
+
+/// A short description of a TOML value for messages: its type, or an array's length.
+fn describe(v: &DeValue<'_>) -> String {
+    match v.as_array() {
+        Some(a) => format!("an array of {} values", a.len()),
+        None => v.type_str().to_string(),
+    }
+}
+
+/// The stages of a session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum StageKind {
+    /// Procedure 1: needle tip on a fixed point from many right-arm poses, no images.
+    Pivot,
+    /// Procedure 2: many attitudes, the probe images the calibrated tip (S and/or T).
+    ProbeInit,
+    /// Procedure 3: the needle advances, the S plane tracks the tip.
+    NeedleTranslation,
+    /// Procedure 4: the probe translates, the S plane tracks the tip.
+    ProbeTranslation,
+    /// Procedure 5: the probe rotates, the T plane tracks the needle.
+    ProbeRotation,
+    /// A system-error state `validation/<state>`.
+    Validation,
+}
+
+const RIGHT_COLS: [&str; 7] = [
+    "right_x", "right_y", "right_z", "right_qx", "right_qy", "right_qz", "right_qw",
+];
+const LEFT_COLS: [&str; 7] = [
+    "left_x", "left_y", "left_z", "left_qx", "left_qy", "left_qz", "left_qw",
+];
+const OTHER_COLS: [&str; 7] = [
+    "frame",
+    "time_s",
+    "needle_mm",
+    "probe_mm",
+    "probe_deg",
+    "s_image",
+    "t_image",
+];
+
+impl StageKind {
+    /// The five calibration stages in procedure order.
+    pub const CALIBRATION: [StageKind; 5] = [
+        StageKind::Pivot,
+        StageKind::ProbeInit,
+        StageKind::NeedleTranslation,
+        StageKind::ProbeTranslation,
+        StageKind::ProbeRotation,
+    ];
+
+    /// The stage's folder in the session (`"validation"` holds one folder per state).
+    pub fn folder(self) -> &'static str {
+        match self {
+            StageKind::Pivot => "pivot",
+            StageKind::ProbeInit => "probe-init",
+            StageKind::NeedleTranslation => "needle-translation",
+            StageKind::ProbeTranslation => "probe-translation",
+            StageKind::ProbeRotation => "probe-rotation",
+            StageKind::Validation => "validation",
+        }
+    }
+
+    /// The `poses.csv` columns this kind of stage cannot do without (checked when loading;
+    /// probe-init and validation stages also need at least one of `s_image`, `t_image`).
+    pub fn required_columns(self) -> Vec<&'static str> {
+        let mut cols = vec!["frame"];
+        match self {
+            StageKind::Pivot => {}
+            StageKind::NeedleTranslation => cols.push("needle_mm"),
+            StageKind::ProbeTranslation => cols.push("probe_mm"),
+            StageKind::ProbeRotation => cols.push("probe_deg"),
+            StageKind::ProbeInit | StageKind::Validation => {}
+        }
+        cols.extend(RIGHT_COLS);
+        if self != StageKind::Pivot {
+            cols.extend(LEFT_COLS);
+        }
+        match self {
+            StageKind::NeedleTranslation | StageKind::ProbeTranslation => cols.push("s_image"),
+            StageKind::ProbeRotation => cols.push("t_image"),
+            _ => {}
+        }
+        cols
+    }
+
+    fn needs_some_image(self) -> bool {
+        matches!(self, StageKind::ProbeInit | StageKind::Validation)
+    }
+}
+
+/// The motor columns of a `poses.csv` row (`None`: column absent or empty).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Motors {
+    /// Needle translation `d_n`, mm.
+    pub needle_mm: Option<f64>,
+    /// Probe translation `d_p`, mm.
+    pub probe_mm: Option<f64>,
+    /// Probe rotation `theta`, degrees.
+    pub probe_deg: Option<f64>,
+}
+
+impl Motors {
+    /// The motor state, taking an absent motor to be at its initial position (0).
+    pub fn state(&self) -> MotorState {
+        MotorState {
+            needle_mm: self.needle_mm.unwrap_or(0.0),
+            probe_mm: self.probe_mm.unwrap_or(0.0),
+            probe_deg: self.probe_deg.unwrap_or(0.0),
+        }
+    }
+}
+
+/// One row of a stage's `poses.csv`: one recorded state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseRow {
+    /// 1-based line in `poses.csv` (the header is line 1).
+    pub line: usize,
+    /// Frame id, unique within the stage.
+    pub frame: i64,
+    /// Recording time in seconds, when given.
+    pub time_s: Option<f64>,
+    /// Motor states.
+    pub motors: Motors,
+    /// `B_T_R`, present when all 7 `right_*` columns are filled.
+    pub right: Option<RightFlangeToBase>,
+    /// `B_T_L`, present when all 7 `left_*` columns are filled.
+    pub left: Option<LeftFlangeToBase>,
+    /// S-plane frame, relative to the stage folder (normalised, no `..`).
+    pub s_image: Option<PathBuf>,
+    /// T-plane frame, relative to the stage folder (normalised, no `..`).
+    pub t_image: Option<PathBuf>,
+}
+
+impl PoseRow {
+    /// The frame recorded for `plane`, relative to the stage folder.
+    pub fn image(&self, plane: Plane) -> Option<&Path> {
+        match plane {
+            Plane::S => self.s_image.as_deref(),
+            Plane::T => self.t_image.as_deref(),
+        }
+    }
+}
+
+/// One stage folder of a session.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stage {
+    /// The folder relative to the session, `/`-separated: `"pivot"`, `"validation/combined"`.
+    pub name: String,
+    /// What the stage is for.
+    pub kind: StageKind,
+    /// The stage folder.
+    pub dir: PathBuf,
+    /// The rows of `poses.csv`, in file order.
+    pub rows: Vec<PoseRow>,
+    /// `labels.csv`, when present.
+    pub labels: Option<Labels>,
+}
+
+impl Stage {
+    /// The stage's `poses.csv`.
+    pub fn poses_file(&self) -> PathBuf {
+        self.dir.join("poses.csv")
+    }
+
+    /// The file of an image path relative to the stage folder (as in [`PoseRow::s_image`]).
+    ///
+    /// Paths were checked when loading; here any `..`, root or `.` component is dropped,
+    /// so the result never leaves the stage folder.
+    pub fn image_path(&self, rel: &Path) -> PathBuf {
+        let mut p = self.dir.clone();
+        for c in rel.components() {
+            if let Component::Normal(s) = c {
+                p.push(s);
+            }
+        }
+        p
+    }
+
+    /// The row of frame id `frame`.
+    pub fn row(&self, frame: i64) -> Option<&PoseRow> {
+        self.rows.iter().find(|r| r.frame == frame)
+    }
+}
+
+/// A loaded session folder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Session {
+    /// The session folder.
+    pub root: PathBuf,
+    /// `session.toml`.
+    pub config: SessionConfig,
+    /// The stages found: calibration stages in procedure order, then validation states by name.
+    pub stages: Vec<Stage>,
+    /// Non-fatal problems found while loading.
+    pub warnings: Vec<Warning>,
+}
+
+impl Session {
+    /// The stage named `name` (`"pivot"`, `"validation/combined"`, ...).
+    pub fn stage(&self, name: &str) -> Option<&Stage> {
+        self.stages.iter().find(|s| s.name == name)
+    }
+
+    /// The stages of one kind (several for [`StageKind::Validation`]).
+    pub fn stages_of(&self, kind: StageKind) -> impl Iterator<Item = &Stage> {
+        self.stages.iter().filter(move |s| s.kind == kind)
+    }
+
+    /// `truth.json` (simulated sessions only), when present.
+    pub fn truth_path(&self) -> Option<PathBuf> {
+        let p = self.root.join("truth.json");
+        p.is_file().then_some(p)
+    }
+}
+
+fn read_file(path: &Path) -> Result<Vec<u8>, PipelineError> {
+    fs::read(path).map_err(|e| PipelineError::io(path, "read", e))
+}
+
+/// Loads the session folder `root`: `session.toml`, every stage folder and validation state.
+///
+/// A missing stage folder (or one without `poses.csv`) is skipped with a warning; unknown
+/// folders, keys and columns give warnings. Frames are not read here (see [`load_frame`]).
+pub fn load_session(root: &Path) -> Result<Session, PipelineError> {
+    let toml_path = root.join("session.toml");
+    let bytes = read_file(&toml_path)?;
+    let text = std::str::from_utf8(&bytes).map_err(|e| PipelineError::TomlSyntax {
+        path: toml_path.clone(),
+        line: Some(bytes[..e.valid_up_to()].iter().filter(|&&b| b == b'\n').count() + 1),
+        message: "not UTF-8 text".into(),
+    })?;
+    let (config, mut warnings) = SessionConfig::parse(text, &toml_path)?;
+    let mut stages = Vec::new();
+    for kind in StageKind::CALIBRATION {
+        let dir = root.join(kind.folder());
+        if dir.is_dir() {
+            stages.extend(load_stage(kind.folder().to_string(), kind, dir, &mut warnings)?);
+        } else {
+            warnings.push(Warning::new(
+                dir,
+                None,
+                format!("stage {} missing: skipped", kind.folder()),
+            ));
+        }
+    }
+    let vdir = root.join("validation");
+    if vdir.is_dir() {
+        let mut states = Vec::new();
+        for entry in fs::read_dir(&vdir).map_err(|e| PipelineError::io(&vdir, "list", e))? {
+            let entry = entry.map_err(|e| PipelineError::io(&vdir, "list", e))?;
+            let path = entry.path();
+            if !path.is_dir() {
+                continue;
+            }
+            match entry.file_name().to_str() {
+                Some(n) if !n.starts_with('.') => states.push((n.to_string(), path)),
+                Some(_) => {}
+                None => warnings.push(Warning::new(
+                    path,
+                    None,
+                    "validation state name is not UTF-8: skipped",
+                )),
+            }
+        }
+        states.sort();
+        if states.is_empty() {
+            warnings.push(Warning::new(
+                &vdir,
+                None,
+                "no validation states: validation skipped",
+            ));
+        }
+        for (state, dir) in states {
+            let name = format!("validation/{state}");
+            stages.extend(load_stage(name, StageKind::Validation, dir, &mut warnings)?);
+        }
+    } else {
+        warnings.push(Warning::new(vdir, None, "stage validation missing: skipped"));
+    }
+    if let Ok(entries) = fs::read_dir(root) {
+        let mut unknown: Vec<String> = entries
+            .flatten()
+            .filter(|e| e.path().is_dir())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| !n.starts_with('.') && n != "validation")
+            .filter(|n| StageKind::CALIBRATION.iter().all(|k| k.folder() != n))
+            .collect();
+        unknown.sort();
+        for n in unknown {
+            warnings.push(Warning::new(
+                root.join(&n),
+                None,
+                format!("unknown folder {n} ignored (not a stage)"),
+            ));
+        }
+    }
+    Ok(Session {
+        root: root.to_path_buf(),
+        config,
+        stages,
+        warnings,
+    })
+}
+
+fn load_stage(
+    name: String,
+    kind: StageKind,
+    dir: PathBuf,
+    warnings: &mut Vec<Warning>,
+) -> Result<Option<Stage>, PipelineError> {
+    let poses = dir.join("poses.csv");
+    if !poses.is_file() {
+        warnings.push(Warning::new(
+            &poses,
+            None,
+            format!("stage {name} has no poses.csv: skipped"),
+        ));
+        return Ok(None);
+    }
+    let (rows, w) = parse_poses(&read_file(&poses)?, &poses, kind)?;
+    warnings.extend(w);
+    let labels_path = dir.join("labels.csv");
+    let labels = if labels_path.is_file() {
+        let (labels, w) = parse_labels(&read_file(&labels_path)?, &labels_path)?;
+        warnings.extend(w);
+        Some(labels)
+    } else {
+        None
+    };
+    Ok(Some(Stage {
+        name,
+        kind,
+        dir,
+        rows,
+        labels,
+    }))
+}
+
+/// Parses the bytes of a `poses.csv` of a stage of `kind`; `file` only names it in messages.
+///
+/// Columns are found by header name, in any order; the columns `kind` requires
+/// ([`StageKind::required_columns`]) must be present. Unknown columns give a warning.
+pub fn parse_poses(
+    bytes: &[u8],
+    file: &Path,
+    kind: StageKind,
+) -> Result<(Vec<PoseRow>, Vec<Warning>), PipelineError> {
+    let table = read_csv(bytes, file)?;
+    let why = format!("by a {} stage", kind.folder());
+    for col in kind.required_columns() {
+        table.require(col, &why)?;
+    }
+    if kind.needs_some_image() && !table.has("s_image") && !table.has("t_image") {
+        return Err(PipelineError::MissingColumn {
+            path: file.to_path_buf(),
+            column: "s_image or t_image".into(),
+            why,
+        });
+    }
+    let known: Vec<&str> = RIGHT_COLS
+        .iter()
+        .chain(&LEFT_COLS)
+        .chain(&OTHER_COLS)
+        .copied()
+        .collect();
+    let warnings = table.unknown_columns(&known);
+    let mut rows = Vec::with_capacity(table.records.len());
+    let mut seen: HashMap<i64, usize> = HashMap::new();
+    for row in table.rows() {
+        let frame = row.i64("frame")?.ok_or_else(|| row.missing("frame"))?;
+        if let Some(&first_line) = seen.get(&frame) {
+            return Err(PipelineError::DuplicateFrame {
+                path: file.to_path_buf(),
+                line: row.line,
+                frame,
+                first_line,
+            });
+        }
+        seen.insert(frame, row.line);
+        rows.push(PoseRow {
+            line: row.line,
+            frame,
+            time_s: row.f64("time_s")?,
+            motors: Motors {
+                needle_mm: row.f64("needle_mm")?,
+                probe_mm: row.f64("probe_mm")?,
+                probe_deg: row.f64("probe_deg")?,
+            },
+            right: row.pose("right", &RIGHT_COLS)?.map(RightFlangeToBase),
+            left: row.pose("left", &LEFT_COLS)?.map(LeftFlangeToBase),
+            s_image: row.rel_path("s_image")?,
+            t_image: row.rel_path("t_image")?,
+        });
+    }
+    Ok((rows, warnings))
+}
+
+/// Reads a frame: 8- or 16-bit grayscale PNG (16-bit scaled to 8-bit, RGB converted to luma).
+pub fn load_frame(path: &Path) -> Result<GrayImage, PipelineError> {
+    let bytes = read_file(path)?;
+    let img = image::load_from_memory(&bytes).map_err(|e| PipelineError::Image {
+        path: path.to_path_buf(),
+        message: format!("not a readable image (truncated or not a PNG?): {e}"),
+    })?;
+    Ok(match img {
+        DynamicImage::ImageLuma8(g) => g,
+        DynamicImage::ImageLuma16(g) => GrayImage::from_fn(g.width(), g.height(), |x, y| {
+            image::Luma([scale16(g.get_pixel(x, y)[0])])
+        }),
+        DynamicImage::ImageLumaA16(g) => GrayImage::from_fn(g.width(), g.height(), |x, y| {
+            image::Luma([scale16(g.get_pixel(x, y)[0])])
+        }),
+        other => other.to_luma8(),
+    })
+}
+
+/// A 16-bit intensity scaled to 8 bits, rounded (65535 -> 255, 257 k -> k).
+fn scale16(v: u16) -> u8 {
+    ((u32::from(v) * 255 + 32767) / 65535) as u8
+}
+
+/// A normalised path relative to a stage folder, or why it is refused.
+///
+/// `\` is read as `/`; `.` components are dropped; `..`, roots and drive letters are refused.
+pub(crate) fn relative_path(value: &str) -> Result<PathBuf, &'static str> {
+    let value = value.replace('\\', "/");
+    let mut out = PathBuf::new();
+    for (i, c) in Path::new(&value).components().enumerate() {
+        match c {
+            Component::Normal(s) => {
+                let b = s.as_encoded_bytes();
+                if i == 0 && b.len() == 2 && b[1] == b':' && b[0].is_ascii_alphabetic() {
+                    return Err("is absolute (must be relative to the stage folder)");
+                }
+                out.push(s);
+            }
+            Component::CurDir => {}
+            Component::ParentDir => return Err("leaves the stage folder (\"..\")"),
+            Component::RootDir | Component::Prefix(_) => {
+                return Err("is absolute (must be relative to the stage folder)")
+            }
+        }
+    }
+    if out.as_os_str().is_empty() {
+        return Err("names no file");
+    }
+    Ok(out)
+}
+
+/// A header-indexed CSV file: values trimmed, line numbers kept (line 1 = header).
+pub(crate) struct CsvTable {
+    pub path: PathBuf,
+    index: HashMap<String, usize>,
+    header: Vec<String>,
+    pub records: Vec<(usize, csv::StringRecord)>,
+}
+
+/// Reads all records of a CSV file with a header row.
+pub(crate) fn read_csv(bytes: &[u8], path: &Path) -> Result<CsvTable, PipelineError> {
+    let bytes = bytes.strip_prefix("\u{feff}".as_bytes()).unwrap_or(bytes);
+    let csv_err = |e: csv::Error| {
+        let line = e.position().map(|p| p.line() as usize);
+        let message = match e.kind() {
+            csv::ErrorKind::UnequalLengths {
+                expected_len, len, ..
+            } => {
+                format!("row has {len} fields, the header has {expected_len}")
+            }
+            csv::ErrorKind::Utf8 { err, .. } => format!("field {} is not UTF-8 text", err.field() + 1),
+            _ => format!("bad CSV: {e}"),
+        };
+        PipelineError::Csv {
+            path: path.to_path_buf(),
+            line,
+            message,
+        }
+    };
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .from_reader(bytes);
+    let header: Vec<String> = rdr
+        .headers()
+        .map_err(csv_err)?
+        .iter()
+        .map(str::to_string)
+        .collect();
+    if header.iter().all(String::is_empty) {
+        return Err(PipelineError::Csv {
+            path: path.to_path_buf(),
+            line: Some(1),
+            message: "no header row (empty file?)".into(),
+        });
+    }
+    let mut index = HashMap::new();
+    for (i, name) in header.iter().enumerate().filter(|(_, n)| !n.is_empty()) {
+        if index.insert(name.clone(), i).is_some() {
+            return Err(PipelineError::DuplicateColumn {
+                path: path.to_path_buf(),
+                column: name.clone(),
+            });
+        }
+    }
+    let mut records = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec.map_err(csv_err)?;
+        let line = rec.position().map_or(0, |p| p.line() as usize);
+        records.push((line, rec));
+    }
+    Ok(CsvTable {
+        path: path.to_path_buf(),
+        index,
+        header,
+        records,
+    })
+}
+
+impl CsvTable {
+    pub fn has(&self, col: &str) -> bool {
+        self.index.contains_key(col)
+    }
+
+    pub fn require(&self, col: &str, why: &str) -> Result<(), PipelineError> {
+        if self.has(col) {
+            Ok(())
+        } else {
+            Err(PipelineError::MissingColumn {
+                path: self.path.clone(),
+                column: col.to_string(),
+                why: why.to_string(),
+            })
+        }
+    }
+
+    /// A warning for each header column not in `known`.
+    pub fn unknown_columns(&self, known: &[&str]) -> Vec<Warning> {
+        self.header
+            .iter()
+            .filter(|h| !h.is_empty() && !known.contains(&h.as_str()))
+            .map(|h| Warning::new(&self.path, Some(1), format!("unknown column {h} ignored")))
+            .collect()
+    }
+
+    pub fn rows(&self) -> impl Iterator<Item = CsvRow<'_>> {
+        self.records.iter().map(move |(line, rec)| CsvRow {
+            table: self,
+            line: *line,
+            rec,
+        })
+    }
+}
+
+/// One record of a [`CsvTable`].
+pub(crate) struct CsvRow<'a> {
+    table: &'a CsvTable,
+    pub line: usize,
+    rec: &'a csv::StringRecord,
+}
+
+impl<'a> CsvRow<'a> {
+    /// The value of `col`; `None` when the column is absent or the value empty.
+    pub fn text(&self, col: &str) -> Option<&'a str> {
+        let i = *self.table.index.get(col)?;
+        self.rec.get(i).filter(|s| !s.is_empty())
+    }
+
+    pub fn missing(&self, col: &str) -> PipelineError {
+        PipelineError::MissingValue {
+            path: self.table.path.clone(),
+            line: self.line,
+            column: col.to_string(),
+        }
+    }
+
+    pub fn bad_field(&self, col: &str, message: String) -> PipelineError {
+        PipelineError::BadField {
+            path: self.table.path.clone(),
+            line: self.line,
+            column: col.to_string(),
+            message,
+        }
+    }
+
+    fn bad_number(&self, col: &str, value: &str, expected: &'static str) -> PipelineError {
+        PipelineError::BadNumber {
+            path: self.table.path.clone(),
+            line: self.line,
+            column: col.to_string(),
+            value: value.to_string(),
+            expected,
+        }
+    }
+
+    /// A finite number, or `None` when absent or empty.
+    pub fn f64(&self, col: &str) -> Result<Option<f64>, PipelineError> {
+        let Some(s) = self.text(col) else { return Ok(None) };
+        match s.parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(Some(v)),
+            Ok(_) => Err(self.bad_number(col, s, "a finite number")),
+            Err(_) => Err(self.bad_number(col, s, "a number")),
+        }
+    }
+
+    /// An integer, or `None` when absent or empty.
+    pub fn i64(&self, col: &str) -> Result<Option<i64>, PipelineError> {
+        let Some(s) = self.text(col) else { return Ok(None) };
+        s.parse::<i64>()
+            .map(Some)
+            .map_err(|_| self.bad_number(col, s, "an integer"))
+    }
+
+    /// A path relative to the stage folder, or `None` when absent or empty.
+    pub fn rel_path(&self, col: &str) -> Result<Option<PathBuf>, PipelineError> {
+        let Some(s) = self.text(col) else { return Ok(None) };
+        relative_path(s)
+            .map(Some)
+            .map_err(|why| PipelineError::BadImagePath {
+                path: self.table.path.clone(),
+                line: self.line,
+                column: col.to_string(),
+                value: s.to_string(),
+                why,
+            })
+    }
+
+    /// A pose from 7 columns `[x, y, z, qx, qy, qz, qw]`: all empty -> `None`, partly -> error.
+    fn pose(
+        &self,
+        name: &'static str,
+        cols: &[&str; 7],
+    ) -> Result<Option<nalgebra::Isometry3<f64>>, PipelineError> {
+        let texts = cols.map(|c| self.text(c));
+        if texts.iter().all(Option::is_none) {
+            return Ok(None);
+        }
+        if texts.iter().any(Option::is_none) {
+            let empty = cols
+                .iter()
+                .zip(&texts)
+                .filter(|(_, t)| t.is_none())
+                .map(|(c, _)| c.to_string());
+            return Err(PipelineError::PartialPose {
+                path: self.table.path.clone(),
+                line: self.line,
+                pose: name,
+                empty: empty.collect(),
+            });
+        }
+        let mut v = [0.0; 7];
+        for (x, c) in v.iter_mut().zip(cols) {
+            *x = self.f64(c)?.ok_or_else(|| self.missing(c))?;
+        }
+        isometry_from_ros([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]])
+            .map(Some)
+            .map_err(|source| PipelineError::BadQuaternion {
+                path: self.table.path.clone(),
+                line: self.line,
+                pose: name,
+                source,
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+    use proptest::prelude::*;
+
+    const TOML: &str = "format = \"session/1\"\n\n[planes.S]\nspacing_mm = [0.10, 0.10]\n\n[planes.T]\n\
+spacing_mm = [0.12, 0.125]\napex_px = [320.0, -80.0]\nroi_px = [10, 20, 640, 480]\n\n[needle]\ndiameter_mm = 1.27\n";
+
+    /// A session with pivot (columns shuffled), probe-init (images, labels), validation/combined.
+    fn write_session(root: &Path) {
+        fs::write(root.join("session.toml"), TOML).expect("toml");
+        let pivot = root.join("pivot");
+        fs::create_dir_all(&pivot).expect("mkdir");
+        fs::write(
+            pivot.join("poses.csv"),
+            "right_qw,right_qx,right_qy,right_qz,frame,right_x,right_y,right_z\n\
+             1,0,0,0,0,10,20,30\n\
+             0.7071067811865476,0,0,0.7071067811865476,1,11,21,31\n",
+        )
+        .expect("pivot");
+        let init = root.join("probe-init");
+        fs::create_dir_all(&init).expect("mkdir");
+        fs::write(
+            init.join("poses.csv"),
+            "frame,time_s,needle_mm,probe_mm,probe_deg,right_x,right_y,right_z,right_qx,right_qy,right_qz,right_qw,\
+left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,s_image,t_image\n\
+3,0.5,,1.5,-2,1,2,3,0,0,0,1,4,5,6,0.7071067811865476,0,0,0.7071067811865476,S/0003.png,T/0003.png\n\
+7,1.0,,,,1,2,3,0,0,0,1,,,,,,,,./S/0007.png,\n",
+        )
+        .expect("init");
+        fs::write(
+            init.join("labels.csv"),
+            "image,plane,u,v\nS/0003.png,S,312.4,201.7\nT/0003.png,T,,\n",
+        )
+        .expect("labels");
+        let val = root.join("validation/combined");
+        fs::create_dir_all(&val).expect("mkdir");
+        fs::write(
+            val.join("poses.csv"),
+            "frame,right_x,right_y,right_z,right_qx,right_qy,right_qz,right_qw,\
+left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,t_image,extra_col\n\
+0,0,0,0,0,0,0,1,0,0,0,0,0,0,1,T/0.png,x\n",
+        )
+        .expect("validation");
+    }
+
+    fn session() -> tempfile::TempDir {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        write_session(tmp.path());
+        tmp
+    }
+
+    /// Loads a session after replacing file `rel` with `content`; returns the error message.
+    fn error_with(rel: &str, content: &str) -> String {
+        let tmp = session();
+        let p = tmp.path().join(rel);
+        fs::create_dir_all(p.parent().expect("parent")).expect("mkdir");
+        fs::write(&p, content).expect("write");
+        match load_session(tmp.path()) {
+            Ok(_) => panic!("{rel} with {content:?} loaded without error"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    fn assert_has(msg: &str, parts: &[&str]) {
+        for p in parts {
+            assert!(msg.contains(p), "{msg:?} does not contain {p:?}");
+        }
+    }
+
+    #[test]
+    fn well_formed_session_loads_with_the_right_values() {
+        let tmp = session();
+        let s = load_session(tmp.path()).expect("loads");
+        let sp = s.config.spacing(Plane::S).expect("S spacing");
+        assert_eq!((sp.sx_mm, sp.sy_mm), (0.10, 0.10));
+        let t = s.config.plane(Plane::T);
+        assert_eq!(t.spacing.map(|p| (p.sx_mm, p.sy_mm)), Some((0.12, 0.125)));
+        assert_eq!(t.apex_px, Some([320.0, -80.0]));
+        assert_eq!(
+            t.roi_px,
+            Some(RoiPx {
+                x0: 10,
+                y0: 20,
+                width: 640,
+                height: 480
+            })
+        );
+        assert_eq!(s.config.needle.diameter_mm, Some(1.27));
+
+        let names: Vec<&str> = s.stages.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["pivot", "probe-init", "validation/combined"]);
+        let pivot = s.stage("pivot").expect("pivot");
+        assert_eq!(pivot.kind, StageKind::Pivot);
+        assert_eq!(pivot.rows.len(), 2);
+        assert_eq!((pivot.rows[0].line, pivot.rows[1].line), (2, 3));
+        let r = pivot.rows[1].right.expect("right pose").0;
+        // qz = qw = sqrt(1/2): 90 degrees about z, so x maps to y; then the translation.
+        let p = r * Point3::new(1.0, 0.0, 0.0);
+        assert!((p - Point3::new(11.0, 22.0, 31.0)).norm() < 1e-12, "{p}");
+        assert!(pivot.rows[0].left.is_none());
+
+        let init = s.stage("probe-init").expect("probe-init");
+        let r3 = init.row(3).expect("frame 3");
+        assert_eq!(r3.time_s, Some(0.5));
+        assert_eq!(
+            r3.motors,
+            Motors {
+                needle_mm: None,
+                probe_mm: Some(1.5),
+                probe_deg: Some(-2.0)
+            }
+        );
+        assert_eq!(r3.motors.state().needle_mm, 0.0);
+        let l = r3.left.expect("left").0;
+        // qx = qw = sqrt(1/2): 90 degrees about x, so y maps to z.
+        let p = l * Point3::new(0.0, 1.0, 0.0);
+        assert!((p - Point3::new(4.0, 5.0, 7.0)).norm() < 1e-12, "{p}");
+        assert_eq!(r3.image(Plane::S), Some(Path::new("S/0003.png")));
+        assert_eq!(
+            init.image_path(Path::new("T/0003.png")),
+            tmp.path().join("probe-init/T/0003.png")
+        );
+        let r7 = init.row(7).expect("frame 7");
+        assert_eq!(
+            r7.s_image.as_deref(),
+            Some(Path::new("S/0007.png")),
+            "./ is normalised"
+        );
+        assert_eq!(
+            (r7.t_image.clone(), r7.left, r7.motors),
+            (None, None, Motors::default())
+        );
+        let labels = init.labels.as_ref().expect("labels");
+        assert_eq!(
+            labels.get(Path::new("S/0003.png"), Plane::S).and_then(|l| l.uv),
+            Some((312.4, 201.7))
+        );
+        let t_label = labels.get(Path::new("T/0003.png"), Plane::T).expect("T label");
+        assert_eq!((t_label.uv, t_label.line), (None, 3));
+
+        let v = s.stage("validation/combined").expect("validation");
+        assert_eq!((v.kind, v.rows.len()), (StageKind::Validation, 1));
+        let w: Vec<String> = s.warnings.iter().map(|w| w.to_string()).collect();
+        for missing in ["needle-translation", "probe-translation", "probe-rotation"] {
+            let text = format!("stage {missing} missing: skipped");
+            assert!(w.iter().any(|m| m.contains(&text)), "{w:?}");
+        }
+        assert!(
+            w.iter()
+                .any(|m| m.contains("combined/poses.csv:1: unknown column extra_col")),
+            "{w:?}"
+        );
+        assert_eq!(w.len(), 4, "{w:?}");
+    }
+
+    #[test]
+    fn unknown_keys_and_folders_are_warnings_naming_them() {
+        let tmp = session();
+        let text = format!("{TOML}colour = \"red\"\n[planes.S.more]\nx = 1\n[planes.X]\n");
+        fs::write(tmp.path().join("session.toml"), text).expect("write");
+        fs::create_dir_all(tmp.path().join("needle_translation")).expect("mkdir");
+        let s = load_session(tmp.path()).expect("loads");
+        let w: Vec<String> = s.warnings.iter().map(|w| w.to_string()).collect();
+        assert!(
+            w.iter()
+                .any(|m| m.contains("session.toml:13: unknown key needle.colour")),
+            "{w:?}"
+        );
+        assert!(
+            w.iter()
+                .any(|m| m.contains("session.toml:14: unknown key planes.S.more")),
+            "{w:?}"
+        );
+        assert!(
+            w.iter()
+                .any(|m| m.contains("session.toml:16: unknown key planes.X")),
+            "{w:?}"
+        );
+        assert!(
+            w.iter().any(|m| m.contains("unknown folder needle_translation")),
+            "{w:?}"
+        );
+        // Known keys are still read.
+        assert!(s.config.spacing(Plane::S).is_some());
+    }
+
+    #[test]
+    fn session_toml_errors_name_file_line_and_key() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let e = load_session(tmp.path()).expect_err("no session.toml").to_string();
+        assert_has(&e, &["session.toml", "cannot read"]);
+
+        let e = error_with(
+            "session.toml",
+            "format = \"session/1\"\n[planes.S\nspacing_mm = [1, 1]\n",
+        );
+        assert_has(&e, &["session.toml:2: TOML syntax error"]);
+        let e = error_with("session.toml", "format = \"session/2\"\n");
+        assert_has(
+            &e,
+            &["session.toml:1: key format: unsupported format version \"session/2\""],
+        );
+        let e = error_with("session.toml", "[needle]\ndiameter_mm = 1.0\n");
+        assert_has(&e, &["session.toml: key format: missing"]);
+        let e = error_with("session.toml", "format = 1\n");
+        assert_has(&e, &["session.toml:1: key format: expected a string"]);
+        for bad in ["[0.0, 0.1]", "[0.1, -0.1]", "[nan, 0.1]", "[inf, 0.1]"] {
+            let e = error_with(
+                "session.toml",
+                &format!("format = \"session/1\"\n\n[planes.S]\nspacing_mm = {bad}\n"),
+            );
+            assert_has(
+                &e,
+                &[
+                    "session.toml:4: key planes.S.spacing_mm: pixel spacing",
+                    "must be finite and > 0",
+                ],
+            );
+        }
+        let e = error_with(
+            "session.toml",
+            "format = \"session/1\"\n[planes.T]\nspacing_mm = \"0.1\"\n",
+        );
+        assert_has(
+            &e,
+            &[
+                "session.toml:3: key planes.T.spacing_mm: expected an array of 2 numbers",
+                "string",
+            ],
+        );
+        let e = error_with(
+            "session.toml",
+            "format = \"session/1\"\n[planes.T]\nspacing_mm = [0.1]\n",
+        );
+        assert_has(
+            &e,
+            &["session.toml:3: key planes.T.spacing_mm", "an array of 1 values"],
+        );
+        let e = error_with(
+            "session.toml",
+            "format = \"session/1\"\n[planes.T]\nroi_px = [0, 0, 0.5, 10]\n",
+        );
+        assert_has(&e, &["session.toml:3: key planes.T.roi_px"]);
+        let e = error_with("session.toml", "format = \"session/1\"\nplanes = 3\n");
+        assert_has(
+            &e,
+            &["session.toml:2: key planes: expected a table, found integer"],
+        );
+        let e = error_with(
+            "session.toml",
+            "format = \"session/1\"\n[needle]\ndiameter_mm = -1\n",
+        );
+        assert_has(&e, &["session.toml:3: key needle.diameter_mm"]);
+    }
+
+    const PIVOT_HEADER: &str = "frame,right_x,right_y,right_z,right_qx,right_qy,right_qz,right_qw\n";
+
+    #[test]
+    fn poses_csv_errors_name_file_line_and_column() {
+        let e = error_with(
+            "pivot/poses.csv",
+            "frame,right_x,right_y,right_z,right_qx,right_qy,right_qz\n1,0,0,0,0,0,0\n",
+        );
+        assert_has(
+            &e,
+            &["pivot/poses.csv:1: missing column right_qw (required by a pivot stage)"],
+        );
+        let e = error_with("needle-translation/poses.csv", PIVOT_HEADER);
+        assert_has(&e, &["needle-translation/poses.csv:1: missing column needle_mm"]);
+        let e = error_with("probe-init/poses.csv", &format!("{}\n", PIVOT_HEADER.trim_end()));
+        assert_has(&e, &["probe-init/poses.csv:1: missing column left_x"]);
+
+        for (v, what) in [
+            ("NaN", "a finite number"),
+            ("inf", "a finite number"),
+            ("abc", "a number"),
+        ] {
+            let e = error_with(
+                "pivot/poses.csv",
+                &format!("{PIVOT_HEADER}0,0,0,0,0,0,0,1\n1,{v},0,0,0,0,0,1\n"),
+            );
+            assert_has(
+                &e,
+                &[&format!(
+                    "pivot/poses.csv:3: column right_x: \"{v}\" is not {what}"
+                )],
+            );
+        }
+        let e = error_with("pivot/poses.csv", &format!("{PIVOT_HEADER}0,0,0,0,0,0,0,abc\n"));
+        assert_has(
+            &e,
+            &["pivot/poses.csv:2: column right_qw: \"abc\" is not a number"],
+        );
+        let e = error_with("pivot/poses.csv", &format!("{PIVOT_HEADER}1.5,0,0,0,0,0,0,1\n"));
+        assert_has(
+            &e,
+            &["pivot/poses.csv:2: column frame: \"1.5\" is not an integer"],
+        );
+        let e = error_with("pivot/poses.csv", &format!("{PIVOT_HEADER},0,0,0,0,0,0,1\n"));
+        assert_has(&e, &["pivot/poses.csv:2: column frame: empty"]);
+
+        let e = error_with("pivot/poses.csv", &format!("{PIVOT_HEADER}0,1,2,3,0,0,0,0\n"));
+        assert_has(
+            &e,
+            &["pivot/poses.csv:2: columns right_qx..right_qw:", "not a rotation"],
+        );
+        let e = error_with(
+            "pivot/poses.csv",
+            &format!("{PIVOT_HEADER}0,1,2,3,0,0,0,1\n\n1,1,2,3,0,0,0,1\n0,1,2,3,0,0,0,1\n"),
+        );
+        assert_has(&e, &["pivot/poses.csv:5: frame 0 already used on line 2"]);
+        let e = error_with("pivot/poses.csv", &format!("{PIVOT_HEADER}0,1,2,3,0,0,,\n"));
+        assert_has(
+            &e,
+            &["pivot/poses.csv:2: pose right is partly filled (empty: right_qz, right_qw)"],
+        );
+        let e = error_with("pivot/poses.csv", &format!("{PIVOT_HEADER}0,1,2,3,0,0,0\n"));
+        assert_has(&e, &["pivot/poses.csv:2: row has 7 fields, the header has 8"]);
+        let e = error_with("pivot/poses.csv", "");
+        assert_has(&e, &["pivot/poses.csv:1: no header row"]);
+        let e = error_with("pivot/poses.csv", "frame,frame\n");
+        assert_has(&e, &["pivot/poses.csv:1: column frame appears twice"]);
+
+        let init = "frame,right_x,right_y,right_z,right_qx,right_qy,right_qz,right_qw,\
+left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,s_image\n";
+        for (path, why) in [
+            ("../x.png", "leaves the stage folder"),
+            ("S/../../x.png", "leaves"),
+            ("/etc/x.png", "is absolute"),
+            ("C:\\x.png", "is absolute"),
+        ] {
+            let rows = format!(
+                "{init}1,0,0,0,0,0,0,1,0,0,0,0,0,0,1,S/1.png\n2,0,0,0,0,0,0,1,0,0,0,0,0,0,1,{path}\n"
+            );
+            let e = error_with("probe-init/poses.csv", &rows);
+            assert_has(
+                &e,
+                &[&format!(
+                    "probe-init/poses.csv:3: column s_image: image path {path:?} {why}"
+                )],
+            );
+        }
+    }
+
+    #[test]
+    fn labels_errors_name_file_and_line() {
+        let e = error_with(
+            "probe-init/labels.csv",
+            "image,plane,u,v\nS/1.png,S,1,2\nS/2.png,X,1,2\n",
+        );
+        assert_has(
+            &e,
+            &["probe-init/labels.csv:3: column plane: \"X\" is not a plane"],
+        );
+        let e = error_with("probe-init/labels.csv", "image,plane,u,v\nS/1.png,S,1,\n");
+        assert_has(&e, &["probe-init/labels.csv:2: column v: empty while u is set"]);
+        let e = error_with(
+            "probe-init/labels.csv",
+            "image,plane,u,v\nS/1.png,S,1,2\n./S/1.png,S,3,4\n",
+        );
+        assert_has(
+            &e,
+            &["probe-init/labels.csv:3: image S/1.png plane S already labelled on line 2"],
+        );
+        let e = error_with("probe-init/labels.csv", "image,plane,u,v\n../S/1.png,S,1,2\n");
+        assert_has(
+            &e,
+            &["probe-init/labels.csv:2: column image: image path \"../S/1.png\""],
+        );
+        let e = error_with("probe-init/labels.csv", "image,plane,u\nS/1.png,S,1\n");
+        assert_has(&e, &["probe-init/labels.csv:1: missing column v"]);
+    }
+
+    #[test]
+    fn stage_folder_without_poses_is_skipped_with_a_warning() {
+        let tmp = session();
+        fs::create_dir_all(tmp.path().join("probe-rotation/T")).expect("mkdir");
+        let s = load_session(tmp.path()).expect("loads");
+        assert!(s.stage("probe-rotation").is_none());
+        assert!(s.warnings.iter().any(|w| w
+            .to_string()
+            .contains("probe-rotation/poses.csv: stage probe-rotation has no poses.csv")));
+    }
+
+    #[test]
+    fn load_frame_reads_8_and_16_bit_gray_and_rgb_and_names_bad_files() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let g8 = GrayImage::from_fn(5, 3, |x, y| image::Luma([(10 * x + 50 * y) as u8]));
+        let p8 = tmp.path().join("g8.png");
+        g8.save(&p8).expect("save");
+        assert_eq!(load_frame(&p8).expect("8-bit"), g8);
+
+        let g16 = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(4, 2, |x, _| {
+            image::Luma([[0u16, 257, 65535, 32896][x as usize]])
+        });
+        let p16 = tmp.path().join("g16.png");
+        g16.save(&p16).expect("save");
+        let back = load_frame(&p16).expect("16-bit");
+        assert_eq!(back.as_raw()[..4], [0, 1, 255, 128]);
+
+        let rgb = image::RgbImage::from_pixel(2, 2, image::Rgb([200, 200, 200]));
+        let prgb = tmp.path().join("rgb.png");
+        rgb.save(&prgb).expect("save");
+        assert_eq!(load_frame(&prgb).expect("rgb").get_pixel(1, 1)[0], 200);
+
+        let e = load_frame(&tmp.path().join("missing.png"))
+            .expect_err("missing")
+            .to_string();
+        assert_has(&e, &["missing.png: cannot read"]);
+        let bytes = fs::read(&p8).expect("read");
+        let cut = tmp.path().join("cut.png");
+        fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
+        let e = load_frame(&cut).expect_err("truncated").to_string();
+        assert_has(&e, &["cut.png: not a readable image"]);
+        let text = tmp.path().join("text.png");
+        fs::write(&text, "hello").expect("write");
+        assert_has(
+            &load_frame(&text).expect_err("text").to_string(),
+            &["text.png: not a readable image"],
+        );
+    }
+
+    #[test]
+    fn relative_paths_are_normalised_or_refused() {
+        assert_eq!(relative_path("./S//1.png"), Ok(PathBuf::from("S/1.png")));
+        assert_eq!(relative_path("S\\1.png"), Ok(PathBuf::from("S/1.png")));
+        assert!(relative_path(".").is_err());
+        assert!(relative_path("a/../b").is_err());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        #[test]
+        fn random_poses_csv_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+            for kind in [StageKind::Pivot, StageKind::ProbeInit] {
+                let _ = parse_poses(&bytes, Path::new("poses.csv"), kind);
+            }
+        }
+
+        #[test]
+        fn csv_like_poses_never_panic(
+            body in "(frame|right_[xyzqw]{1,2}|left_q[xyzw]|s_image|,|\n|-?[0-9]{1,3}(\\.[0-9])?|nan|inf|\\.\\./a|\"|/x){0,60}"
+        ) {
+            let text = format!("{}{body}", PIVOT_HEADER);
+            let _ = parse_poses(text.as_bytes(), Path::new("poses.csv"), StageKind::Pivot);
+            let _ = parse_poses(body.as_bytes(), Path::new("poses.csv"), StageKind::Validation);
+        }
+
+        #[test]
+        fn random_session_toml_never_panics(text in "\\PC{0,200}") {
+            let _ = SessionConfig::parse(&text, Path::new("session.toml"));
+        }
+
+        #[test]
+        fn toml_like_session_never_panics(
+            body in "(format|=|\"session/1\"|\\[planes\\.[ST]\\]|\\[needle\\]|spacing_mm|roi_px|apex_px|diameter_mm|\\[|\\]|,|-?[0-9]{1,3}(\\.[0-9]+)?|nan|inf|0x1F|\n| ){0,40}"
+        ) {
+            let _ = SessionConfig::parse(&body, Path::new("session.toml"));
+        }
+    }
+}

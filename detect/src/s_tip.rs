@@ -1,0 +1,460 @@
+//! Needle tip in S-plane (linear array) frames.
+//!
+//! Beams run down the columns (`v` is depth). The needle, within a few degrees of the `u` axis,
+//! shows as a bright straight line: the specular echo of the wall nearest the transducer (reverberation
+//! lines and a shadow below it). The tip is where that echo ends. Steps:
+//! 1. Gaussian denoise, Hessian ridge strength restricted to roughly horizontal ridges;
+//! 2. weighted Hough over the plausible angle range, a few candidate lines;
+//! 3. per candidate: ridge points (column-wise subpixel peaks) and the intensity profile along the
+//!    line; the shaft is the bright run found by a change-point split; a robust TLS fit of the shaft's
+//!    ridge points gives the line; an erf (blurred step) fit of the profile along the refined line
+//!    gives the subpixel end point;
+//! 4. score from the shaft's brightness over its surroundings, the sharpness of its end, straightness
+//!    and length; the best candidate wins, preferring the topmost of parallel lines ending together
+//!    (reverberations repeat the echo below the needle);
+//! 5. the end point is shifted by `axis_offset_px` along `+v` (away from the transducer) to the axis.
+
+use image::GrayImage;
+
+use crate::filters::{gaussian_blur, ridge_strength};
+use crate::frame::Plane;
+use crate::hough::{hough_lines, HoughLine, HoughOptions, HoughScratch};
+use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, Line2};
+use crate::Detection;
+
+/// Options of [`detect_s_tip`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct STipOptions {
+    /// Shift from the echo to the needle axis along `+v` (away from the transducer), pixels: the
+    /// needle radius divided by the row spacing `sy`. Default 0 (report the echo's end itself).
+    pub axis_offset_px: f64,
+    /// Needle angles searched, degrees from `+u` toward `+v` (default `(-15, 15)`).
+    pub angle_range_deg: (f64, f64),
+    /// Detections scoring below this are "not found" (default 0.3).
+    pub min_score: f64,
+    /// Denoising Gaussian, pixels (default 1.5).
+    pub smooth_sigma_px: f32,
+    /// Shortest visible shaft accepted, pixels (default 40).
+    pub min_length_px: f64,
+    /// `true` (default): the needle enters from the left, the tip is the end toward `+u`.
+    pub tip_toward_positive_u: bool,
+    /// Hough peaks evaluated as candidates (default 6).
+    pub max_candidates: usize,
+}
+
+impl Default for STipOptions {
+    fn default() -> Self {
+        STipOptions {
+            axis_offset_px: 0.0,
+            angle_range_deg: (-15.0, 15.0),
+            min_score: 0.3,
+            smooth_sigma_px: 1.5,
+            min_length_px: 40.0,
+            tip_toward_positive_u: true,
+            max_candidates: 6,
+        }
+    }
+}
+
+/// Reusable buffers of [`detect_s_tip`] (grown on demand).
+#[derive(Debug, Clone, Default)]
+pub struct SScratch {
+    img: Plane,
+    tmp: Plane,
+    smooth: Plane,
+    ridge: Plane,
+    hough: HoughScratch,
+    cols: Vec<ColumnPeak>,
+    pts: Vec<(f64, f64)>,
+    wts: Vec<f64>,
+    ts: Vec<f64>,
+    ys: Vec<f64>,
+    bg: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ColumnPeak {
+    u: f64,
+    v: f64,
+    value: f64,
+}
+
+/// A candidate line's result (before the axis shift).
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    tip: (f64, f64),
+    score: f64,
+    line: Line2,
+    rho_px: f64,
+    angle_deg: f64,
+}
+
+/// Half-height of the column search window around a candidate line, pixels.
+const SEARCH_HALF_PX: isize = 4;
+/// Half-length of the profile window for the edge fit, pixels.
+const EDGE_HALF_PX: f64 = 30.0;
+
+/// Finds the needle tip (axis point) in an S-plane frame; `None` if no candidate scores at least
+/// `opts.min_score`.
+pub fn detect_s_tip(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Option<Detection> {
+    s_tip_candidate(frame, opts, scratch).filter(|d| d.score >= opts.min_score)
+}
+
+/// The best tip candidate whatever its score (for reporting the score of "not found" frames).
+pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Option<Detection> {
+    let (w, h) = (frame.width() as usize, frame.height() as usize);
+    if w < 16 || h < 16 {
+        return None;
+    }
+    scratch.img.load_gray(frame);
+    gaussian_blur(
+        &scratch.img,
+        opts.smooth_sigma_px,
+        &mut scratch.tmp,
+        &mut scratch.smooth,
+    );
+    let max_abs = opts.angle_range_deg.0.abs().max(opts.angle_range_deg.1.abs());
+    let cos2 = ((max_abs + 10.0).min(80.0).to_radians().cos().powi(2)) as f32;
+    ridge_strength(&scratch.smooth, cos2, &mut scratch.ridge);
+    let thr = vote_threshold(&scratch.ridge);
+    let hopts = HoughOptions {
+        angle_range_deg: opts.angle_range_deg,
+        vote_threshold: thr,
+        max_peaks: opts.max_candidates.max(1),
+        ..HoughOptions::default()
+    };
+    let lines = hough_lines(&scratch.ridge, &hopts, &mut scratch.hough);
+    let mut cands: Vec<Candidate> = Vec::new();
+    for l in &lines {
+        if let Some(c) = evaluate(l, opts, scratch) {
+            cands.push(c);
+        }
+    }
+    let best = cands.iter().copied().max_by(|a, b| a.score.total_cmp(&b.score))?;
+    // Reverberations repeat the echo below the needle: prefer the topmost parallel line with a
+    // comparable score ending at about the same place.
+    let mut chosen = best;
+    for c in &cands {
+        let parallel = (c.angle_deg - best.angle_deg).abs() < 2.0;
+        let above = c.rho_px < chosen.rho_px - 3.0 && c.rho_px > best.rho_px - 40.0;
+        let same_end = (c.tip.0 - best.tip.0).abs() < 25.0;
+        if parallel && above && same_end && c.score >= 0.5 * best.score {
+            chosen = *c;
+        }
+    }
+    let _ = chosen.line;
+    Some(Detection {
+        u: chosen.tip.0,
+        v: chosen.tip.1 + opts.axis_offset_px,
+        score: chosen.score.clamp(0.0, 1.0),
+    })
+}
+
+/// Ridge pixels above `mean + 3 std` (of the non-zero ridge values) vote in the Hough transform.
+fn vote_threshold(ridge: &Plane) -> f32 {
+    let (mut s, mut s2, mut n) = (0.0f64, 0.0f64, 0usize);
+    for v in (0..ridge.height()).step_by(2) {
+        for &x in ridge.row(v).iter().step_by(2) {
+            if x > 0.0 {
+                s += f64::from(x);
+                s2 += f64::from(x) * f64::from(x);
+                n += 1;
+            }
+        }
+    }
+    if n == 0 {
+        return 0.0;
+    }
+    let m = s / n as f64;
+    let sd = (s2 / n as f64 - m * m).max(0.0).sqrt();
+    (m + 3.0 * sd) as f32
+}
+
+/// Sample of the smoothed image averaged over perpendicular offsets -1, 0, 1 px at arc length `t`.
+fn profile_at(img: &Plane, line: &Line2, t: f64) -> Option<f64> {
+    let (nu, nv) = (-line.dir.1, line.dir.0);
+    let (u, v) = line.at(t);
+    let mut s = 0.0;
+    for k in [-1.0, 0.0, 1.0] {
+        s += f64::from(img.sample(u + k * nu, v + k * nv)?);
+    }
+    Some(s / 3.0)
+}
+
+fn median(xs: &mut [f64]) -> f64 {
+    if xs.is_empty() {
+        return 0.0;
+    }
+    let m = xs.len() / 2;
+    xs.select_nth_unstable_by(m, f64::total_cmp);
+    xs[m]
+}
+
+/// Saturating evidence map `z^2 / (z^2 + z0^2)` for `z > 0`, else 0.
+fn sat(z: f64, z0: f64) -> f64 {
+    if z > 0.0 {
+        z * z / (z * z + z0 * z0)
+    } else {
+        0.0
+    }
+}
+
+fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Candidate> {
+    let img = &s.smooth;
+    let (w, h) = (img.width(), img.height());
+    // 1. column-wise ridge peaks near the Hough line, ordered from the entry side to the tip side
+    s.cols.clear();
+    let m = SEARCH_HALF_PX;
+    for u in 0..w {
+        let vl = hl.v_at(u as f64);
+        let vc = vl.round() as isize;
+        if vc - m - 1 < 0 || vc + m + 1 >= h as isize {
+            continue;
+        }
+        let mut best = (f32::NEG_INFINITY, 0isize);
+        for v in vc - m..=vc + m {
+            let x = img.row(v as usize)[u];
+            if x > best.0 {
+                best = (x, v);
+            }
+        }
+        let vb = best.1;
+        let at = |v: isize| f64::from(img.row(v as usize)[u]);
+        let dv = parabolic_peak(at(vb - 1), at(vb), at(vb + 1));
+        let on_edge = vb == vc - m || vb == vc + m;
+        s.cols.push(ColumnPeak {
+            u: u as f64,
+            v: vb as f64 + dv,
+            value: if on_edge { f64::NAN } else { at(vb) },
+        });
+    }
+    if !opts.tip_toward_positive_u {
+        s.cols.reverse();
+    }
+    let n = s.cols.len();
+    if (n as f64) < opts.min_length_px + 5.0 {
+        return None;
+    }
+    // 2. change point: the shaft's end maximises the t statistic of (before - after)
+    let vals: Vec<f64> = s
+        .cols
+        .iter()
+        .map(|c| if c.value.is_nan() { 0.0 } else { c.value })
+        .collect();
+    let mut pre = Vec::with_capacity(n + 1);
+    pre.push(0.0);
+    for &x in &vals {
+        pre.push(pre[pre.len() - 1] + x);
+    }
+    let kmin = opts.min_length_px.max(5.0) as usize;
+    let split = |lo: usize, hi: usize, k: usize| -> f64 {
+        let (nl, nr) = ((k - lo) as f64, (hi - k) as f64);
+        let ml = (pre[k] - pre[lo]) / nl;
+        let mr = (pre[hi] - pre[k]) / nr;
+        (ml - mr) * (nl * nr / (nl + nr)).sqrt()
+    };
+    let mut end = (f64::NEG_INFINITY, 0usize);
+    for k in kmin..n.saturating_sub(5) {
+        let t = split(0, n, k);
+        if t > end.0 {
+            end = (t, k);
+        }
+    }
+    if end.1 == 0 {
+        return None;
+    }
+    let k_end = end.1;
+    // where the shaft starts (the needle may fade near the entry side): a rising split before the end
+    let mut start = (0.0, 0usize);
+    if k_end > kmin + 10 {
+        for k in 5..k_end - kmin {
+            let t = -split(0, k_end, k);
+            if t > start.0 {
+                start = (t, k);
+            }
+        }
+    }
+    let k_start = if start.0 > 0.5 * end.0 { start.1 } else { 0 };
+    // 3. robust line through the shaft's ridge points
+    s.pts.clear();
+    s.wts.clear();
+    let mut tail = Vec::with_capacity(n - k_end);
+    for c in &s.cols[k_end..] {
+        if !c.value.is_nan() {
+            tail.push(c.value);
+        }
+    }
+    let bg_level = median(&mut tail);
+    for c in &s.cols[k_start..k_end.saturating_sub(3)] {
+        if !c.value.is_nan() && c.value > bg_level {
+            s.pts.push((c.u, c.v));
+            s.wts.push(c.value - bg_level);
+        }
+    }
+    if s.pts.len() < 10 {
+        return None;
+    }
+    let (p0, d0) = hl.point_direction();
+    let init = Line2 { point: p0, dir: d0 };
+    let fit = fit_line_robust(&s.pts, &s.wts, Some(init), 2.5, 6)?;
+    let mut line = fit.line.toward_positive_u();
+    if !opts.tip_toward_positive_u {
+        line.dir = (-line.dir.0, -line.dir.1);
+    }
+    let shaft_pts = s.cols[k_start..k_end.saturating_sub(3)]
+        .iter()
+        .filter(|c| !c.value.is_nan())
+        .count();
+    let inlier_frac = {
+        let close = s
+            .pts
+            .iter()
+            .filter(|&&p| fit.line.distance(p).abs() < 1.5)
+            .count();
+        close as f64 / shaft_pts.max(1) as f64
+    };
+    // 4. subpixel end: erf fit of the profile along the refined line around the coarse end
+    let c_end = s.cols[k_end.min(n - 1)];
+    let t_end0 = line.param((c_end.u, line.v_at(c_end.u).unwrap_or(c_end.v)));
+    s.ts.clear();
+    s.ys.clear();
+    let mut t = t_end0 - EDGE_HALF_PX;
+    while t <= t_end0 + EDGE_HALF_PX {
+        if let Some(y) = profile_at(img, &line, t) {
+            s.ts.push(t);
+            s.ys.push(y);
+        }
+        t += 1.0;
+    }
+    let edge = fit_falling_edge(&s.ts, &s.ys, t_end0, 2.0)?;
+    let t_tip = edge.position;
+    let tip = line.at(t_tip);
+    if !(tip.0 >= -0.5 && tip.1 >= -0.5 && tip.0 <= w as f64 - 0.5 && tip.1 <= h as f64 - 0.5) {
+        return None;
+    }
+    // 5. evidence: surroundings above the line (the side away from shadow and reverberations)
+    s.bg.clear();
+    let t_first = line.param((s.cols[k_start].u, s.cols[k_start].v));
+    let (nu, nv) = (-line.dir.1, line.dir.0); // normal pointing to +v (below) for a +u direction
+    let sign = if line.dir.0 >= 0.0 { -1.0 } else { 1.0 }; // toward -v (above the needle)
+    let mut t = t_first;
+    while t < t_tip {
+        let (u, v) = line.at(t);
+        for off in [8.0, 12.0, 16.0] {
+            if let Some(x) = img.sample(u + sign * off * nu, v + sign * off * nv) {
+                s.bg.push(f64::from(x));
+            }
+        }
+        t += 2.0;
+    }
+    let mut t = t_tip + 3.0 * edge.width + 2.0;
+    while let Some(y) = profile_at(img, &line, t) {
+        s.bg.push(y);
+        t += 2.0;
+        if t > t_tip + 200.0 {
+            break;
+        }
+    }
+    if s.bg.len() < 10 {
+        return None;
+    }
+    let bg_mean = s.bg.iter().sum::<f64>() / s.bg.len() as f64;
+    let bg_sd = (s.bg.iter().map(|x| (x - bg_mean).powi(2)).sum::<f64>() / s.bg.len() as f64)
+        .sqrt()
+        .max(1.0);
+    let mut shaft: Vec<f64> = Vec::new();
+    let mut t = t_first;
+    while t < t_tip - 2.0 * edge.width {
+        if let Some(y) = profile_at(img, &line, t) {
+            shaft.push(y);
+        }
+        t += 2.0;
+    }
+    let shaft_len = t_tip - t_first;
+    if shaft.len() < 5 || shaft_len < opts.min_length_px {
+        return None;
+    }
+    let shaft_med = median(&mut shaft);
+    let z_shaft = (shaft_med - bg_mean) / bg_sd;
+    let z_edge = (edge.high - edge.low) / bg_sd;
+    let len_factor = (shaft_len / (2.0 * opts.min_length_px)).min(1.0);
+    let sharp = if edge.width > 8.0 { 8.0 / edge.width } else { 1.0 };
+    let score = sat(z_shaft, 3.0) * sat(z_edge, 3.0) * inlier_frac.min(1.0).powi(2) * len_factor * sharp;
+    let (_, dir) = hl.point_direction();
+    let _ = dir;
+    Some(Candidate {
+        tip,
+        score,
+        line,
+        rho_px: hl.rho_px,
+        angle_deg: hl.angle_deg,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// xorshift noise in [0, 1)
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> f64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// Bright line from the left edge to `tip` at `angle_deg`, over uniform noise.
+    fn render(tip: (f64, f64), angle_deg: f64, noise: f64, seed: u64) -> GrayImage {
+        let mut rng = Rng(seed | 1);
+        let (s, c) = angle_deg.to_radians().sin_cos();
+        GrayImage::from_fn(400, 300, |x, y| {
+            let (du, dv) = (x as f64 - tip.0, y as f64 - tip.1);
+            let along = du * c + dv * s; // <= 0 on the shaft
+            let across = -du * s + dv * c;
+            let shaft = 0.5 * (1.0 - crate::subpixel::erf(along / (std::f64::consts::SQRT_2 * 1.5)));
+            let val = 40.0
+                + 160.0 * shaft * (-across * across / (2.0 * 1.2 * 1.2)).exp()
+                + noise * (rng.next() - 0.5);
+            image::Luma([val.clamp(0.0, 255.0) as u8])
+        })
+    }
+
+    #[test]
+    fn finds_tip_of_a_bright_line() {
+        let mut sc = SScratch::default();
+        for (i, &(tip, ang)) in [
+            ((250.3, 140.6), 5.0),
+            ((300.0, 100.2), -10.0),
+            ((180.7, 200.0), 0.0),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let f = render(tip, ang, 40.0, i as u64 + 1);
+            let opts = STipOptions {
+                axis_offset_px: 6.0,
+                ..Default::default()
+            };
+            let d = detect_s_tip(&f, &opts, &mut sc).expect("found");
+            assert!(
+                (d.u - tip.0).abs() < 0.7 && (d.v - 6.0 - tip.1).abs() < 0.5,
+                "{d:?} vs {tip:?}"
+            );
+            assert!(d.score > 0.6, "{d:?}");
+        }
+    }
+
+    #[test]
+    fn noise_only_is_not_found() {
+        let mut sc = SScratch::default();
+        let mut rng = Rng(99);
+        let f = GrayImage::from_fn(400, 300, |_, _| image::Luma([(60.0 + 80.0 * rng.next()) as u8]));
+        let d = s_tip_candidate(&f, &STipOptions::default(), &mut sc);
+        assert!(d.is_none_or(|d| d.score < 0.3), "{d:?}");
+        assert!(detect_s_tip(&f, &STipOptions::default(), &mut sc).is_none());
+        assert!(detect_s_tip(&GrayImage::new(8, 8), &STipOptions::default(), &mut sc).is_none());
+    }
+}

@@ -1,0 +1,400 @@
+//! Needle cross-section (or wire) spots in T-plane (convex array) frames.
+//!
+//! Beams run radially from the fan apex. The needle crossing the plane shows as a compact bright
+//! spot (the echo of the wall nearest the transducer) with a comet tail radially away from the
+//! apex. Steps:
+//! 1. Gaussian denoise at the spot scale minus a box-mean background (difference of filters);
+//! 2. local maxima of that response above a few robust noise levels are candidates;
+//! 3. per candidate: the connected region above half the peak's height over the local background
+//!    (regions running out of a window, i.e. long boundaries, are rejected), its elongation, its
+//!    intensity-weighted centroid (the subpixel centre), the contrast against a ring around it (the
+//!    ring leaves out the tail sector; neighbouring structures such as screen text raise the ring),
+//!    and the comet tail's brightness as extra evidence;
+//! 4. scores, non-maximum suppression by `min_separation_px`, best first;
+//! 5. the centre is shifted by `axis_offset_px` radially away from the apex (to the needle axis).
+
+use image::GrayImage;
+
+use crate::filters::{box_blur, gaussian_blur};
+use crate::frame::Plane;
+use crate::Detection;
+
+/// Options of [`detect_t_spots`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct TSpotOptions {
+    /// Shift from the echo centre to the needle axis, radially away from the apex, pixels (the
+    /// needle radius in pixels). Default 0 (report the echo centre; right for thin wires).
+    pub axis_offset_px: f64,
+    /// Fan apex `(u, v)` in pixels (often above the image, `v < 0`). `None` (default): beams are
+    /// taken as running along `+v` (the shift and the tail direction are then vertical).
+    pub apex_px: Option<(f64, f64)>,
+    /// Spots returned at most, best first (default 1; e.g. 6 for a wire phantom).
+    pub max_spots: usize,
+    /// Spots closer than this to a better one are suppressed, pixels (default 10).
+    pub min_separation_px: f64,
+    /// Spots scoring below this are not returned (default 0.3).
+    pub min_score: f64,
+    /// Gaussian matched to the spot size, pixels (default 1.5).
+    pub spot_sigma_px: f32,
+    /// Half-size of the box giving the local background, pixels (default 12).
+    pub background_radius_px: usize,
+    /// Half-size of the window a spot's region must fit in, pixels (default 16).
+    pub max_spot_radius_px: usize,
+    /// Regions more elongated than this (ratio of principal axes) are rejected (default 4.5).
+    pub max_elongation: f64,
+    /// Local maxima examined per frame, strongest first (default 64).
+    pub max_candidates: usize,
+}
+
+impl Default for TSpotOptions {
+    fn default() -> Self {
+        TSpotOptions {
+            axis_offset_px: 0.0,
+            apex_px: None,
+            max_spots: 1,
+            min_separation_px: 10.0,
+            min_score: 0.3,
+            spot_sigma_px: 1.5,
+            background_radius_px: 12,
+            max_spot_radius_px: 16,
+            max_elongation: 4.5,
+            max_candidates: 64,
+        }
+    }
+}
+
+/// Reusable buffers of [`detect_t_spots`] (grown on demand).
+#[derive(Debug, Clone, Default)]
+pub struct TScratch {
+    img: Plane,
+    tmp: Plane,
+    smooth: Plane,
+    back: Plane,
+    peaks: Vec<(f32, usize, usize)>,
+    stack: Vec<(usize, usize)>,
+    mark: Vec<u32>,
+    epoch: u32,
+    ring: Vec<f64>,
+}
+
+/// Finds up to `opts.max_spots` spots scoring at least `opts.min_score`, best first, as axis
+/// points (pixels).
+pub fn detect_t_spots(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut TScratch) -> Vec<Detection> {
+    let mut out = t_spot_candidates(frame, opts, scratch);
+    out.retain(|d| d.score >= opts.min_score);
+    out.truncate(opts.max_spots);
+    out
+}
+
+/// All separated candidates whatever their score, best first (at most `max_candidates`).
+pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut TScratch) -> Vec<Detection> {
+    let (w, h) = (frame.width() as usize, frame.height() as usize);
+    if w < 8 || h < 8 {
+        return Vec::new();
+    }
+    let s = scratch;
+    s.img.load_gray(frame);
+    gaussian_blur(&s.img, opts.spot_sigma_px, &mut s.tmp, &mut s.smooth);
+    let rb = opts.background_radius_px.max(2);
+    box_blur(&s.smooth, rb, rb, &mut s.tmp, &mut s.back);
+    // robust noise of the response (mean absolute value ~ 0.8 sd for Gaussian noise)
+    let (mut acc, mut cnt) = (0.0f64, 0usize);
+    for v in (0..h).step_by(3) {
+        let (g, b) = (s.smooth.row(v), s.back.row(v));
+        for (x, y) in g.iter().zip(b).step_by(3) {
+            acc += f64::from((x - y).abs());
+            cnt += 1;
+        }
+    }
+    let noise = (1.25 * acc / cnt.max(1) as f64).max(1.0);
+    let thr = (3.0 * noise) as f32;
+    s.peaks.clear();
+    for v in 1..h - 1 {
+        let (up, mid, dn) = (s.smooth.row(v - 1), s.smooth.row(v), s.smooth.row(v + 1));
+        let back = s.back.row(v);
+        for u in 1..w - 1 {
+            let c = mid[u];
+            let r = c - back[u];
+            if r <= thr {
+                continue;
+            }
+            // strict local maximum (ties resolved toward the first in scan order)
+            if c < mid[u + 1] || c <= mid[u - 1] || c <= up[u - 1] || c <= up[u] || c <= up[u + 1] {
+                continue;
+            }
+            if c < dn[u - 1] || c < dn[u] || c < dn[u + 1] {
+                continue;
+            }
+            s.peaks.push((r, u, v));
+        }
+    }
+    s.peaks
+        .sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then((a.2, a.1).cmp(&(b.2, b.1))));
+    s.peaks.truncate(opts.max_candidates.max(1));
+    if s.mark.len() < w * h {
+        s.mark = vec![0; w * h];
+        s.epoch = 0;
+    }
+    let mut found: Vec<Detection> = Vec::new();
+    let peaks = std::mem::take(&mut s.peaks);
+    for &(_, u, v) in &peaks {
+        if let Some(d) = evaluate(u, v, noise, opts, s) {
+            found.push(d);
+        }
+    }
+    s.peaks = peaks;
+    found.sort_by(|a, b| {
+        b.score
+            .total_cmp(&a.score)
+            .then(a.v.total_cmp(&b.v))
+            .then(a.u.total_cmp(&b.u))
+    });
+    let mut out: Vec<Detection> = Vec::new();
+    let sep2 = opts.min_separation_px * opts.min_separation_px;
+    for d in found {
+        if out
+            .iter()
+            .all(|o| (o.u - d.u).powi(2) + (o.v - d.v).powi(2) >= sep2)
+        {
+            out.push(d);
+        }
+    }
+    out
+}
+
+/// Unit vector radially away from the apex at `(u, v)` (or `+v` without an apex).
+fn radial(opts: &TSpotOptions, u: f64, v: f64) -> (f64, f64) {
+    match opts.apex_px {
+        Some((au, av)) => {
+            let (du, dv) = (u - au, v - av);
+            let n = du.hypot(dv);
+            if n > 1e-9 {
+                (du / n, dv / n)
+            } else {
+                (0.0, 1.0)
+            }
+        }
+        None => (0.0, 1.0),
+    }
+}
+
+fn sat(z: f64, z0: f64) -> f64 {
+    if z > 0.0 {
+        z * z / (z * z + z0 * z0)
+    } else {
+        0.0
+    }
+}
+
+fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScratch) -> Option<Detection> {
+    let g = &s.smooth;
+    let (w, h) = (g.width(), g.height());
+    let peak = f64::from(g.row(v0)[u0]);
+    let base = f64::from(s.back.row(v0)[u0]);
+    if !(peak > base) {
+        return None;
+    }
+    let level = (base + 0.5 * (peak - base)) as f32;
+    let r = opts.max_spot_radius_px.max(2);
+    let (ulo, uhi) = (u0.saturating_sub(r), (u0 + r).min(w - 1));
+    let (vlo, vhi) = (v0.saturating_sub(r), (v0 + r).min(h - 1));
+    s.epoch = s.epoch.wrapping_add(1);
+    if s.epoch == 0 {
+        s.mark.iter_mut().for_each(|m| *m = 0);
+        s.epoch = 1;
+    }
+    let epoch = s.epoch;
+    s.stack.clear();
+    s.stack.push((u0, v0));
+    s.mark[v0 * w + u0] = epoch;
+    let (mut sw, mut su, mut sv, mut suu, mut svv, mut suv) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut touches = false;
+    let mut count = 0usize;
+    while let Some((u, v)) = s.stack.pop() {
+        let x = g.row(v)[u];
+        let wt = f64::from(x - level);
+        let (fu, fv) = ((u as f64) - u0 as f64, (v as f64) - v0 as f64);
+        sw += wt;
+        su += wt * fu;
+        sv += wt * fv;
+        suu += wt * fu * fu;
+        svv += wt * fv * fv;
+        suv += wt * fu * fv;
+        count += 1;
+        if u == ulo || u == uhi || v == vlo || v == vhi {
+            touches = true;
+        }
+        let nb = [
+            (u.wrapping_sub(1), v),
+            (u + 1, v),
+            (u, v.wrapping_sub(1)),
+            (u, v + 1),
+        ];
+        for (nu, nv) in nb {
+            if nu < ulo || nu > uhi || nv < vlo || nv > vhi {
+                continue;
+            }
+            let i = nv * w + nu;
+            if s.mark[i] != epoch && g.row(nv)[nu] > level {
+                s.mark[i] = epoch;
+                s.stack.push((nu, nv));
+            }
+        }
+    }
+    if touches || !(sw > 0.0) || count < 2 {
+        return None;
+    }
+    let (mu, mv) = (su / sw, sv / sw);
+    let cuu = suu / sw - mu * mu;
+    let cvv = svv / sw - mv * mv;
+    let cuv = suv / sw - mu * mv;
+    let half_tr = 0.5 * (cuu + cvv);
+    let disc = (0.25 * (cuu - cvv).powi(2) + cuv * cuv).sqrt();
+    let (l1, l2) = (half_tr + disc, (half_tr - disc).max(0.05));
+    let elong = (l1 / l2).sqrt();
+    if elong > opts.max_elongation {
+        return None;
+    }
+    let (cu, cv) = (u0 as f64 + mu, v0 as f64 + mv);
+    let (du, dv) = radial(opts, cu, cv);
+    // ring around the spot, leaving out the tail sector (within 35 deg of the radial direction)
+    let ring_r = 2.5 * l1.sqrt() + 4.0;
+    s.ring.clear();
+    let n_ring = 32;
+    for k in 0..n_ring {
+        let a = k as f64 * std::f64::consts::TAU / n_ring as f64;
+        let (ru, rv) = (a.cos(), a.sin());
+        if ru * du + rv * dv > 0.82 {
+            continue;
+        }
+        if let Some(x) = g.sample(cu + ring_r * ru, cv + ring_r * rv) {
+            s.ring.push(f64::from(x));
+        }
+    }
+    if s.ring.len() < n_ring / 2 {
+        return None;
+    }
+    let ring_mean = s.ring.iter().sum::<f64>() / s.ring.len() as f64;
+    s.ring.sort_unstable_by(f64::total_cmp);
+    let ring_p90 = s.ring[(s.ring.len() * 9 / 10).min(s.ring.len() - 1)];
+    let z = (peak - ring_p90) / noise;
+    // comet tail: mean along the radial segment beyond the spot, against the ring
+    let (mut ts, mut tn) = (0.0, 0usize);
+    let t0 = 2.0 * l1.sqrt() + 2.0;
+    let mut t = t0;
+    while t < t0 + 20.0 {
+        if let Some(x) = g.sample(cu + t * du, cv + t * dv) {
+            ts += f64::from(x);
+            tn += 1;
+        }
+        t += 1.0;
+    }
+    let z_tail = if tn > 0 {
+        (ts / tn as f64 - ring_mean) / noise
+    } else {
+        0.0
+    };
+    let shape = if elong < 0.7 * opts.max_elongation {
+        1.0
+    } else {
+        1.0 - 0.5 * (elong - 0.7 * opts.max_elongation) / (0.3 * opts.max_elongation)
+    };
+    let score = sat(z, 6.0) * shape * (0.75 + 0.25 * sat(z_tail, 1.5));
+    Some(Detection {
+        u: cu + opts.axis_offset_px * du,
+        v: cv + opts.axis_offset_px * dv,
+        score: score.clamp(0.0, 1.0),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> f64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// Gaussian spots (lateral sigma 2.5, axial 1.2) with a comet tail along +v, over noise.
+    fn render(spots: &[(f64, f64)], noise: f64, seed: u64) -> GrayImage {
+        let mut rng = Rng(seed | 1);
+        GrayImage::from_fn(320, 240, |x, y| {
+            let mut val = 30.0 + noise * (rng.next() - 0.5);
+            for &(su, sv) in spots {
+                let (du, dv) = (x as f64 - su, y as f64 - sv);
+                val += 180.0 * (-du * du / (2.0 * 2.5 * 2.5) - dv * dv / (2.0 * 1.2 * 1.2)).exp();
+                if dv > 3.0 && dv < 25.0 {
+                    val += 40.0 * (-du * du / (2.0 * 2.0 * 2.0)).exp() * (-(dv - 3.0) / 10.0).exp();
+                }
+            }
+            image::Luma([val.clamp(0.0, 255.0) as u8])
+        })
+    }
+
+    #[test]
+    fn single_spot_centre_and_radial_shift() {
+        let tip = (150.4, 90.7);
+        let f = render(&[tip], 30.0, 3);
+        let mut sc = TScratch::default();
+        let d = detect_t_spots(&f, &TSpotOptions::default(), &mut sc);
+        assert_eq!(d.len(), 1);
+        assert!(
+            (d[0].u - tip.0).abs() < 0.3 && (d[0].v - tip.1).abs() < 0.3,
+            "{d:?}"
+        );
+        assert!(d[0].score > 0.7);
+        // apex straight above: shift along +v; apex to the upper left: shift down-right
+        let opts = TSpotOptions {
+            axis_offset_px: 5.0,
+            apex_px: Some((150.4 - 100.0, 90.7 - 100.0)),
+            ..Default::default()
+        };
+        let d = detect_t_spots(&f, &opts, &mut sc);
+        let k = 5.0 / 2f64.sqrt();
+        assert!(
+            (d[0].u - tip.0 - k).abs() < 0.3 && (d[0].v - tip.1 - k).abs() < 0.3,
+            "{d:?}"
+        );
+    }
+
+    #[test]
+    fn multi_spot_mode_and_rejections() {
+        let spots = [
+            (60.0, 60.0),
+            (160.0, 62.0),
+            (260.0, 64.0),
+            (60.0, 150.0),
+            (160.0, 152.0),
+            (260.0, 154.0),
+        ];
+        let mut f = render(&spots, 20.0, 5);
+        // a long bright boundary: must not be reported
+        for x in 20..300u32 {
+            for dy in 0..3u32 {
+                f.put_pixel(x, 210 + dy, image::Luma([230]));
+            }
+        }
+        let mut sc = TScratch::default();
+        let opts = TSpotOptions {
+            max_spots: 6,
+            ..Default::default()
+        };
+        let d = detect_t_spots(&f, &opts, &mut sc);
+        assert_eq!(d.len(), 6, "{d:?}");
+        for s in spots {
+            assert!(
+                d.iter().any(|d| (d.u - s.0).hypot(d.v - s.1) < 0.5),
+                "{s:?} {d:?}"
+            );
+        }
+        let mut rng = Rng(7);
+        let empty = GrayImage::from_fn(320, 240, |_, _| image::Luma([(30.0 + 30.0 * rng.next()) as u8]));
+        assert!(detect_t_spots(&empty, &opts, &mut sc).is_empty());
+    }
+}

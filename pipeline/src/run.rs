@@ -1,0 +1,144 @@
+//! The `calibrate` job: a session folder in, `calibration.json`, `tracks.csv` (and the
+//! report) out, written atomically into an output folder.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+use truscal_geometry::Plane;
+
+use crate::atomic::OutputDir;
+use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationRun};
+use crate::error::{PipelineError, Warning};
+use crate::session::{load_session, Session};
+use crate::tracks::{read_tracks_file, Tracks};
+use crate::truth::{compare, load_truth, TruthComparison};
+
+/// Where the pixel tracks of a calibration come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TrackSource {
+    /// A `tracks.csv` (or labels-style file) given by the user.
+    File(PathBuf),
+    /// Each stage's own `labels.csv` (true or hand-labelled pixels).
+    Labels,
+}
+
+/// Options of the calibrate job.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Where the tracks come from.
+    pub tracks: TrackSource,
+    /// The solvers' options.
+    pub calibrate: CalibrateOptions,
+    /// Write into an existing non-empty output folder.
+    pub force: bool,
+}
+
+/// Why the calibrate job failed.
+#[derive(Debug, Error)]
+pub enum RunError {
+    /// Reading the session or writing the outputs failed.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+    /// The calibration could not be produced.
+    #[error("calibration failed: {0}")]
+    Calibrate(#[from] CalibrateError),
+}
+
+/// What the calibrate job produced.
+#[derive(Debug)]
+pub struct RunOutput {
+    /// The session as loaded.
+    pub session: Session,
+    /// The tracks the calibration used.
+    pub tracks: Tracks,
+    /// The calibration and its stage and validation results.
+    pub run: CalibrationRun,
+    /// Against `truth.json`, for simulated sessions.
+    pub truth: Option<TruthComparison>,
+    /// Every warning: session loading, tracks, calibration.
+    pub warnings: Vec<Warning>,
+    /// The files written.
+    pub written: Vec<PathBuf>,
+}
+
+/// The image size (width, height) in pixels of each plane, read from the first frame of
+/// that plane found in the session (image headers only).
+pub fn plane_sizes(session: &Session) -> BTreeMap<Plane, (u32, u32)> {
+    let mut sizes = BTreeMap::new();
+    for stage in &session.stages {
+        for row in &stage.rows {
+            for plane in Plane::ALL {
+                if sizes.contains_key(&plane) {
+                    continue;
+                }
+                if let Some(rel) = row.image(plane) {
+                    if let Ok(dims) = image::image_dimensions(stage.image_path(rel)) {
+                        sizes.insert(plane, dims);
+                    }
+                }
+            }
+        }
+        if sizes.len() == Plane::ALL.len() {
+            break;
+        }
+    }
+    sizes
+}
+
+/// Loads `session_dir`, gets its tracks, calibrates, and writes `calibration.json` and
+/// `tracks.csv` into `out_dir` (each file through a temporary file and a rename; nothing is
+/// written when the calibration fails).
+pub fn run_calibration(session_dir: &Path, out_dir: &Path, opts: &RunOptions) -> Result<RunOutput, RunError> {
+    let session = load_session(session_dir)?;
+    let mut warnings = session.warnings.clone();
+    let tracks = match &opts.tracks {
+        TrackSource::File(path) => read_tracks_file(path, &session)?,
+        TrackSource::Labels => {
+            let (tracks, w) = Tracks::from_session_labels(&session);
+            warnings.extend(w);
+            tracks
+        }
+    };
+    finish(session, tracks, warnings, out_dir, opts)
+}
+
+/// Calibrates a loaded session from `tracks` and writes the outputs (see [`run_calibration`]).
+pub fn finish(
+    session: Session,
+    tracks: Tracks,
+    mut warnings: Vec<Warning>,
+    out_dir: &Path,
+    opts: &RunOptions,
+) -> Result<RunOutput, RunError> {
+    let out = OutputDir::prepare(out_dir, opts.force)?;
+    let run = calibrate(&session, &tracks, &opts.calibrate)?;
+    warnings.extend(run.warnings.iter().cloned());
+    let truth = match session.truth_path() {
+        Some(p) => Some(compare(
+            &run.calibration,
+            &load_truth(&p)?,
+            &plane_sizes(&session),
+        )),
+        None => None,
+    };
+    let mut json = run.to_json();
+    if let Some(t) = &truth {
+        if let Ok(v) = serde_json::to_value(t) {
+            json.extra.insert("vs_truth".into(), v);
+        }
+    }
+    json.extra
+        .insert("warnings".into(), serde_json::json!(warnings.len()));
+    let mut written = Vec::new();
+    written.push(out.write("tracks.csv", tracks.to_csv().as_bytes())?);
+    written.push(out.write_json("calibration.json", &json)?);
+    Ok(RunOutput {
+        session,
+        tracks,
+        run,
+        truth,
+        warnings,
+        written,
+    })
+}

@@ -1,0 +1,146 @@
+//! Writes a small labelled set of simulated S and T frames, including hard cases.
+//!
+//! `cargo run -p truscal-sim --example fixtures --release -- fixtures/sim [seed]`
+//!
+//! Output: `S/<case>_NN.png`, `T/<case>_NN.png`, `labels.csv` (spec labels format:
+//! `image,plane,u,v`, true needle-axis pixels, empty where not visible), `cases.csv`
+//! (case, elevation and direction of each frame) and `README.md`.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use truscal_sim::{
+    derive_seed, render_s_frame, render_t_frame, ConvexPlane, Decoy, FrameSpec, LinearPlane, PlaneNeedle,
+    RenderOptions, TissueMap,
+};
+
+const CASES: [(&str, usize); 6] = [
+    ("clean", 4),
+    ("no-needle", 3),
+    ("decoys", 4),
+    ("low-contrast", 3),
+    ("heavy-speckle", 3),
+    ("out-of-plane", 3),
+];
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let out = PathBuf::from(args.next().unwrap_or_else(|| "fixtures/sim".into()));
+    let seed: u64 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(2024);
+    std::fs::create_dir_all(out.join("S"))?;
+    std::fs::create_dir_all(out.join("T"))?;
+    let s_plane = LinearPlane::default();
+    let t_plane = ConvexPlane::default();
+    let opts = RenderOptions::default();
+    let diameter = 1.27;
+    let mut labels = String::from("image,plane,u,v\n");
+    let mut cases = String::from("image,plane,case,elevation_mm,dir_x,dir_y,dir_z\n");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let s_ext = [80.0, 60.0];
+    let t_ext = [76.8, 57.6];
+    let apex = [t_plane.apex_px[0] * 0.12, t_plane.apex_px[1] * 0.12];
+    let mut index = 0u64;
+    for (case, n) in CASES {
+        for k in 0..n {
+            for plane in ["S", "T"] {
+                index += 1;
+                let frame_seed = derive_seed(seed, "fixtures", index);
+                let mut frng = ChaCha8Rng::seed_from_u64(frame_seed ^ 0x5eed);
+                let tissue = if plane == "S" {
+                    TissueMap::random_prostate(s_ext, [40.0, 30.0], &mut frng)
+                } else {
+                    TissueMap::random_prostate(t_ext, [apex[0], apex[1] + 36.0], &mut frng)
+                };
+                let elevation = match case {
+                    "out-of-plane" => {
+                        let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                        sign * [1.0, 1.7, 2.6][k % 3]
+                    }
+                    _ => 0.0,
+                };
+                let needle = if plane == "S" {
+                    let a = rng.random_range(-10.0f64..10.0).to_radians();
+                    let b = rng.random_range(-2.0f64..2.0).to_radians();
+                    let d = Vector3::new(a.cos() * b.cos(), a.sin() * b.cos(), b.sin());
+                    let tip = [rng.random_range(200.0..700.0), rng.random_range(100.0..500.0)];
+                    PlaneNeedle::from_pixel(tip, elevation, d, s_plane.spacing_mm, diameter)
+                } else {
+                    let rho = rng.random_range(16.0..55.0);
+                    let phi = rng.random_range(-45.0f64..45.0).to_radians();
+                    let tip = [
+                        (apex[0] + rho * phi.sin()) / 0.12,
+                        (apex[1] + rho * phi.cos()) / 0.12,
+                    ];
+                    let (a, b) = (
+                        rng.random_range(-15.0f64..15.0).to_radians(),
+                        rng.random_range(-15.0f64..15.0).to_radians(),
+                    );
+                    let d = Vector3::new(a.tan(), b.tan(), 1.0);
+                    PlaneNeedle::from_pixel(tip, elevation, d, t_plane.spacing_mm, diameter)
+                };
+                let mut spec = FrameSpec {
+                    needle: (case != "no-needle").then_some(needle),
+                    decoys: Vec::new(),
+                    tissue,
+                    needle_gain_db: 0.0,
+                    tissue_gain_db: 0.0,
+                };
+                match case {
+                    "decoys" => {
+                        let ext = if plane == "S" { s_ext } else { t_ext };
+                        for i in 0..3 {
+                            spec.decoys.push(Decoy::random(ext, 4.0, i == 2, &mut frng));
+                        }
+                    }
+                    "low-contrast" => spec.needle_gain_db = -16.0,
+                    "heavy-speckle" => spec.tissue_gain_db = 9.0,
+                    _ => {}
+                }
+                let frame = if plane == "S" {
+                    render_s_frame(&s_plane, &opts, &spec, frame_seed)
+                } else {
+                    render_t_frame(&t_plane, &opts, &spec, frame_seed)
+                };
+                let name = format!("{plane}/{case}_{k:02}.png");
+                frame.image.save(out.join(&name))?;
+                match frame.axis_px {
+                    Some([u, v]) => writeln!(labels, "{name},{plane},{u:.4},{v:.4}")?,
+                    None => writeln!(labels, "{name},{plane},,")?,
+                }
+                let d = needle.direction;
+                writeln!(
+                    cases,
+                    "{name},{plane},{case},{elevation:.3},{:.6},{:.6},{:.6}",
+                    d.x, d.y, d.z
+                )?;
+            }
+        }
+    }
+    std::fs::write(out.join("labels.csv"), labels)?;
+    std::fs::write(out.join("cases.csv"), cases)?;
+    let readme = format!(
+        "# Simulated TRUS frames with true labels\n\n\
+         Made by `cargo run -p truscal-sim --example fixtures --release -- fixtures/sim {seed}`\n\
+         (crate `truscal-sim`, default `RenderOptions`, needle 18 G = 1.27 mm).\n\n\
+         - `S/*.png`: sagittal plane, linear array, 800x600 px at 0.10 mm/px, beams down the columns,\n  \
+           row 0 at the probe surface.\n\
+         - `T/*.png`: transverse plane, convex array, 640x480 px at 0.12 mm/px, fan apex at pixel\n  \
+           (320, -80), array radius 10 mm, half-angle 65 deg; black outside the fan.\n\
+         - `labels.csv`: `image,plane,u,v` in the session spec's labels format: the TRUE needle-axis\n  \
+           pixel (S: the tip; T: where the axis crosses the plane). The bright echo is the wall\n  \
+           nearest the transducer, half a diameter (about 6 px in S, 5 px in T) toward the array.\n  \
+           Empty `u,v`: not visible (no needle, or the tip too far out of plane).\n\
+         - `cases.csv`: the case of each frame, the tip's elevation off the plane (mm) and the\n  \
+           needle direction in the plane frame (x along u, y along v, z elevation).\n\n\
+         Cases (S and T each): clean 4, no-needle 3, decoys 4 (two calcifications with shadows and a\n\
+         second straight reflector), low-contrast 3 (needle echo -16 dB), heavy-speckle 3 (tissue\n\
+         +9 dB), out-of-plane 3 (tip 1.0, 1.7, 2.6 mm off the plane; elevation beam sigma 1 mm,\n\
+         labels empty below 10 % sensitivity).\n"
+    );
+    std::fs::write(out.join("README.md"), readme)?;
+    println!("wrote {index} frames to {}", out.display());
+    Ok(())
+}

@@ -1,0 +1,127 @@
+//! Bright decoys: calcifications (compact bright spots with a shadow) and straight
+//! specular reflectors (a second line, e.g. a catheter or a fascia plane).
+
+use nalgebra::Vector3;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::grid::BeamGrid;
+use super::needle::{apply_shadows, cast_shadow, k_per_sample, no_shadows, splat, Levels};
+use super::speckle::Field;
+use super::RenderOptions;
+
+/// A bright structure that is not the needle, in the plane frame (mm, in plane).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Decoy {
+    /// A calcification: a cluster of strong scatterers in a disc, with an acoustic shadow.
+    Calcification {
+        /// Centre `(x, y)`, mm.
+        center_mm: [f64; 2],
+        /// Radius, mm.
+        radius_mm: f64,
+        /// Peak echo over tissue, dB.
+        echo_db: f64,
+    },
+    /// A straight specular reflector from `from_mm` to `to_mm` with a weak shadow.
+    Reflector {
+        /// One end `(x, y)`, mm.
+        from_mm: [f64; 2],
+        /// The other end `(x, y)`, mm.
+        to_mm: [f64; 2],
+        /// Echo over tissue for a perpendicular beam, dB.
+        echo_db: f64,
+    },
+}
+
+impl Decoy {
+    /// A random calcification or reflector inside the plane-frame box `extent_mm`
+    /// (`[width, height]`), avoiding the top `min_depth_mm`.
+    pub fn random(extent_mm: [f64; 2], min_depth_mm: f64, reflector: bool, rng: &mut ChaCha8Rng) -> Self {
+        let cx = rng.random_range(0.1..0.9) * extent_mm[0];
+        let cy = min_depth_mm + rng.random_range(0.1..0.9) * (extent_mm[1] - min_depth_mm).max(1.0);
+        if reflector {
+            let len = rng.random_range(0.15..0.4) * extent_mm[0];
+            let ang = rng.random_range(-15.0f64..15.0).to_radians();
+            let (s, c) = ang.sin_cos();
+            Decoy::Reflector {
+                from_mm: [cx - 0.5 * len * c, cy - 0.5 * len * s],
+                to_mm: [cx + 0.5 * len * c, cy + 0.5 * len * s],
+                echo_db: rng.random_range(20.0..28.0),
+            }
+        } else {
+            Decoy::Calcification {
+                center_mm: [cx, cy],
+                radius_mm: rng.random_range(0.3..1.0),
+                echo_db: rng.random_range(22.0..32.0),
+            }
+        }
+    }
+}
+
+pub(crate) fn render_decoy(
+    specular: &mut Field,
+    transmission: &mut [f32],
+    grid: &BeamGrid,
+    opts: &RenderOptions,
+    decoy: &Decoy,
+    levels: &Levels,
+    rng: &mut ChaCha8Rng,
+) {
+    let kps = k_per_sample(grid, opts);
+    let mut shadows = no_shadows(grid);
+    match *decoy {
+        Decoy::Calcification {
+            center_mm,
+            radius_mm,
+            echo_db,
+        } => {
+            let k = 14;
+            let peak = 10f64.powf(echo_db / 20.0) * levels.reference / (k as f64).sqrt();
+            for _ in 0..k {
+                let rho = radius_mm * rng.random::<f64>().sqrt();
+                let ang = rng.random_range(0.0..std::f64::consts::TAU);
+                let p = [center_mm[0] + rho * ang.cos(), center_mm[1] + rho * ang.sin()];
+                let amp = peak * rng.random_range(0.5..1.0);
+                let phase = rng.random_range(0.0..std::f64::consts::TAU);
+                splat(specular, grid, kps, grid.from_plane(p), amp, phase);
+            }
+            let c = grid.from_plane(center_mm);
+            cast_shadow(
+                &mut shadows,
+                grid,
+                c,
+                radius_mm,
+                c[1] + radius_mm / grid.ax_step_mm,
+                0.9,
+            );
+        }
+        Decoy::Reflector {
+            from_mm,
+            to_mm,
+            echo_db,
+        } => {
+            let dv = Vector3::new(to_mm[0] - from_mm[0], to_mm[1] - from_mm[1], 0.0);
+            let len = dv.norm();
+            if len < 1e-6 {
+                return;
+            }
+            let d = dv / len;
+            let density = levels.line_density(echo_db);
+            let step = levels.step_mm.max(1e-3);
+            let n = (len / step).ceil() as usize;
+            for i in 0..=n {
+                let t = (i as f64 * step).min(len);
+                let p = [from_mm[0] + d.x * t, from_mm[1] + d.y * t];
+                let b = grid.beam_dir(p);
+                let b3 = Vector3::new(b[0], b[1], 0.0);
+                let sin = (b3 - d * b3.dot(&d)).norm();
+                let ar = grid.from_plane(p);
+                let amp = density * step / grid.lat_step_mm(ar[1]) * sin.powf(opts.specular_exponent);
+                splat(specular, grid, kps, ar, amp, 0.0);
+                cast_shadow(&mut shadows, grid, ar, 0.5 * step, ar[1] + 1.0, 0.4);
+            }
+        }
+    }
+    apply_shadows(transmission, grid, &shadows);
+}

@@ -1,0 +1,299 @@
+//! Writing a whole simulated session folder (the session/1 format).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use truscal_geometry::calibration::Calibration;
+use truscal_geometry::Plane;
+
+use crate::labels::{s_axis_label, t_axis_label};
+use crate::options::SimOptions;
+use crate::plan::{plan_session, HardFlags, StagePlan, State};
+use crate::render::{render_s_frame, render_t_frame, Decoy, FrameSpec, TissueMap};
+use crate::scene::{derive_seed, Scene};
+use crate::write::{self, LabelRow};
+use crate::SimError;
+
+/// What was written for one stage.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageReport {
+    /// Stage folder relative to the session, e.g. `validation/combined`.
+    pub name: String,
+    /// Recorded states (rows of `poses.csv`).
+    pub states: usize,
+    /// S frames (images when `write_images`, else labels only).
+    pub s_frames: usize,
+    /// T frames.
+    pub t_frames: usize,
+    /// Frames whose label is not empty.
+    pub labelled: usize,
+}
+
+/// The result of [`simulate_session`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimReport {
+    /// The session folder.
+    pub out_dir: PathBuf,
+    /// Per-stage counts, in folder order.
+    pub stages: Vec<StageReport>,
+    /// PNG files written.
+    pub images_written: usize,
+    /// Wall time of the whole call.
+    pub elapsed: Duration,
+    /// Wall time spent rendering and encoding frames.
+    pub render_elapsed: Duration,
+    /// The true calibration (also in `truth.json`).
+    pub truth: Calibration,
+}
+
+impl SimReport {
+    /// Total frames (S + T) over all stages.
+    pub fn frames(&self) -> usize {
+        self.stages.iter().map(|s| s.s_frames + s.t_frames).sum()
+    }
+}
+
+fn check(opts: &SimOptions) -> Result<(), SimError> {
+    let bad = |what: &'static str, why: String| Err(SimError::BadOption { what, why });
+    let pos = |v: f64| v.is_finite() && v > 0.0;
+    if opts.s_plane.width_px < 2 || opts.s_plane.height_px < 2 {
+        return bad("s_plane", "image must be at least 2x2 pixels".into());
+    }
+    if opts.t_plane.width_px < 2 || opts.t_plane.height_px < 2 {
+        return bad("t_plane", "image must be at least 2x2 pixels".into());
+    }
+    if !opts
+        .s_plane
+        .spacing_mm
+        .iter()
+        .chain(&opts.t_plane.spacing_mm)
+        .all(|v| pos(*v))
+    {
+        return bad("spacing_mm", "spacings must be finite and positive".into());
+    }
+    if !(opts.needle_diameter_mm.is_finite() && opts.needle_diameter_mm >= 0.0) {
+        return bad(
+            "needle_diameter_mm",
+            format!("{} is not a diameter", opts.needle_diameter_mm),
+        );
+    }
+    let r = &opts.render;
+    if !pos(r.axial_sigma_mm)
+        || !pos(r.lateral_sigma_mm)
+        || !pos(r.wavelength_mm)
+        || !pos(r.elevation_sigma_mm)
+    {
+        return bad(
+            "render",
+            "PSF widths, wavelength and elevation sigma must be positive".into(),
+        );
+    }
+    if !pos(r.dynamic_range_db) {
+        return bad("render.dynamic_range_db", "must be positive".into());
+    }
+    if !(opts.t_plane.half_angle_deg > 0.0 && opts.t_plane.half_angle_deg < 89.0) {
+        return bad("t_plane.half_angle_deg", "must be in (0, 89)".into());
+    }
+    Ok(())
+}
+
+/// One frame to render.
+struct FrameJob {
+    path: PathBuf,
+    plane: Plane,
+    spec: FrameSpec,
+    seed: u64,
+}
+
+fn tissue_for(opts: &SimOptions, stage: &str, plane: Plane) -> TissueMap {
+    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, stage, 10 + plane as u64));
+    match plane {
+        Plane::S => {
+            let p = &opts.s_plane;
+            let ext = [
+                p.width_px as f64 * p.spacing_mm[0],
+                p.height_px as f64 * p.spacing_mm[1],
+            ];
+            TissueMap::random_prostate(ext, [0.5 * ext[0], 0.5 * ext[1]], &mut rng)
+        }
+        Plane::T => {
+            let p = &opts.t_plane;
+            let ext = [
+                p.width_px as f64 * p.spacing_mm[0],
+                p.height_px as f64 * p.spacing_mm[1],
+            ];
+            let apex = [p.apex_px[0] * p.spacing_mm[0], p.apex_px[1] * p.spacing_mm[1]];
+            TissueMap::random_prostate(ext, [apex[0], apex[1] + p.radius_mm + 26.0], &mut rng)
+        }
+    }
+}
+
+/// The frame content of one state in one plane (needle from the true geometry).
+fn frame_spec(
+    scene: &Scene,
+    opts: &SimOptions,
+    stage: &str,
+    state: &State,
+    plane: Plane,
+    tissue: &TissueMap,
+) -> FrameSpec {
+    let h: HardFlags = state.hard;
+    let needle = (!h.no_needle).then(|| {
+        scene.needle_in_plane(
+            plane,
+            &state.right,
+            &state.left,
+            &state.motors,
+            opts.needle_diameter_mm,
+        )
+    });
+    let mut decoys = Vec::new();
+    if h.decoys {
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, stage, 1000 + state.frame as u64 * 2));
+        let ext = match plane {
+            Plane::S => [
+                opts.s_plane.width_px as f64 * opts.s_plane.spacing_mm[0],
+                opts.s_plane.height_px as f64 * opts.s_plane.spacing_mm[1],
+            ],
+            Plane::T => [
+                opts.t_plane.width_px as f64 * opts.t_plane.spacing_mm[0],
+                opts.t_plane.height_px as f64 * opts.t_plane.spacing_mm[1],
+            ],
+        };
+        for i in 0..3 {
+            decoys.push(Decoy::random(ext, 4.0, i == 2, &mut rng));
+        }
+    }
+    FrameSpec {
+        needle,
+        decoys,
+        tissue: tissue.clone(),
+        needle_gain_db: if h.low_contrast {
+            -opts.hard.low_contrast_db
+        } else {
+            0.0
+        },
+        tissue_gain_db: if h.heavy_speckle {
+            opts.hard.heavy_speckle_db
+        } else {
+            0.0
+        },
+    }
+}
+
+fn label_of(opts: &SimOptions, plane: Plane, spec: &FrameSpec) -> Option<[f64; 2]> {
+    let n = spec.needle.as_ref()?;
+    match plane {
+        Plane::S => s_axis_label(&opts.s_plane, &opts.render, n),
+        Plane::T => t_axis_label(&opts.t_plane, &opts.render, n),
+    }
+}
+
+fn prepare_stage(
+    scene: &Scene,
+    opts: &SimOptions,
+    out_dir: &Path,
+    stage: &StagePlan,
+    jobs: &mut Vec<FrameJob>,
+) -> Result<StageReport, SimError> {
+    let dir = out_dir.join(&stage.name);
+    write::create_dir(&dir)?;
+    let mut report = StageReport {
+        name: stage.name.clone(),
+        states: stage.states.len(),
+        s_frames: 0,
+        t_frames: 0,
+        labelled: 0,
+    };
+    let tissues = [Plane::S, Plane::T].map(|p| tissue_for(opts, &stage.name, p));
+    let mut labels = Vec::new();
+    let mut elevations = Vec::new();
+    for state in &stage.states {
+        let mut elev = Vec::new();
+        for &plane in &state.planes {
+            let spec = frame_spec(scene, opts, &stage.name, state, plane, &tissues[plane as usize]);
+            let z = scene
+                .needle_in_plane(
+                    plane,
+                    &state.right,
+                    &state.left,
+                    &state.motors,
+                    opts.needle_diameter_mm,
+                )
+                .tip_mm
+                .z;
+            elev.push((plane, z));
+            let image = write::image_path(plane, state.frame);
+            let axis_px = label_of(opts, plane, &spec);
+            report.labelled += axis_px.is_some() as usize;
+            match plane {
+                Plane::S => report.s_frames += 1,
+                Plane::T => report.t_frames += 1,
+            }
+            labels.push(LabelRow {
+                image: image.clone(),
+                plane,
+                axis_px,
+            });
+            if opts.write_images {
+                write::create_dir(&dir.join(plane.as_str()))?;
+                jobs.push(FrameJob {
+                    path: dir.join(&image),
+                    plane,
+                    seed: derive_seed(
+                        opts.seed,
+                        &stage.name,
+                        100 + 2 * state.frame as u64 + plane as u64,
+                    ),
+                    spec,
+                });
+            }
+        }
+        elevations.push(elev);
+    }
+    write::write_poses(out_dir, stage, opts, &elevations)?;
+    if !labels.is_empty() {
+        write::write_labels(&dir, &labels)?;
+    }
+    Ok(report)
+}
+
+/// Writes a complete simulated session into `out_dir` (created if missing): `session.toml`,
+/// `truth.json`, every stage folder with `poses.csv`, `labels.csv` and PNG frames, and
+/// the noise-free poses under `truth/<stage>/poses.csv`.
+///
+/// Frames are rendered in parallel with rayon; each frame's RNG is seeded from
+/// `(seed, stage, frame, plane)`, so the bytes do not depend on the thread count.
+pub fn simulate_session(opts: &SimOptions, out_dir: &Path) -> Result<SimReport, SimError> {
+    let start = Instant::now();
+    check(opts)?;
+    let scene = Scene::new(opts)?;
+    let plan = plan_session(&scene, opts);
+    write::create_dir(out_dir)?;
+    write::write_session_toml(out_dir, opts)?;
+    write::write_truth_json(out_dir, &scene, opts)?;
+    let mut jobs = Vec::new();
+    let mut stages = Vec::new();
+    for stage in &plan {
+        stages.push(prepare_stage(&scene, opts, out_dir, stage, &mut jobs)?);
+    }
+    let t_render = Instant::now();
+    jobs.par_iter().try_for_each(|job| {
+        let frame = match job.plane {
+            Plane::S => render_s_frame(&opts.s_plane, &opts.render, &job.spec, job.seed),
+            Plane::T => render_t_frame(&opts.t_plane, &opts.render, &job.spec, job.seed),
+        };
+        write::write_png(&job.path, &frame.image)
+    })?;
+    Ok(SimReport {
+        out_dir: out_dir.to_path_buf(),
+        stages,
+        images_written: jobs.len(),
+        elapsed: start.elapsed(),
+        render_elapsed: t_render.elapsed(),
+        truth: scene.truth,
+    })
+}

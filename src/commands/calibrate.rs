@@ -1,0 +1,127 @@
+//! `truscal calibrate`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use truscal_pipeline::calibrate::CalibrateOptions;
+use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
+
+use super::summary;
+
+/// Options of `truscal calibrate`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Session folders (each with session.toml), or folders holding several sessions.
+    #[arg(required = true)]
+    pub sessions: Vec<PathBuf>,
+    /// Output folder (one session), or parent of one output folder per session.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Calibrate from these pixel tracks (tracks.csv, or a labels-style file) instead of
+    /// detecting the needle in the frames.
+    #[arg(long, conflicts_with = "labels")]
+    pub tracks: Option<PathBuf>,
+    /// Calibrate from each stage's labels.csv (true or hand-labelled pixels).
+    #[arg(long)]
+    pub labels: bool,
+    /// Estimate the pixel spacing in probe-init even where session.toml gives it.
+    #[arg(long)]
+    pub estimate_spacing: bool,
+    /// Write into an existing non-empty output folder.
+    #[arg(long)]
+    pub force: bool,
+    /// Print only errors and the final line.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// The session folders named by `paths`: each path that holds a session.toml, else its
+/// sub-folders that do (sorted).
+pub fn expand_sessions(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.join("session.toml").is_file() || !p.is_dir() {
+            out.push(p.clone());
+            continue;
+        }
+        let mut subs: Vec<PathBuf> = std::fs::read_dir(p)
+            .with_context(|| format!("{}: cannot list folder", p.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|s| s.join("session.toml").is_file())
+            .collect();
+        subs.sort();
+        if subs.is_empty() {
+            // Let the session reader report the missing session.toml with its path.
+            out.push(p.clone());
+        }
+        out.extend(subs);
+    }
+    Ok(out)
+}
+
+fn session_name(p: &Path) -> String {
+    p.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "session".into())
+}
+
+/// Runs `truscal calibrate`.
+pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
+    let sessions = expand_sessions(&args.sessions)?;
+    let source = match (&args.tracks, args.labels) {
+        (Some(file), _) => TrackSource::File(file.clone()),
+        (None, _) => {
+            if !args.labels && !args.quiet {
+                eprintln!(
+                    "note: needle detection is not wired into calibrate yet: using each stage's labels.csv"
+                );
+            }
+            TrackSource::Labels
+        }
+    };
+    let opts = RunOptions {
+        tracks: source,
+        calibrate: CalibrateOptions {
+            estimate_spacing: args.estimate_spacing,
+            ..CalibrateOptions::default()
+        },
+        force: args.force,
+    };
+    let single = sessions.len() == 1;
+    let mut failed = 0;
+    for session in &sessions {
+        let out_dir = if single {
+            args.out.clone()
+        } else {
+            args.out.join(session_name(session))
+        };
+        match run_calibration(session, &out_dir, &opts) {
+            Ok(out) => {
+                if !args.quiet {
+                    println!("== {}", session.display());
+                    print!("{}", summary::render(&out));
+                    summary::print_warnings(&out, 20);
+                }
+                let sys = out.run.overall_validation();
+                println!(
+                    "{}: calibrated; system error MAE {:.3} mm, RMSE {:.3} mm (n = {}); wrote {}",
+                    session.display(),
+                    sys.mae_mm,
+                    sys.rmse_mm,
+                    sys.n,
+                    out_dir.join("calibration.json").display()
+                );
+            }
+            Err(e) => {
+                failed += 1;
+                eprintln!("truscal: error: {}: {e}", session.display());
+            }
+        }
+    }
+    Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
+}

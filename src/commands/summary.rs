@@ -1,0 +1,94 @@
+//! Human-readable summaries of a calibration run, shared by `calibrate` and `demo`.
+
+use std::fmt::Write as _;
+
+use truscal_pipeline::run::RunOutput;
+
+/// The per-stage, per-state and (for simulated sessions) against-truth tables.
+pub fn render(out: &RunOutput) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "stage                       frames  used  outliers   rms_mm   max_mm"
+    );
+    for st in &out.run.stages {
+        let _ = writeln!(
+            s,
+            "{:<26} {:>7} {:>5} {:>9} {:>8.3} {:>8.3}",
+            st.name,
+            st.frames,
+            st.used,
+            st.outliers.len(),
+            st.rms_mm,
+            st.max_mm
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nsystem error (validation)       n   MAE_mm  RMSE_mm    SD_mm   max_mm"
+    );
+    for v in &out.run.validation {
+        let st = &v.stats;
+        let _ = writeln!(
+            s,
+            "{:<28} {:>4} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
+            v.stage, st.n, st.mae_mm, st.rmse_mm, st.sd_mm, st.max_mm
+        );
+    }
+    let all = out.run.overall_validation();
+    let _ = writeln!(
+        s,
+        "{:<28} {:>4} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
+        "all states", all.n, all.mae_mm, all.rmse_mm, all.sd_mm, all.max_mm
+    );
+    if let Some(t) = &out.truth {
+        let _ = writeln!(s, "\nagainst the simulator's truth");
+        let _ = writeln!(s, "  needle tip P_t(0)           {:>8.3} mm", t.tip_mm);
+        let _ = writeln!(
+            s,
+            "  needle direction v_n        {:>8.3} deg",
+            t.needle_direction_deg
+        );
+        let _ = writeln!(s, "  needle position at 55 mm    {:>8.3} mm", t.needle_at_55_mm);
+        for (plane, p) in &t.planes {
+            let _ = writeln!(
+                s,
+                "  {plane} image-to-flange (FOV)     {:>8.3} mm mean, {:.3} mm max, {:.3} deg, spacing {:.2}%",
+                p.fov_mean_mm,
+                p.fov_max_mm,
+                p.rotation_deg,
+                100.0 * p.spacing_rel
+            );
+        }
+        let _ = writeln!(
+            s,
+            "  probe direction v_p         {:>8.3} deg ({:.3} deg within the S plane)",
+            t.probe_direction_deg, t.probe_direction_in_s_plane_deg
+        );
+        let _ = writeln!(
+            s,
+            "  rotation axis n             {:>8.3} deg (true axis is {:.3} deg off the T-plane normal)",
+            t.rotation_axis_deg, t.true_axis_tilt_from_t_normal_deg
+        );
+        let _ = writeln!(
+            s,
+            "  rotation centre c0          {:>8.3} mm (off the true axis)",
+            t.rotation_center_mm
+        );
+    }
+    s
+}
+
+/// Prints the warnings (at most `limit`, then a count) and the summary line counting them.
+pub fn print_warnings(out: &RunOutput, limit: usize) {
+    for w in out.warnings.iter().take(limit) {
+        eprintln!("warning: {w}");
+    }
+    if out.warnings.len() > limit {
+        eprintln!(
+            "warning: ... and {} more (all are counted in calibration.json)",
+            out.warnings.len() - limit
+        );
+    }
+    eprintln!("{} warning(s)", out.warnings.len());
+}

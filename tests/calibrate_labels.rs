@@ -1,0 +1,173 @@
+//! End to end without images: a simulated session's true labels in, calibration.json out,
+//! every parameter within tolerance of the simulator's truth.
+
+use std::process::Command;
+
+use truscal_geometry::calibration::{Calibration, CalibrationJson};
+use truscal_pipeline::calibrate::CalibrateOptions;
+use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
+use truscal_sim::SimOptions;
+
+fn simulate(seed: u64, dir: &std::path::Path) {
+    let opts = SimOptions {
+        seed,
+        write_images: false,
+        ..SimOptions::default()
+    };
+    truscal_sim::simulate_session(&opts, dir).expect("simulate");
+}
+
+fn label_opts() -> RunOptions {
+    RunOptions {
+        tracks: TrackSource::Labels,
+        calibrate: CalibrateOptions::default(),
+        force: false,
+    }
+}
+
+/// Perfect labels, recorded poses with ~0.05 mm / 0.01 deg noise: the sequential method.
+#[test]
+fn labels_calibration_recovers_truth() {
+    for seed in [11, 12] {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let session = tmp.path().join("session");
+        simulate(seed, &session);
+        let out = run_calibration(&session, &tmp.path().join("out"), &label_opts()).expect("calibrate");
+        let t = out.truth.as_ref().expect("truth.json is compared");
+        assert!(
+            t.tip_mm < 0.1,
+            "seed {seed}: tip error {:.3} mm (tolerance 0.1 mm)",
+            t.tip_mm
+        );
+        assert!(
+            t.needle_direction_deg < 0.2,
+            "seed {seed}: v_n {:.3} deg",
+            t.needle_direction_deg
+        );
+        assert!(
+            t.needle_at_55_mm < 0.4,
+            "seed {seed}: needle at 55 mm {:.3} mm",
+            t.needle_at_55_mm
+        );
+        for (plane, p) in &t.planes {
+            assert!(
+                p.fov_max_mm < 0.25,
+                "seed {seed}: {plane} FOV error {:.3} mm (tolerance 0.25)",
+                p.fov_max_mm
+            );
+        }
+        // S-plane tracks see v_p only within the S plane, and a circle of T-plane points lies
+        // in the T plane: the out-of-plane parts are unobservable by the paper's procedures.
+        assert!(
+            t.probe_direction_in_s_plane_deg < 0.2,
+            "seed {seed}: v_p {:.3} deg",
+            t.probe_direction_in_s_plane_deg
+        );
+        assert!(
+            t.rotation_axis_deg < t.true_axis_tilt_from_t_normal_deg + 0.3,
+            "seed {seed}: n {:.3} deg off, the true axis {:.3} deg off the T normal",
+            t.rotation_axis_deg,
+            t.true_axis_tilt_from_t_normal_deg
+        );
+        assert!(
+            t.rotation_center_mm < 0.5,
+            "seed {seed}: c0 {:.3} mm off the axis",
+            t.rotation_center_mm
+        );
+        let sys = out.run.overall_validation();
+        assert!(sys.n >= 40, "seed {seed}: only {} validation tips", sys.n);
+        assert!(
+            sys.mae_mm < 0.3,
+            "seed {seed}: system error MAE {:.3} mm (tolerance 0.3)",
+            sys.mae_mm
+        );
+
+        // The written calibration.json follows the schema and carries the same parameters.
+        let text =
+            std::fs::read_to_string(tmp.path().join("out/calibration.json")).expect("calibration.json");
+        let json: CalibrationJson = serde_json::from_str(&text).expect("calibration/1");
+        assert_eq!(json.format, "calibration/1");
+        assert!(json.planes.contains_key("S") && json.planes.contains_key("T"));
+        for stage in [
+            "pivot",
+            "probe-init/S",
+            "probe-init/T",
+            "needle-translation",
+            "probe-translation",
+            "probe-rotation",
+        ] {
+            assert!(
+                json.stages.contains_key(stage),
+                "stage {stage} missing from calibration.json"
+            );
+        }
+        assert!(json.validation.keys().all(|k| k.starts_with("validation/")));
+        let back = Calibration::from_json(&json).expect("valid parameters");
+        assert!((back.needle.tip_mm - out.run.calibration.needle.tip_mm).norm() < 1e-9);
+        for v in [
+            back.needle.direction,
+            back.probe.translation_direction,
+            back.probe.rotation_axis,
+        ] {
+            assert!((v.norm() - 1.0).abs() < 1e-9, "directions are unit vectors");
+        }
+    }
+}
+
+/// Spacing left out of session.toml: estimated in probe-init.
+#[test]
+fn unknown_spacing_is_estimated() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let session = tmp.path().join("session");
+    simulate(13, &session);
+    let opts = RunOptions {
+        calibrate: CalibrateOptions {
+            estimate_spacing: true,
+            ..CalibrateOptions::default()
+        },
+        ..label_opts()
+    };
+    let out = run_calibration(&session, &tmp.path().join("out"), &opts).expect("calibrate");
+    let t = out.truth.as_ref().expect("truth");
+    for (plane, p) in &t.planes {
+        assert!(
+            p.spacing_rel < 0.005,
+            "{plane}: spacing error {:.3}% (tolerance 0.5%)",
+            100.0 * p.spacing_rel
+        );
+        assert!(
+            p.fov_max_mm < 0.3,
+            "{plane}: FOV error {:.3} mm (tolerance 0.3)",
+            p.fov_max_mm
+        );
+    }
+}
+
+/// The CLI on the same data: exit 0 and the files; a second run into the same folder refuses.
+#[test]
+fn cli_calibrate_writes_outputs_and_refuses_to_overwrite() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let session = tmp.path().join("session");
+    simulate(14, &session);
+    let out = tmp.path().join("out");
+    let bin = env!("CARGO_BIN_EXE_truscal");
+    let run = || {
+        Command::new(bin)
+            .arg("calibrate")
+            .arg(&session)
+            .arg("--labels")
+            .arg("--out")
+            .arg(&out)
+            .output()
+    };
+    let first = run().expect("run truscal");
+    assert!(
+        first.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    assert!(out.join("calibration.json").is_file() && out.join("tracks.csv").is_file());
+    let second = run().expect("run truscal");
+    assert!(!second.status.success());
+    assert!(String::from_utf8_lossy(&second.stderr).contains("not empty"));
+}

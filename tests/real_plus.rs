@@ -1,0 +1,140 @@
+//! Real data: T-plane multi-spot detection on PLUS's USTC wire-phantom sequence, compared with
+//! PLUS's own segmentation (fixtures/plus/, BSD-3, see fixtures/plus/README.md).
+//!
+//! Orientation: the file says `UltrasoundImageOrientation = MN` (y toward the transducer: the
+//! stored frames are the screen capture with the probe at the bottom). PLUS reorients frames to MF
+//! on reading, a vertical flip `y_MF = (H - 1) - y_file`, and its baseline XML gives MF pixels.
+//! `truscal_pipeline::mha::read_sequence` returns MF frames, so detections compare directly with
+//! the XML. `orientation_is_mf` checks this: PLUS's points sit on bright wire dots in our frames,
+//! and would sit on dark water if the flip were missing (in MF the screen text is upside down).
+
+use std::path::{Path, PathBuf};
+
+use truscal_detect::{detect_batch_t, Detection, TSpotOptions};
+use truscal_pipeline::mha::{read_sequence, Orientation, Sequence};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/plus")
+        .join(name)
+}
+
+fn sequence() -> Sequence {
+    read_sequence(&fixture("USTC_FrameGrabber_ProbeRotationData.igs.mha")).expect("read the PLUS sequence")
+}
+
+/// `attr="value"` inside `text`, starting the search at `from`; returns the value and the end offset.
+fn attr<'a>(text: &'a str, from: usize, name: &str) -> Option<(&'a str, usize)> {
+    let key = format!("{name}=\"");
+    let start = text[from..].find(&key)? + from + key.len();
+    let len = text[start..].find('"')?;
+    Some((&text[start..start + len], start + len))
+}
+
+/// Per frame index, PLUS's segmented wire centres (MF pixels), parsed by hand from the baseline XML.
+fn baseline() -> Vec<(usize, Vec<(f64, f64)>)> {
+    let xml = std::fs::read_to_string(fixture(
+        "USTC_FrameGrabber_ProbeRotationData_Segmentation_baseline.xml",
+    ))
+    .expect("read the baseline xml");
+    let mut out = Vec::new();
+    let mut pos = 0;
+    while let Some(tc) = xml[pos..].find("<TestCase") {
+        let start = pos + tc;
+        let end = xml[start..].find("</TestCase>").map_or(xml.len(), |e| start + e);
+        let case = &xml[start..end];
+        let (idx, _) = attr(case, 0, "ImageSeqFrameIndex").expect("frame index");
+        let idx: usize = idx.parse().expect("integer frame index");
+        let pts = match attr(case, 0, "SegmentationPoints") {
+            Some((p, _)) => {
+                let nums: Vec<f64> = p.split_whitespace().map(|x| x.parse().expect("number")).collect();
+                assert_eq!(nums.len() % 2, 0);
+                nums.chunks(2).map(|c| (c[0], c[1])).collect()
+            }
+            None => Vec::new(),
+        };
+        out.push((idx, pts));
+        pos = end;
+    }
+    out
+}
+
+fn mean_at(seq: &Sequence, base: &[(usize, Vec<(f64, f64)>)], flip: bool) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for (i, pts) in base {
+        let f = &seq.frames[*i];
+        for &(u, v) in pts {
+            let v = if flip { f64::from(seq.height) - 1.0 - v } else { v };
+            let (x, y) = (u.round() as u32, v.round() as u32);
+            if x < f.width() && y < f.height() {
+                s += f64::from(f.get_pixel(x, y)[0]);
+                n += 1;
+            }
+        }
+    }
+    s / n.max(1) as f64
+}
+
+#[test]
+fn orientation_is_mf() {
+    let seq = sequence();
+    let base = baseline();
+    assert_eq!(seq.orientation, Orientation::MN);
+    assert_eq!((seq.width, seq.height, seq.frames.len()), (640, 480, 200));
+    let on = mean_at(&seq, &base, false);
+    let flipped = mean_at(&seq, &base, true);
+    eprintln!("mean gray at PLUS points: MF frames {on:.1}, without the flip {flipped:.1}");
+    assert!(on > 100.0 && on > 4.0 * flipped, "{on} vs {flipped}");
+    // per-frame fields survive: rotation in degrees, transform with the rotation in element 7
+    let rot = seq.number(1, "ProbeRotation").expect("parse").expect("present");
+    let t = seq
+        .transform(1, "ProbeToReference")
+        .expect("parse")
+        .expect("present");
+    assert!((rot + 0.386266).abs() < 1e-9 && (t[7] - rot).abs() < 1e-9);
+}
+
+#[test]
+fn wire_dots_match_plus_segmentation() {
+    let seq = sequence();
+    let base = baseline();
+    assert_eq!(base.len(), seq.frames.len());
+    let opts = TSpotOptions {
+        max_spots: 6,
+        axis_offset_px: 0.0,
+        ..TSpotOptions::default()
+    };
+    let frames: Vec<&image::GrayImage> = seq.frames.iter().collect();
+    let dets: Vec<Vec<Detection>> = detect_batch_t(&frames, &opts);
+    let (mut total, mut found, mut extra) = (0usize, 0usize, 0usize);
+    let mut errs: Vec<f64> = Vec::new();
+    for (i, pts) in &base {
+        let d = &dets[*i];
+        for &(u, v) in pts {
+            total += 1;
+            let best = d
+                .iter()
+                .map(|d| (d.u - u).hypot(d.v - v))
+                .fold(f64::INFINITY, f64::min);
+            if best <= 4.0 {
+                found += 1;
+                errs.push(best);
+            }
+        }
+        extra += d
+            .iter()
+            .filter(|d| pts.iter().all(|&(u, v)| (d.u - u).hypot(d.v - v) > 4.0))
+            .count();
+    }
+    errs.sort_by(f64::total_cmp);
+    let median = errs.get(errs.len() / 2).copied().unwrap_or(f64::INFINITY);
+    let p95 = errs.get(errs.len() * 95 / 100).copied().unwrap_or(f64::INFINITY);
+    let rate = found as f64 / total as f64;
+    eprintln!(
+        "PLUS wire points: {found}/{total} found within 4 px ({:.1} %), median error {median:.3} px, \
+         p95 {p95:.3} px, {extra} detections away from PLUS points",
+        100.0 * rate
+    );
+    assert!(rate >= 0.95, "found {:.1} %", 100.0 * rate);
+    assert!(median <= 1.0, "median {median}");
+}
