@@ -24,6 +24,10 @@ enum Command {
     Demo(commands::demo::Args),
     /// Calibrate one or more recorded sessions: calibration.json and tracks.csv per session.
     Calibrate(commands::calibrate::Args),
+    /// Find the needle in every frame: tracks.csv (and overlays).
+    Detect(commands::detect::Args),
+    /// Detection accuracy against labels: error in px and mm, found rate, false positives.
+    Evaluate(commands::evaluate::Args),
 }
 
 fn run() -> anyhow::Result<ExitCode> {
@@ -32,6 +36,8 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Simulate(args) => commands::simulate::run(&args),
         Command::Demo(args) => commands::demo::run(&args),
         Command::Calibrate(args) => commands::calibrate::run(&args),
+        Command::Detect(args) => commands::detect::run(&args),
+        Command::Evaluate(args) => commands::evaluate::run(&args),
     }
 }
 

@@ -5,6 +5,7 @@ use std::process::Command;
 
 use truscal_geometry::calibration::{Calibration, CalibrationJson};
 use truscal_pipeline::calibrate::CalibrateOptions;
+use truscal_pipeline::detection::NoProgress;
 use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
 use truscal_sim::SimOptions;
 
@@ -32,7 +33,7 @@ fn labels_calibration_recovers_truth() {
         let tmp = tempfile::tempdir().expect("tempdir");
         let session = tmp.path().join("session");
         simulate(seed, &session);
-        let out = run_calibration(&session, &tmp.path().join("out"), &label_opts()).expect("calibrate");
+        let out = run_calibration(&session, &tmp.path().join("out"), &label_opts(), &NoProgress).expect("calibrate");
         let t = out.truth.as_ref().expect("truth.json is compared");
         assert!(
             t.tip_mm < 0.1,
@@ -127,7 +128,7 @@ fn unknown_spacing_is_estimated() {
         },
         ..label_opts()
     };
-    let out = run_calibration(&session, &tmp.path().join("out"), &opts).expect("calibrate");
+    let out = run_calibration(&session, &tmp.path().join("out"), &opts, &NoProgress).expect("calibrate");
     let t = out.truth.as_ref().expect("truth");
     for (plane, p) in &t.planes {
         assert!(

@@ -40,6 +40,10 @@ pub struct STipOptions {
     pub tip_toward_positive_u: bool,
     /// Hough peaks evaluated as candidates (default 6).
     pub max_candidates: usize,
+    /// Log-compression range of the display, dB over the 0..255 gray range (default 55). The end
+    /// of the echo is fitted on amplitudes `10^(gray * range / 255 / 20)`: on log-compressed gray
+    /// levels the blurred end would look longer than it is. 0: gray levels are taken as linear.
+    pub display_range_db: f64,
 }
 
 impl Default for STipOptions {
@@ -52,6 +56,7 @@ impl Default for STipOptions {
             min_length_px: 40.0,
             tip_toward_positive_u: true,
             max_candidates: 6,
+            display_range_db: 55.0,
         }
     }
 }
@@ -70,6 +75,7 @@ pub struct SScratch {
     ts: Vec<f64>,
     ys: Vec<f64>,
     bg: Vec<f64>,
+    lut: Vec<f32>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -107,6 +113,9 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
         return None;
     }
     scratch.img.load_gray(frame);
+    scratch.lut.clear();
+    let k = opts.display_range_db.max(0.0) / 255.0 / 20.0;
+    scratch.lut.extend((0..256).map(|g| if k > 0.0 { 10f64.powf(g as f64 * k) as f32 } else { g as f32 }));
     gaussian_blur(
         &scratch.img,
         opts.smooth_sigma_px,
@@ -142,10 +151,15 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
             chosen = *c;
         }
     }
-    let _ = chosen.line;
+    // The echo is the wall nearest the transducer: the axis lies one radius further along the
+    // line's normal that points away from the transducer (+v).
+    let (mut nu, mut nv) = (-chosen.line.dir.1, chosen.line.dir.0);
+    if nv < 0.0 {
+        (nu, nv) = (-nu, -nv);
+    }
     Some(Detection {
-        u: chosen.tip.0,
-        v: chosen.tip.1 + opts.axis_offset_px,
+        u: chosen.tip.0 + opts.axis_offset_px * nu,
+        v: chosen.tip.1 + opts.axis_offset_px * nv,
         score: chosen.score.clamp(0.0, 1.0),
     })
 }
@@ -168,6 +182,32 @@ fn vote_threshold(ridge: &Plane) -> f32 {
     let m = s / n as f64;
     let sd = (s2 / n as f64 - m * m).max(0.0).sqrt();
     (m + 3.0 * sd) as f32
+}
+
+/// Linear amplitude of the raw frame at `(u, v)` (bilinear over the amplitudes of the four
+/// neighbouring pixels).
+fn sample_lin(raw: &Plane, lut: &[f32], u: f64, v: f64) -> Option<f64> {
+    if !(u >= 0.0 && v >= 0.0) || u > (raw.width() - 1) as f64 || v > (raw.height() - 1) as f64 {
+        return None;
+    }
+    let (u0, v0) = (u.floor() as usize, v.floor() as usize);
+    let (u1, v1) = ((u0 + 1).min(raw.width() - 1), (v0 + 1).min(raw.height() - 1));
+    let (fu, fv) = (u - u0 as f64, v - v0 as f64);
+    let a = |uu: usize, vv: usize| f64::from(lut[raw.row(vv)[uu].clamp(0.0, 255.0) as usize]);
+    let top = a(u0, v0) + (a(u1, v0) - a(u0, v0)) * fu;
+    let bot = a(u0, v1) + (a(u1, v1) - a(u0, v1)) * fu;
+    Some(top + (bot - top) * fv)
+}
+
+/// Linear amplitude profile across the echo (perpendicular offsets -2..2 px) at arc length `t`.
+fn profile_lin(raw: &Plane, lut: &[f32], line: &Line2, t: f64) -> Option<f64> {
+    let (nu, nv) = (-line.dir.1, line.dir.0);
+    let (u, v) = line.at(t);
+    let mut s = 0.0;
+    for k in [-2.0, -1.0, 0.0, 1.0, 2.0] {
+        s += sample_lin(raw, lut, u + k * nu, v + k * nv)?;
+    }
+    Some(s / 5.0)
 }
 
 /// Sample of the smoothed image averaged over perpendicular offsets -1, 0, 1 px at arc length `t`.
@@ -320,7 +360,7 @@ fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Cand
     s.ys.clear();
     let mut t = t_end0 - EDGE_HALF_PX;
     while t <= t_end0 + EDGE_HALF_PX {
-        if let Some(y) = profile_at(img, &line, t) {
+        if let Some(y) = profile_lin(&s.img, &s.lut, &line, t) {
             s.ts.push(t);
             s.ys.push(y);
         }
@@ -376,7 +416,28 @@ fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Cand
     }
     let shaft_med = median(&mut shaft);
     let z_shaft = (shaft_med - bg_mean) / bg_sd;
-    let z_edge = (edge.high - edge.low) / bg_sd;
+    let mean_gray = |a: f64, b: f64| {
+        let (mut acc, mut n) = (0.0, 0usize);
+        let mut t = a;
+        while t < b {
+            if let Some(y) = profile_at(img, &line, t) {
+                acc += y;
+                n += 1;
+            }
+            t += 1.0;
+        }
+        if n > 0 {
+            Some(acc / n as f64)
+        } else {
+            None
+        }
+    };
+    let gap = 2.0 * edge.width + 2.0;
+    let z_edge = match (mean_gray(t_tip - gap - 20.0, t_tip - gap), mean_gray(t_tip + gap, t_tip + gap + 20.0)) {
+        (Some(a), Some(b)) => (a - b) / bg_sd,
+        (Some(a), None) => (a - bg_mean) / bg_sd,
+        _ => 0.0,
+    };
     let len_factor = (shaft_len / (2.0 * opts.min_length_px)).min(1.0);
     let sharp = if edge.width > 8.0 { 8.0 / edge.width } else { 1.0 };
     let score = sat(z_shaft, 3.0) * sat(z_edge, 3.0) * inlier_frac.min(1.0).powi(2) * len_factor * sharp;

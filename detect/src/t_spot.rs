@@ -40,7 +40,8 @@ pub struct TSpotOptions {
     pub background_radius_px: usize,
     /// Half-size of the window a spot's region must fit in, pixels (default 16).
     pub max_spot_radius_px: usize,
-    /// Regions more elongated than this (ratio of principal axes) are rejected (default 4.5).
+    /// Regions more elongated than this (ratio of principal axes at 20 % height) are rejected
+    /// (default 6).
     pub max_elongation: f64,
     /// Local maxima examined per frame, strongest first (default 64).
     pub max_candidates: usize,
@@ -57,7 +58,7 @@ impl Default for TSpotOptions {
             spot_sigma_px: 1.5,
             background_radius_px: 12,
             max_spot_radius_px: 16,
-            max_elongation: 4.5,
+            max_elongation: 6.0,
             max_candidates: 64,
         }
     }
@@ -186,16 +187,20 @@ fn sat(z: f64, z0: f64) -> f64 {
     }
 }
 
-fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScratch) -> Option<Detection> {
-    let g = &s.smooth;
+/// Weighted moments of a 4-connected region above a level inside a window.
+#[derive(Debug, Clone, Copy)]
+struct Region {
+    /// Weighted centroid offset from the seed, pixels.
+    mean: (f64, f64),
+    /// Weighted covariance eigenvalues (major, minor), pixels^2.
+    eig: (f64, f64),
+    /// The region reached the window's border.
+    touches: bool,
+}
+
+/// Flood fill from `(u0, v0)` over pixels of `g` above `level` within `r` pixels (Chebyshev).
+fn flood(g: &Plane, u0: usize, v0: usize, level: f32, r: usize, s: &mut TScratch) -> Option<Region> {
     let (w, h) = (g.width(), g.height());
-    let peak = f64::from(g.row(v0)[u0]);
-    let base = f64::from(s.back.row(v0)[u0]);
-    if !(peak > base) {
-        return None;
-    }
-    let level = (base + 0.5 * (peak - base)) as f32;
-    let r = opts.max_spot_radius_px.max(2);
     let (ulo, uhi) = (u0.saturating_sub(r), (u0 + r).min(w - 1));
     let (vlo, vhi) = (v0.saturating_sub(r), (v0 + r).min(h - 1));
     s.epoch = s.epoch.wrapping_add(1);
@@ -209,10 +214,8 @@ fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScra
     s.mark[v0 * w + u0] = epoch;
     let (mut sw, mut su, mut sv, mut suu, mut svv, mut suv) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
     let mut touches = false;
-    let mut count = 0usize;
     while let Some((u, v)) = s.stack.pop() {
-        let x = g.row(v)[u];
-        let wt = f64::from(x - level);
+        let wt = f64::from(g.row(v)[u] - level);
         let (fu, fv) = ((u as f64) - u0 as f64, (v as f64) - v0 as f64);
         sw += wt;
         su += wt * fu;
@@ -220,17 +223,10 @@ fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScra
         suu += wt * fu * fu;
         svv += wt * fv * fv;
         suv += wt * fu * fv;
-        count += 1;
         if u == ulo || u == uhi || v == vlo || v == vhi {
             touches = true;
         }
-        let nb = [
-            (u.wrapping_sub(1), v),
-            (u + 1, v),
-            (u, v.wrapping_sub(1)),
-            (u, v + 1),
-        ];
-        for (nu, nv) in nb {
+        for (nu, nv) in [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)] {
             if nu < ulo || nu > uhi || nv < vlo || nv > vhi {
                 continue;
             }
@@ -241,7 +237,7 @@ fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScra
             }
         }
     }
-    if touches || !(sw > 0.0) || count < 2 {
+    if !(sw > 0.0) {
         return None;
     }
     let (mu, mv) = (su / sw, sv / sw);
@@ -250,17 +246,52 @@ fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScra
     let cuv = suv / sw - mu * mv;
     let half_tr = 0.5 * (cuu + cvv);
     let disc = (0.25 * (cuu - cvv).powi(2) + cuv * cuv).sqrt();
-    let (l1, l2) = (half_tr + disc, (half_tr - disc).max(0.05));
-    let elong = (l1 / l2).sqrt();
+    Some(Region { mean: (mu, mv), eig: ((half_tr + disc).max(0.05), (half_tr - disc).max(0.05)), touches })
+}
+
+fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScratch) -> Option<Detection> {
+    let g = std::mem::take(&mut s.smooth);
+    let d = evaluate_in(&g, u0, v0, noise, opts, s);
+    s.smooth = g;
+    d
+}
+
+fn evaluate_in(
+    g: &Plane,
+    u0: usize,
+    v0: usize,
+    noise: f64,
+    opts: &TSpotOptions,
+    s: &mut TScratch,
+) -> Option<Detection> {
+    let peak = f64::from(g.row(v0)[u0]);
+    let base = f64::from(s.back.row(v0)[u0]);
+    if !(peak > base) {
+        return None;
+    }
+    let r = opts.max_spot_radius_px.max(2);
+    // shape at a low level (20 % of the height, at least 3 noise levels): long boundaries and
+    // streaks show here even when their bright core is compact
+    let lo = (base + (0.2 * (peak - base)).max(3.0 * noise)).min(base + 0.5 * (peak - base));
+    let outer = flood(g, u0, v0, lo as f32, r, s)?;
+    if outer.touches {
+        return None;
+    }
+    let elong = (outer.eig.0 / outer.eig.1).sqrt();
     if elong > opts.max_elongation {
         return None;
     }
-    let (cu, cv) = (u0 as f64 + mu, v0 as f64 + mv);
+    // centre: intensity-weighted centroid of the region above half height
+    let core = flood(g, u0, v0, (base + 0.5 * (peak - base)) as f32, r, s)?;
+    let (cu, cv) = (u0 as f64 + core.mean.0, v0 as f64 + core.mean.1);
     let (du, dv) = radial(opts, cu, cv);
-    // ring around the spot, leaving out the tail sector (within 35 deg of the radial direction)
-    let ring_r = 2.5 * l1.sqrt() + 4.0;
+    // ring just outside the low-level region and an annulus further out, leaving out the tail
+    // sector (within 35 deg of the radial direction away from the apex)
+    let ring_r = 2.0 * outer.eig.0.sqrt() + 3.0;
     s.ring.clear();
     let n_ring = 32;
+    let (mut clutter, mut n_ann) = (0usize, 0usize);
+    let half = (base + 0.5 * (peak - base)) as f32;
     for k in 0..n_ring {
         let a = k as f64 * std::f64::consts::TAU / n_ring as f64;
         let (ru, rv) = (a.cos(), a.sin());
@@ -270,41 +301,69 @@ fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScra
         if let Some(x) = g.sample(cu + ring_r * ru, cv + ring_r * rv) {
             s.ring.push(f64::from(x));
         }
+        for f in [1.5, 2.0, 2.5, 3.0] {
+            if let Some(x) = g.sample(cu + f * ring_r * ru, cv + f * ring_r * rv) {
+                n_ann += 1;
+                if x > half {
+                    clutter += 1;
+                }
+            }
+        }
     }
     if s.ring.len() < n_ring / 2 {
         return None;
     }
+    let clutter = clutter as f64 / n_ann.max(1) as f64;
     let ring_mean = s.ring.iter().sum::<f64>() / s.ring.len() as f64;
     s.ring.sort_unstable_by(f64::total_cmp);
     let ring_p90 = s.ring[(s.ring.len() * 9 / 10).min(s.ring.len() - 1)];
     let z = (peak - ring_p90) / noise;
-    // comet tail: mean along the radial segment beyond the spot, against the ring
-    let (mut ts, mut tn) = (0.0, 0usize);
-    let t0 = 2.0 * l1.sqrt() + 2.0;
-    let mut t = t0;
-    while t < t0 + 20.0 {
-        if let Some(x) = g.sample(cu + t * du, cv + t * dv) {
-            ts += f64::from(x);
-            tn += 1;
+    // comet tail (radially away from the apex) is evidence for the needle; something as bright
+    // radially toward the apex means this spot is itself a reverberation of another
+    let t0 = 2.0 * outer.eig.0.sqrt().min(3.0 * outer.eig.1.sqrt()) + 2.0;
+    let seg = |sign: f64| {
+        let (mut ts, mut tn) = (0.0, 0usize);
+        let mut t = t0;
+        while t < t0 + 20.0 {
+            if let Some(x) = g.sample(cu + sign * t * du, cv + sign * t * dv) {
+                ts += f64::from(x);
+                tn += 1;
+            }
+            t += 1.0;
         }
-        t += 1.0;
-    }
-    let z_tail = if tn > 0 {
-        (ts / tn as f64 - ring_mean) / noise
-    } else {
-        0.0
+        if tn > 0 {
+            (ts / tn as f64 - ring_mean) / noise
+        } else {
+            0.0
+        }
     };
-    let shape = if elong < 0.7 * opts.max_elongation {
+    let (z_tail, z_head) = (seg(1.0), seg(-1.0));
+    let peak_above = {
+        let mut m = f64::NEG_INFINITY;
+        let mut t = t0;
+        // reverberations repeat one diameter (2 x axis offset) apart along the beam
+        let reach = 5.0 * opts.axis_offset_px.max(0.0);
+        while t < t0 + reach {
+            if let Some(x) = g.sample(cu - t * du, cv - t * dv) {
+                m = m.max(f64::from(x));
+            }
+            t += 1.0;
+        }
+        m
+    };
+    let reverb = if peak_above > base + 0.6 * (peak - base) { 0.5 } else { 1.0 };
+    let shape = if elong < 0.6 * opts.max_elongation {
         1.0
     } else {
-        1.0 - 0.5 * (elong - 0.7 * opts.max_elongation) / (0.3 * opts.max_elongation)
+        1.0 - 0.6 * (elong - 0.6 * opts.max_elongation) / (0.4 * opts.max_elongation)
     };
-    let score = sat(z, 6.0) * shape * (0.75 + 0.25 * sat(z_tail, 1.5));
-    Some(Detection {
-        u: cu + opts.axis_offset_px * du,
-        v: cv + opts.axis_offset_px * dv,
-        score: score.clamp(0.0, 1.0),
-    })
+    let clear = (1.0 - clutter / 0.05).clamp(0.0, 1.0);
+    let _ = z_head;
+    if std::env::var_os("TSPOT_DEBUG").is_some() {
+        eprintln!("DBG {cu:.1} {cv:.1} peak {peak:.0} base {base:.0} z {z:.1} elong {elong:.2} clutter {clutter:.2} tail {z_tail:.1} head {z_head:.1} above {peak_above:.0} eig {:.1} {:.1}", outer.eig.0, outer.eig.1);
+    }
+    let score = sat(z, 6.0) * shape * clear * reverb * (0.75 + 0.25 * sat(z_tail, 1.5));
+    Some(Detection { u: cu + opts.axis_offset_px * du, v: cv + opts.axis_offset_px * dv, score: score.clamp(0.0, 1.0) })
 }
 
 #[cfg(test)]

@@ -11,7 +11,9 @@
 //! [`pivot`] (needle tip, procedure 1), [`registration`] (image plane to left flange,
 //! procedure 2), [`line_fit`] (needle and probe translation directions, procedures 3-4),
 //! [`circle_fit`] (probe rotation axis and centre, procedure 5) and [`metrics`] (system
-//! error, eq. 8-10). [`robust`] holds the shared outlier rejection, [`solver`] the
+//! error, eq. 8-10). Beyond the paper: [`joint`] refines all parameters at once over all
+//! stages' observations, [`observability`] reports what the data cannot determine and
+//! [`uncertainty`] propagates the parameter covariance to mapped pixels. [`robust`] holds the shared outlier rejection, [`solver`] the
 //! Levenberg-Marquardt plumbing.
 #![deny(clippy::unwrap_used)]
 
@@ -19,24 +21,39 @@ pub mod calibration;
 pub mod circle_fit;
 pub mod error;
 pub mod frames;
+pub mod joint;
+pub(crate) mod joint_model;
 pub mod kinematics;
 pub mod line_fit;
 pub mod metrics;
+pub mod observability;
 pub mod pivot;
 pub mod registration;
 pub mod robust;
 pub mod solver;
 #[cfg(test)]
+mod joint_sim;
+#[cfg(test)]
 mod testutil;
+pub mod uncertainty;
 
 pub use circle_fit::{fit_circle, CircleFit, CircleFitOptions, CircleMethod};
 pub use error::GeometryError;
 pub use frames::{ImageToFlange, LeftFlangeToBase, PixelSpacing, Plane, RightFlangeToBase};
+pub use joint::{
+    refine_joint, GroupResiduals, ImagePoint, JointObservation, JointOptions, JointReport, ObservationResidual,
+    RobustLoss,
+};
 pub use kinematics::{MotorState, NeedleModel, ProbeModel};
 pub use line_fit::{fit_line, LineFit, LineFitOptions};
 pub use metrics::{distances_mm, error_stats, ErrorStats};
+pub use observability::{Observability, WeakDirection};
 pub use pivot::{pivot_calibrate, PivotOptions, PivotReport};
 pub use registration::{
     register_known_spacing, register_unknown_spacing, RegistrationOptions, RegistrationReport,
 };
 pub use solver::SolverReport;
+pub use uncertainty::{
+    pixel_to_base_covariance_mm2, pixel_to_base_sigma_mm, system_error_covariance_mm2, tip_in_base_covariance_mm2,
+    ParameterCovariance,
+};

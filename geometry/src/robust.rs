@@ -14,8 +14,9 @@
 
 use crate::GeometryError;
 
-/// Residuals (in the residuals' unit, mm here) at or below this are never rejected.
-pub const REJECTION_FLOOR: f64 = 1e-9;
+/// Residuals (in the residuals' unit, mm here) at or below this (1 µm, far below any
+/// measurement in this field) are never rejected: near-exact data keeps all its points.
+pub const REJECTION_FLOOR: f64 = 1e-3;
 
 /// The outcome of [`fit_with_rejection`].
 #[derive(Debug, Clone)]

@@ -95,6 +95,30 @@ struct Observation<'a> {
     uv: (f64, f64),
 }
 
+/// One state a stage's solver saw.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageObservation {
+    /// Frame id.
+    pub frame: i64,
+    /// The plane the needle was seen in (`None` for the pivot, which has no images).
+    pub plane: Option<Plane>,
+    /// The image, relative to the stage folder (`None` for the pivot).
+    pub image: Option<std::path::PathBuf>,
+    /// The pixel the needle was seen at (`None` for the pivot).
+    pub uv: Option<(f64, f64)>,
+    /// The point the solver fitted, mm, in the stage's fitting frame: pivot: the tip in `B`;
+    /// probe-init: the tip in `L`; needle-translation: the seen tip in `R`;
+    /// probe-translation: the displacement `d_p * v_p` in `L`; probe-rotation: the seen
+    /// point in `L` at `d_p = 0, theta = 0`.
+    pub point_mm: [f64; 3],
+    /// The commanded motor value of the state (mm or degrees; 0 where none applies).
+    pub command: f64,
+    /// The fit's residual, mm.
+    pub residual_mm: f64,
+    /// Whether the solver kept it (false: rejected as an outlier).
+    pub inlier: bool,
+}
+
 /// The result of one stage's solver.
 #[derive(Debug, Clone, Serialize)]
 pub struct StageResult {
@@ -104,16 +128,21 @@ pub struct StageResult {
     pub frames: usize,
     /// States the solver used (found, and not rejected as outliers).
     pub used: usize,
-    /// RMS residual of the fit, mm.
+    /// RMS residual of the fit over the inliers, mm.
     pub rms_mm: f64,
     /// Largest inlier residual, mm.
     pub max_mm: f64,
-    /// Frame ids of the states rejected as outliers.
-    pub outliers: Vec<i64>,
-    /// Frame ids and residuals (mm) of every state the solver saw.
-    pub residuals_mm: Vec<(i64, f64)>,
-    /// Solver-specific figures (spread, proportions, solver reports).
+    /// Every state the solver saw, in stage order.
+    pub observations: Vec<StageObservation>,
+    /// Solver-specific figures (fitted line or circle, spread, proportions, solver reports).
     pub detail: Value,
+}
+
+impl StageResult {
+    /// Frame ids of the states rejected as outliers.
+    pub fn outliers(&self) -> Vec<i64> {
+        self.observations.iter().filter(|o| !o.inlier).map(|o| o.frame).collect()
+    }
 }
 
 /// The tip error of one validation state's frame.
@@ -172,8 +201,11 @@ impl CalibrationRun {
         for s in &self.stages {
             let mut extra = BTreeMap::new();
             extra.insert("max_mm".into(), json!(s.max_mm));
-            extra.insert("outliers".into(), json!(s.outliers));
-            extra.insert("residuals_mm".into(), json!(s.residuals_mm));
+            extra.insert("outliers".into(), json!(s.outliers()));
+            extra.insert(
+                "residuals_mm".into(),
+                json!(s.observations.iter().map(|o| json!([o.frame, o.residual_mm])).collect::<Vec<_>>()),
+            );
             extra.insert("detail".into(), s.detail.clone());
             j.stages.insert(
                 s.name.clone(),
@@ -317,35 +349,56 @@ impl Motor {
     }
 }
 
+/// A solver's per-point outcome: residuals (mm) and inlier flags, one per observation.
+struct FitOutcome<'a> {
+    residuals_mm: &'a [f64],
+    inliers: &'a [bool],
+    rms_mm: f64,
+    max_mm: f64,
+}
+
+#[allow(clippy::too_many_arguments)] // one call per stage, each naming its parts
 fn stage_result(
     name: &str,
     frames: usize,
     obs: &[Observation<'_>],
-    residuals: &[f64],
-    inliers: &[bool],
-    rms_mm: f64,
-    max_mm: f64,
+    plane: Plane,
+    points: &[Point3<f64>],
+    commands: &[f64],
+    fit: FitOutcome<'_>,
     detail: Value,
 ) -> StageResult {
+    let observations = obs
+        .iter()
+        .enumerate()
+        .map(|(i, o)| StageObservation {
+            frame: o.row.frame,
+            plane: Some(plane),
+            image: o.row.image(plane).map(|p| p.to_path_buf()),
+            uv: Some(o.uv),
+            point_mm: points.get(i).map_or([f64::NAN; 3], |p| [p.x, p.y, p.z]),
+            command: commands.get(i).copied().unwrap_or(0.0),
+            residual_mm: fit.residuals_mm.get(i).copied().unwrap_or(f64::NAN),
+            inlier: fit.inliers.get(i).copied().unwrap_or(false),
+        })
+        .collect::<Vec<_>>();
     StageResult {
         name: name.to_string(),
         frames,
-        used: inliers.iter().filter(|&&k| k).count(),
-        rms_mm,
-        max_mm,
-        outliers: obs
-            .iter()
-            .zip(inliers)
-            .filter(|(_, &k)| !k)
-            .map(|(o, _)| o.row.frame)
-            .collect(),
-        residuals_mm: obs
-            .iter()
-            .zip(residuals)
-            .map(|(o, &r)| (o.row.frame, r))
-            .collect(),
+        used: observations.iter().filter(|o| o.inlier).count(),
+        rms_mm: fit.rms_mm,
+        max_mm: fit.max_mm,
+        observations,
         detail,
     }
+}
+
+fn p3(p: &Point3<f64>) -> [f64; 3] {
+    [p.x, p.y, p.z]
+}
+
+fn v3(v: &Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
 }
 
 /// Procedure 1: the needle tip `P_t(0)` in `R`.
@@ -357,27 +410,34 @@ fn run_pivot(
     let poses: Vec<RightFlangeToBase> = stage.rows.iter().filter_map(|r| r.right).collect();
     let rep = pivot_calibrate(&poses, &opts.pivot).map_err(solver(&stage.name))?;
     let rows: Vec<&PoseRow> = stage.rows.iter().filter(|r| r.right.is_some()).collect();
+    let observations: Vec<StageObservation> = rows
+        .iter()
+        .zip(rep.residuals_mm.iter().zip(&rep.inliers))
+        .map(|(r, (&e, &k))| {
+            let tip = r.right.map_or(Point3::origin(), |rt| rt.0 * rep.tip_in_flange_mm);
+            StageObservation {
+                frame: r.frame,
+                plane: None,
+                image: None,
+                uv: None,
+                point_mm: p3(&tip),
+                command: 0.0,
+                residual_mm: e,
+                inlier: k,
+            }
+        })
+        .collect();
     let result = StageResult {
         name: stage.name.clone(),
         frames: stage.rows.len(),
         used: rep.inliers.iter().filter(|&&k| k).count(),
         rms_mm: rep.rms_mm,
         max_mm: rep.max_mm,
-        outliers: rows
-            .iter()
-            .zip(&rep.inliers)
-            .filter(|(_, &k)| !k)
-            .map(|(r, _)| r.frame)
-            .collect(),
-        residuals_mm: rows
-            .iter()
-            .zip(&rep.residuals_mm)
-            .map(|(r, &e)| (r.frame, e))
-            .collect(),
+        observations,
         detail: json!({
             "mean_mm": rep.mean_mm,
             "rotation_spread_deg": rep.rotation_spread_deg,
-            "pivot_in_base_mm": [rep.pivot_in_base_mm.x, rep.pivot_in_base_mm.y, rep.pivot_in_base_mm.z],
+            "pivot_in_base_mm": p3(&rep.pivot_in_base_mm),
         }),
     };
     Ok((rep.tip_in_flange_mm, result))
@@ -419,16 +479,13 @@ fn run_probe_init(
         "pixel_spread_ratio": rep.pixel_spread_ratio,
         "solver": rep.solver,
     });
-    let result = stage_result(
-        &name,
-        frames,
-        &obs,
-        &rep.residuals_mm,
-        &rep.inliers,
-        rep.rms_mm,
-        rep.max_mm,
-        detail,
-    );
+    let fit = FitOutcome {
+        residuals_mm: &rep.residuals_mm,
+        inliers: &rep.inliers,
+        rms_mm: rep.rms_mm,
+        max_mm: rep.max_mm,
+    };
+    let result = stage_result(&name, frames, &obs, plane, &points, &[], fit, detail);
     Ok((
         PlaneCalibration {
             image_to_flange: rep.image_to_flange,
@@ -466,17 +523,15 @@ fn run_needle_translation(
         "spacing_proportion": fit.spacing_proportion,
         "mm_per_mm": fit.mm_per_unit,
         "tip_at_zero_vs_pivot_mm": (at_zero - tip_mm).norm(),
+        "line": { "point_mm": p3(&fit.point_mm), "direction": v3(&fit.direction) },
     });
-    let result = stage_result(
-        &stage.name,
-        frames,
-        &obs,
-        &fit.residuals_mm,
-        &fit.inliers,
-        fit.rms_mm,
-        fit.max_mm,
-        detail,
-    );
+    let outcome = FitOutcome {
+        residuals_mm: &fit.residuals_mm,
+        inliers: &fit.inliers,
+        rms_mm: fit.rms_mm,
+        max_mm: fit.max_mm,
+    };
+    let result = stage_result(&stage.name, frames, &obs, Plane::S, &points, &commands, outcome, detail);
     Ok((fit.direction, result))
 }
 
@@ -517,17 +572,19 @@ fn run_probe_translation(
         .collect();
     let commands: Vec<f64> = obs.iter().map(|o| Motor::ProbeTranslation.value(o.row)).collect();
     let fit = fit_line(&displacements, &commands, &opts.line).map_err(solver(&stage.name))?;
-    let detail = json!({ "spacing_proportion": fit.spacing_proportion, "mm_per_mm": fit.mm_per_unit });
-    let result = stage_result(
-        &stage.name,
-        frames,
-        &obs,
-        &fit.residuals_mm,
-        &fit.inliers,
-        fit.rms_mm,
-        fit.max_mm,
-        detail,
-    );
+    let detail = json!({
+        "spacing_proportion": fit.spacing_proportion,
+        "mm_per_mm": fit.mm_per_unit,
+        "line": { "point_mm": p3(&fit.point_mm), "direction": v3(&fit.direction) },
+    });
+    let outcome = FitOutcome {
+        residuals_mm: &fit.residuals_mm,
+        inliers: &fit.inliers,
+        rms_mm: fit.rms_mm,
+        max_mm: fit.max_mm,
+    };
+    let result =
+        stage_result(&stage.name, frames, &obs, Plane::S, &displacements, &commands, outcome, detail);
     Ok((fit.direction, result))
 }
 
@@ -536,38 +593,32 @@ fn run_probe_rotation(
     session: &Session,
     tracks: &Tracks,
     t: &PlaneCalibration,
-    v_p: &Unit<Vector3<f64>>,
     opts: &CalibrateOptions,
     warnings: &mut Vec<Warning>,
 ) -> Result<(Unit<Vector3<f64>>, Point3<f64>, StageResult), CalibrateError> {
     let stage = required(session, StageKind::ProbeRotation, "rotation axis n and centre c0")?;
     let (frames, obs) = observations(stage, tracks, Plane::T, &[], warnings);
-    // L_T_T(d_p, theta) p = d_p v_p + Rot(theta) (L_T_T(0,0) p): undo the translation so the
-    // points turn about the axis through c0 (at d_p = 0) by -theta.
-    let points: Vec<Point3<f64>> = obs
-        .iter()
-        .map(|o| {
-            t.image_to_flange.0 * t.spacing.pixel_to_plane_mm(o.uv.0, o.uv.1)
-                + v_p.into_inner() * Motor::ProbeTranslation.value(o.row)
-        })
-        .collect();
+    // The still tip q = d_p v_p + Rot(n, c0, theta) w with w = L_T_T(0,0) p, so
+    // w = Rot(n, c0, -theta) (q - d_p v_p): at a constant d_p the points w turn by -theta
+    // about the axis through c0.
+    let points: Vec<Point3<f64>> =
+        obs.iter().map(|o| t.image_to_flange.0 * t.spacing.pixel_to_plane_mm(o.uv.0, o.uv.1)).collect();
     let angles: Vec<f64> = obs.iter().map(|o| -Motor::ProbeRotation.value(o.row)).collect();
     let fit = fit_circle(&points, &angles, &opts.circle).map_err(solver(&stage.name))?;
     let detail = json!({
         "radius_mm": fit.radius_mm,
         "angle_proportion": fit.angle_proportion,
         "solver": fit.solver,
+        "circle": { "center_mm": p3(&fit.center_mm), "axis": v3(&fit.axis), "radius_mm": fit.radius_mm },
     });
-    let result = stage_result(
-        &stage.name,
-        frames,
-        &obs,
-        &fit.residuals_mm,
-        &fit.inliers,
-        fit.rms_mm,
-        fit.max_mm,
-        detail,
-    );
+    let outcome = FitOutcome {
+        residuals_mm: &fit.residuals_mm,
+        inliers: &fit.inliers,
+        rms_mm: fit.rms_mm,
+        max_mm: fit.max_mm,
+    };
+    let commands: Vec<f64> = obs.iter().map(|o| Motor::ProbeRotation.value(o.row)).collect();
+    let result = stage_result(&stage.name, frames, &obs, Plane::T, &points, &commands, outcome, detail);
     Ok((fit.axis, fit.center_mm, result))
 }
 
@@ -652,7 +703,7 @@ pub fn calibrate(
     let (v_p, result) = run_probe_translation(session, tracks, &s, &needle, opts, &mut warnings)?;
     stages.push(result);
 
-    let (n, c0, result) = run_probe_rotation(session, tracks, &t, &v_p, opts, &mut warnings)?;
+    let (n, c0, result) = run_probe_rotation(session, tracks, &t, opts, &mut warnings)?;
     stages.push(result);
 
     let calibration = Calibration {

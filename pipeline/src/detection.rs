@@ -1,1 +1,295 @@
-//! (in progress)
+//! The detection stage: every frame of every stage through the S-tip or T-spot detector,
+//! in parallel over frames (rayon), streaming (each worker loads, detects and drops its
+//! frame), with deterministic output in job order.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use rayon::prelude::*;
+use truscal_detect::{detect_s_tip, detect_t_spots, SScratch, STipOptions, TScratch, TSpotOptions};
+use truscal_geometry::Plane;
+
+use crate::error::Warning;
+use crate::session::{load_frame, Session, SessionConfig};
+use crate::tracks::{image_key, TrackPoint, Tracks};
+
+/// Progress of a long run, reported from worker threads.
+pub trait Progress: Sync {
+    /// `total` units of work are about to start.
+    fn start(&self, total: usize);
+    /// One unit finished.
+    fn tick(&self);
+    /// All finished.
+    fn finish(&self);
+}
+
+/// Reports nothing.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoProgress;
+
+impl Progress for NoProgress {
+    fn start(&self, _total: usize) {}
+    fn tick(&self) {}
+    fn finish(&self) {}
+}
+
+/// Options of the detection stage: one detector options struct per plane.
+#[derive(Debug, Clone, Default)]
+pub struct DetectOptions {
+    /// S-plane tip detector.
+    pub s: STipOptions,
+    /// T-plane spot detector.
+    pub t: TSpotOptions,
+    /// Detect in this plane only (`None`: both).
+    pub plane: Option<Plane>,
+}
+
+impl DetectOptions {
+    /// Detector options for a session: the echo-to-axis shift is the needle radius
+    /// (`[needle] diameter_mm / 2`) over the plane's spacing along the beam (S: `sy`;
+    /// T: `sx`, the spacing taken as isotropic), the T fan apex from `[planes.T] apex_px`.
+    pub fn for_session(config: &SessionConfig) -> Self {
+        let mut o = Self::default();
+        if let Some(d) = config.needle.diameter_mm {
+            if let Some(sp) = config.spacing(Plane::S) {
+                o.s.axis_offset_px = 0.5 * d / sp.sy_mm;
+            }
+            if let Some(sp) = config.spacing(Plane::T) {
+                o.t.axis_offset_px = 0.5 * d / (0.5 * (sp.sx_mm + sp.sy_mm));
+            }
+        }
+        o.t.apex_px = config.plane(Plane::T).apex_px.map(|[u, v]| (u, v));
+        o
+    }
+}
+
+/// One frame to detect in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectJob {
+    /// Stage folder relative to the session (e.g. `validation/combined`).
+    pub stage: String,
+    /// Frame id.
+    pub frame: i64,
+    /// Plane of the image.
+    pub plane: Plane,
+    /// Image path relative to the stage folder.
+    pub image: PathBuf,
+    /// The image file.
+    pub path: PathBuf,
+    /// `poses.csv` of the stage and the row's line, for warnings.
+    pub poses_line: (PathBuf, usize),
+}
+
+/// The frames of every stage of `session` (both planes unless `plane` is given), in stage and
+/// row order.
+pub fn session_jobs(session: &Session, plane: Option<Plane>) -> Vec<DetectJob> {
+    let mut jobs = Vec::new();
+    for stage in &session.stages {
+        for row in &stage.rows {
+            for p in Plane::ALL {
+                if plane.is_some_and(|only| only != p) {
+                    continue;
+                }
+                if let Some(rel) = row.image(p) {
+                    jobs.push(DetectJob {
+                        stage: stage.name.clone(),
+                        frame: row.frame,
+                        plane: p,
+                        image: rel.to_path_buf(),
+                        path: stage.image_path(rel),
+                        poses_line: (stage.poses_file(), row.line),
+                    });
+                }
+            }
+        }
+    }
+    jobs
+}
+
+/// Time and count figures of a detection run.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct DetectStats {
+    /// Frames attempted.
+    pub frames: usize,
+    /// Frames with at least one detection.
+    pub found: usize,
+    /// Frames that could not be read.
+    pub unreadable: usize,
+    /// Wall time of the whole run, seconds.
+    pub wall_s: f64,
+    /// Time spent reading and decoding frames, summed over workers, seconds.
+    pub decode_s: f64,
+    /// Time spent in the detectors, summed over workers, seconds.
+    pub detect_s: f64,
+}
+
+impl DetectStats {
+    /// Frames per second of wall time.
+    pub fn frames_per_s(&self) -> f64 {
+        if self.wall_s > 0.0 {
+            self.frames as f64 / self.wall_s
+        } else {
+            0.0
+        }
+    }
+}
+
+struct JobOutcome {
+    points: Vec<TrackPoint>,
+    warning: Option<Warning>,
+}
+
+fn nanos(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// Runs the detectors on `jobs` in parallel on the current rayon pool; `progress` ticks
+/// once per finished frame (from worker threads). Unreadable frames give a warning naming the
+/// file and a "not found" track point; every job gives at least one track point.
+pub fn detect_jobs(
+    jobs: &[DetectJob],
+    opts: &DetectOptions,
+    progress: &dyn Progress,
+) -> (Tracks, Vec<Warning>, DetectStats) {
+    progress.start(jobs.len());
+    let started = Instant::now();
+    let decode_ns = AtomicU64::new(0);
+    let detect_ns = AtomicU64::new(0);
+    let unreadable = AtomicUsize::new(0);
+    let outcomes: Vec<JobOutcome> = jobs
+        .par_iter()
+        .map_init(
+            || (SScratch::default(), TScratch::default()),
+            |(ss, ts), job| {
+                let t0 = Instant::now();
+                let frame = load_frame(&job.path);
+                decode_ns.fetch_add(nanos(t0.elapsed()), Ordering::Relaxed);
+                let point = |uv: Option<(f64, f64)>, score: Option<f64>| TrackPoint {
+                    stage: job.stage.clone(),
+                    frame: job.frame,
+                    plane: job.plane,
+                    image: image_key(&job.image),
+                    uv,
+                    score,
+                };
+                let outcome = match frame {
+                    Err(e) => {
+                        unreadable.fetch_add(1, Ordering::Relaxed);
+                        JobOutcome {
+                            points: vec![point(None, None)],
+                            warning: Some(Warning::new(
+                                job.poses_line.0.clone(),
+                                Some(job.poses_line.1),
+                                format!("frame {} ({}): {e}: left out", job.frame, job.plane),
+                            )),
+                        }
+                    }
+                    Ok(img) => {
+                        let t1 = Instant::now();
+                        let found: Vec<(f64, f64, f64)> = match job.plane {
+                            Plane::S => detect_s_tip(&img, &opts.s, ss).map(|d| (d.u, d.v, d.score)).into_iter().collect(),
+                            Plane::T => detect_t_spots(&img, &opts.t, ts).iter().map(|d| (d.u, d.v, d.score)).collect(),
+                        };
+                        detect_ns.fetch_add(nanos(t1.elapsed()), Ordering::Relaxed);
+                        let points = if found.is_empty() {
+                            vec![point(None, Some(0.0))]
+                        } else {
+                            found.into_iter().map(|(u, v, s)| point(Some((u, v)), Some(s))).collect()
+                        };
+                        JobOutcome { points, warning: None }
+                    }
+                };
+                progress.tick();
+                outcome
+            },
+        )
+        .collect();
+    progress.finish();
+    let mut tracks = Tracks::new();
+    let mut warnings = Vec::new();
+    let mut found = 0;
+    for o in outcomes {
+        if o.points.iter().any(|p| p.uv.is_some()) {
+            found += 1;
+        }
+        for p in o.points {
+            tracks.push(p);
+        }
+        warnings.extend(o.warning);
+    }
+    let stats = DetectStats {
+        frames: jobs.len(),
+        found,
+        unreadable: unreadable.into_inner(),
+        wall_s: started.elapsed().as_secs_f64(),
+        decode_s: decode_ns.into_inner() as f64 * 1e-9,
+        detect_s: detect_ns.into_inner() as f64 * 1e-9,
+    };
+    (tracks, warnings, stats)
+}
+
+/// Frames decoded and detected together when streaming a sequence file (bounds memory).
+pub const SEQUENCE_CHUNK_FRAMES: usize = 64;
+
+/// Detects in every frame of a PLUS sequence (`.mha`) of one plane, streaming it in chunks
+/// of [`SEQUENCE_CHUNK_FRAMES`]; `stage` is the sequence's file name and `frame` its index,
+/// as the spec says for sequences. Pixels are in PLUS's MF orientation.
+pub fn detect_sequence(
+    path: &std::path::Path,
+    plane: Plane,
+    opts: &DetectOptions,
+    progress: &dyn Progress,
+) -> Result<(Tracks, DetectStats), crate::mha::MhaError> {
+    let started = Instant::now();
+    let mut reader = crate::mha::SequenceReader::open(path)?;
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    progress.start(reader.header.frame_count);
+    let mut tracks = Tracks::new();
+    let mut stats = DetectStats::default();
+    let mut index = 0usize;
+    loop {
+        let t0 = Instant::now();
+        let mut chunk = Vec::with_capacity(SEQUENCE_CHUNK_FRAMES);
+        for frame in reader.by_ref().take(SEQUENCE_CHUNK_FRAMES) {
+            chunk.push(frame?);
+        }
+        stats.decode_s += t0.elapsed().as_secs_f64();
+        if chunk.is_empty() {
+            break;
+        }
+        let t1 = Instant::now();
+        let found: Vec<Vec<(f64, f64, f64)>> = chunk
+            .par_iter()
+            .map_init(
+                || (SScratch::default(), TScratch::default()),
+                |(ss, ts), img| {
+                    let r = match plane {
+                        Plane::S => detect_s_tip(img, &opts.s, ss).map(|d| (d.u, d.v, d.score)).into_iter().collect(),
+                        Plane::T => detect_t_spots(img, &opts.t, ts).iter().map(|d| (d.u, d.v, d.score)).collect(),
+                    };
+                    progress.tick();
+                    r
+                },
+            )
+            .collect();
+        stats.detect_s += t1.elapsed().as_secs_f64();
+        for spots in found {
+            let frame = i64::try_from(index).unwrap_or(i64::MAX);
+            let point = |uv, score| TrackPoint { stage: name.clone(), frame, plane, image: name.clone(), uv, score };
+            stats.frames += 1;
+            if spots.is_empty() {
+                tracks.push(point(None, Some(0.0)));
+            } else {
+                stats.found += 1;
+                for (u, v, s) in spots {
+                    tracks.push(point(Some((u, v)), Some(s)));
+                }
+            }
+            index += 1;
+        }
+    }
+    progress.finish();
+    stats.wall_s = started.elapsed().as_secs_f64();
+    Ok((tracks, stats))
+}

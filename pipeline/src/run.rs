@@ -8,6 +8,7 @@ use thiserror::Error;
 use truscal_geometry::Plane;
 
 use crate::atomic::OutputDir;
+use crate::detection::{detect_jobs, session_jobs, DetectOptions, DetectStats, Progress};
 use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationRun};
 use crate::error::{PipelineError, Warning};
 use crate::session::{load_session, Session};
@@ -21,6 +22,8 @@ pub enum TrackSource {
     File(PathBuf),
     /// Each stage's own `labels.csv` (true or hand-labelled pixels).
     Labels,
+    /// Detect the needle in every frame (options derived from `session.toml`).
+    Detect,
 }
 
 /// Options of the calibrate job.
@@ -60,6 +63,8 @@ pub struct RunOutput {
     pub warnings: Vec<Warning>,
     /// The files written.
     pub written: Vec<PathBuf>,
+    /// Detection figures, when the tracks were detected.
+    pub detect_stats: Option<DetectStats>,
 }
 
 /// The image size (width, height) in pixels of each plane, read from the first frame of
@@ -89,9 +94,17 @@ pub fn plane_sizes(session: &Session) -> BTreeMap<Plane, (u32, u32)> {
 /// Loads `session_dir`, gets its tracks, calibrates, and writes `calibration.json` and
 /// `tracks.csv` into `out_dir` (each file through a temporary file and a rename; nothing is
 /// written when the calibration fails).
-pub fn run_calibration(session_dir: &Path, out_dir: &Path, opts: &RunOptions) -> Result<RunOutput, RunError> {
+pub fn run_calibration(
+    session_dir: &Path,
+    out_dir: &Path,
+    opts: &RunOptions,
+    progress: &dyn Progress,
+) -> Result<RunOutput, RunError> {
     let session = load_session(session_dir)?;
+    // Refuse an existing output folder before any long work.
+    OutputDir::prepare(out_dir, opts.force)?;
     let mut warnings = session.warnings.clone();
+    let mut detect_stats = None;
     let tracks = match &opts.tracks {
         TrackSource::File(path) => read_tracks_file(path, &session)?,
         TrackSource::Labels => {
@@ -99,8 +112,17 @@ pub fn run_calibration(session_dir: &Path, out_dir: &Path, opts: &RunOptions) ->
             warnings.extend(w);
             tracks
         }
+        TrackSource::Detect => {
+            let jobs = session_jobs(&session, None);
+            let (tracks, w, stats) = detect_jobs(&jobs, &DetectOptions::for_session(&session.config), progress);
+            warnings.extend(w);
+            detect_stats = Some(stats);
+            tracks
+        }
     };
-    finish(session, tracks, warnings, out_dir, opts)
+    let mut out = finish(session, tracks, warnings, out_dir, &RunOptions { force: true, ..opts.clone() })?;
+    out.detect_stats = detect_stats;
+    Ok(out)
 }
 
 /// Calibrates a loaded session from `tracks` and writes the outputs (see [`run_calibration`]).
@@ -140,5 +162,6 @@ pub fn finish(
         truth,
         warnings,
         written,
+        detect_stats: None,
     })
 }

@@ -105,7 +105,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     render_t_frame(&t_plane, &opts, &spec, frame_seed)
                 };
                 let name = format!("{plane}/{case}_{k:02}.png");
-                frame.image.save(out.join(&name))?;
+                save_png(&out.join(&name), &frame.image)?;
                 match frame.axis_px {
                     Some([u, v]) => writeln!(labels, "{name},{plane},{u:.4},{v:.4}")?,
                     None => writeln!(labels, "{name},{plane},,")?,
@@ -137,10 +137,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
            needle direction in the plane frame (x along u, y along v, z elevation).\n\n\
          Cases (S and T each): clean 4, no-needle 3, decoys 4 (two calcifications with shadows and a\n\
          second straight reflector), low-contrast 3 (needle echo -16 dB), heavy-speckle 3 (tissue\n\
-         +9 dB), out-of-plane 3 (tip 1.0, 1.7, 2.6 mm off the plane; elevation beam sigma 1 mm,\n\
-         labels empty below 10 % sensitivity).\n"
+         +9 dB), out-of-plane 3 (tip 1.0, 1.7, 2.6 mm off the plane; elevation beam sigma 1 mm; S\n\
+         labels empty below 10 % sensitivity at the tip; in T a tip past the plane still shows the\n\
+         shaft's cross-section, labelled where the axis crosses the plane).\n"
     );
     std::fs::write(out.join("README.md"), readme)?;
     println!("wrote {index} frames to {}", out.display());
+    Ok(())
+}
+
+/// Best PNG compression (speckle compresses poorly; keeps the set small).
+fn save_png(path: &std::path::Path, img: &image::GrayImage) -> Result<(), Box<dyn std::error::Error>> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
+    let w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    PngEncoder::new_with_quality(w, CompressionType::Best, FilterType::Adaptive).write_image(
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::L8,
+    )?;
     Ok(())
 }

@@ -127,8 +127,9 @@ pub struct Sweep {
 impl Sweep {
     /// The values of the sweep (empty when the step is not positive or the range is reversed).
     pub fn values(&self) -> Vec<f64> {
-        if !(self.step > 0.0) || !(self.end >= self.start) || !self.start.is_finite() || !self.end.is_finite()
-        {
+        let valid =
+            self.step > 0.0 && self.end >= self.start && self.start.is_finite() && self.end.is_finite();
+        if !valid {
             return Vec::new();
         }
         let n = ((self.end - self.start) / self.step + 1e-9).floor() as usize;

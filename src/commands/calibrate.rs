@@ -7,6 +7,7 @@ use anyhow::Context;
 use truscal_pipeline::calibrate::CalibrateOptions;
 use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
 
+use super::progress::Bar;
 use super::summary;
 
 /// Options of `truscal calibrate`.
@@ -19,7 +20,7 @@ pub struct Args {
     #[arg(long)]
     pub out: PathBuf,
     /// Calibrate from these pixel tracks (tracks.csv, or a labels-style file) instead of
-    /// detecting the needle in the frames.
+    /// detecting the needle in the frames (the default).
     #[arg(long, conflicts_with = "labels")]
     pub tracks: Option<PathBuf>,
     /// Calibrate from each stage's labels.csv (true or hand-labelled pixels).
@@ -96,10 +97,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         } else {
             args.out.join(session_name(session))
         };
-        match run_calibration(session, &out_dir, &opts) {
+        let bar = Bar::new("detecting", args.quiet);
+        match run_calibration(session, &out_dir, &opts, &bar) {
             Ok(out) => {
                 if !args.quiet {
                     println!("== {}", session.display());
+                    if let Some(st) = &out.detect_stats {
+                        println!("{}", summary::detect_stats(st));
+                    }
                     print!("{}", summary::render(&out));
                     summary::print_warnings(&out, 20);
                 }

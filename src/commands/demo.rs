@@ -9,6 +9,7 @@ use truscal_pipeline::calibrate::CalibrateOptions;
 use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
 use truscal_sim::SimOptions;
 
+use super::progress::Bar;
 use super::summary;
 
 /// Options of `truscal demo`.
@@ -50,12 +51,12 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         report.elapsed.as_secs_f64(),
         report.render_elapsed.as_secs_f64()
     );
-    let opts = RunOptions {
-        tracks: TrackSource::Labels,
-        calibrate: CalibrateOptions::default(),
-        force: true,
-    };
-    let out = run_calibration(&session_dir, &cal_dir, &opts)?;
+    let opts = RunOptions { tracks: TrackSource::Detect, calibrate: CalibrateOptions::default(), force: true };
+    println!("detecting the needle in every frame and calibrating into {}", cal_dir.display());
+    let out = run_calibration(&session_dir, &cal_dir, &opts, &Bar::new("detecting", false))?;
+    if let Some(st) = &out.detect_stats {
+        println!("{}", summary::detect_stats(st));
+    }
     print!("\n{}", summary::render(&out));
     summary::print_warnings(&out, 10);
     let sys = out.run.overall_validation();

@@ -2,5 +2,8 @@
 
 pub mod calibrate;
 pub mod demo;
+pub mod detect;
+pub mod evaluate;
+pub mod progress;
 pub mod simulate;
 pub mod summary;

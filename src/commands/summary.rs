@@ -2,6 +2,7 @@
 
 use std::fmt::Write as _;
 
+use truscal_pipeline::detection::DetectStats;
 use truscal_pipeline::run::RunOutput;
 
 /// The per-stage, per-state and (for simulated sessions) against-truth tables.
@@ -18,7 +19,7 @@ pub fn render(out: &RunOutput) -> String {
             st.name,
             st.frames,
             st.used,
-            st.outliers.len(),
+            st.outliers().len(),
             st.rms_mm,
             st.max_mm
         );
@@ -91,4 +92,19 @@ pub fn print_warnings(out: &RunOutput, limit: usize) {
         );
     }
     eprintln!("{} warning(s)", out.warnings.len());
+}
+
+/// One line of detection figures: frames, found, frames/s, and the time shares.
+pub fn detect_stats(st: &DetectStats) -> String {
+    let busy = (st.decode_s + st.detect_s).max(1e-12);
+    format!(
+        "detected in {} frames ({} found, {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect {:.0}%",
+        st.frames,
+        st.found,
+        st.unreadable,
+        st.wall_s,
+        st.frames_per_s(),
+        100.0 * st.decode_s / busy,
+        100.0 * st.detect_s / busy
+    )
 }

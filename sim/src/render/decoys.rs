@@ -82,11 +82,11 @@ pub(crate) fn render_decoy(
                 let rho = radius_mm * rng.random::<f64>().sqrt();
                 let ang = rng.random_range(0.0..std::f64::consts::TAU);
                 let p = [center_mm[0] + rho * ang.cos(), center_mm[1] + rho * ang.sin()];
-                let amp = peak * rng.random_range(0.5..1.0);
+                let amp = 2.5 * peak * rng.random_range(0.5..1.0);
                 let phase = rng.random_range(0.0..std::f64::consts::TAU);
-                splat(specular, grid, kps, grid.from_plane(p), amp, phase);
+                splat(specular, grid, kps, grid.beam_at(p), amp, Some(phase));
             }
-            let c = grid.from_plane(center_mm);
+            let c = grid.beam_at(center_mm);
             cast_shadow(
                 &mut shadows,
                 grid,
@@ -116,9 +116,9 @@ pub(crate) fn render_decoy(
                 let b = grid.beam_dir(p);
                 let b3 = Vector3::new(b[0], b[1], 0.0);
                 let sin = (b3 - d * b3.dot(&d)).norm();
-                let ar = grid.from_plane(p);
+                let ar = grid.beam_at(p);
                 let amp = density * step / grid.lat_step_mm(ar[1]) * sin.powf(opts.specular_exponent);
-                splat(specular, grid, kps, ar, amp, 0.0);
+                splat(specular, grid, kps, ar, amp, None);
                 cast_shadow(&mut shadows, grid, ar, 0.5 * step, ar[1] + 1.0, 0.4);
             }
         }

@@ -63,6 +63,8 @@ impl BeamGrid {
         let dphi = sx.min(sy) / focus_range;
         let half = plane.half_angle_deg.to_radians().clamp(0.01, 1.55);
         let n_lat = ((2.0 * half / dphi).ceil() as usize + 1).max(2);
+        // Symmetric about the middle beam, which points along +y.
+        let phi0 = -((n_lat - 1) as f64) * dphi / 2.0;
         Self {
             n_lat,
             n_ax,
@@ -71,7 +73,7 @@ impl BeamGrid {
             kind: GridKind::Convex {
                 apex_mm: apex,
                 r0_mm: r0,
-                phi0_rad: -half,
+                phi0_rad: phi0,
                 dphi_rad: dphi,
             },
         }
@@ -88,7 +90,7 @@ impl BeamGrid {
     }
 
     /// Plane-frame point (mm) of the beam-space position `(a, r)`.
-    pub fn to_plane(&self, a: f64, r: f64) -> [f64; 2] {
+    pub fn plane_at(&self, a: f64, r: f64) -> [f64; 2] {
         match self.kind {
             GridKind::Linear { sx_mm } => [a * sx_mm, r * self.ax_step_mm],
             GridKind::Convex {
@@ -105,7 +107,7 @@ impl BeamGrid {
     }
 
     /// Beam-space position `(a, r)` (fractional) of a plane-frame point (mm).
-    pub fn from_plane(&self, p: [f64; 2]) -> [f64; 2] {
+    pub fn beam_at(&self, p: [f64; 2]) -> [f64; 2] {
         match self.kind {
             GridKind::Linear { sx_mm } => [p[0] / sx_mm, p[1] / self.ax_step_mm],
             GridKind::Convex {
@@ -157,5 +159,27 @@ impl BeamGrid {
             && ar[1] >= -margin
             && ar[0] <= self.n_lat as f64 - 1.0 + margin
             && ar[1] <= self.n_ax as f64 - 1.0 + margin
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn beam_space_round_trips_and_beams_point_away_from_the_apex() {
+        let opts = RenderOptions::default();
+        let g = BeamGrid::convex(&ConvexPlane::default(), &opts).with_lateral_sigma(&opts);
+        let p = g.plane_at(123.4, 56.7);
+        let back = g.beam_at(p);
+        assert!((back[0] - 123.4).abs() < 1e-9 && (back[1] - 56.7).abs() < 1e-9);
+        // The middle beam points straight down (+y) from the apex (320, -80) px.
+        let mid = (g.n_lat - 1) as f64 / 2.0;
+        let q = g.plane_at(mid, 0.0);
+        assert!((q[0] - 38.4).abs() < 0.01 && (q[1] - (-9.6 + 10.0)).abs() < 0.01);
+        let b = g.beam_dir(g.plane_at(0.0, 100.0));
+        assert!(b[0] < -0.8, "leftmost beam tilts toward -x: {b:?}");
+        let l = BeamGrid::linear(&LinearPlane::default());
+        assert_eq!(l.beam_at(l.plane_at(10.0, 20.0)), [10.0, 20.0]);
     }
 }

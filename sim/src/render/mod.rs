@@ -49,9 +49,9 @@ pub struct RenderOptions {
     pub tgc_db_per_mm: f64,
     /// Electronic noise before TGC, dB relative to the tissue level. Default -52.
     pub noise_floor_db: f64,
-    /// Displayed dynamic range of the log compression, dB. Default 55.
+    /// Displayed dynamic range of the log compression, dB. Default 60.
     pub dynamic_range_db: f64,
-    /// Gray level of the mean tissue speckle amplitude (echogenicity 1). Default 70.
+    /// Gray level of the RMS tissue speckle amplitude (echogenicity 1). Default 75.
     pub tissue_gray: f64,
     /// Tissue brightness, dB (negative infinity: water, no tissue). Default 0.
     pub tissue_gain_db: f64,
@@ -60,10 +60,15 @@ pub struct RenderOptions {
     pub needle_echo_db: f64,
     /// Specular falloff: the wall echo scales with `sin(beam, needle)^specular_exponent`. Default 4.
     pub specular_exponent: f64,
-    /// Reverberation lines below the needle wall echo (spaced one diameter). Default 5.
+    /// Reverberation lines below the needle wall echo (spaced one diameter). Default 4.
     pub reverb_count: u32,
-    /// Loss of each reverberation relative to the previous line, dB. Default 5.
+    /// Loss of each reverberation relative to the previous line, dB. Default 7.
     pub reverb_decay_db: f64,
+    /// Ring-down (comet tail) behind the needle wall: level of the continuum just below the
+    /// wall echo, dB relative to the wall echo. Default -20.
+    pub ring_down_db: f64,
+    /// Decay length of the ring-down along the beam, mm (amplitude falls by 1/e). Default 2.0.
+    pub ring_down_mm: f64,
     /// Fraction of the tissue echo removed in the needle's acoustic shadow. Default 0.8.
     pub shadow_strength: f64,
     /// Elevation sensitivity below which a tip (T: cross-section) counts as not visible
@@ -82,13 +87,15 @@ impl Default for RenderOptions {
             attenuation_db_per_mm: 0.65,
             tgc_db_per_mm: 0.60,
             noise_floor_db: -52.0,
-            dynamic_range_db: 55.0,
-            tissue_gray: 70.0,
+            dynamic_range_db: 60.0,
+            tissue_gray: 75.0,
             tissue_gain_db: 0.0,
             needle_echo_db: 30.0,
             specular_exponent: 4.0,
-            reverb_count: 5,
-            reverb_decay_db: 5.0,
+            reverb_count: 4,
+            reverb_decay_db: 7.0,
+            ring_down_db: -20.0,
+            ring_down_mm: 2.0,
             shadow_strength: 0.8,
             visibility_threshold: 0.1,
         }
@@ -191,6 +198,7 @@ fn render_in_grid(
     let levels = needle::Levels {
         reference,
         lateral_sum: kernels.lateral_sum(),
+        axial_sum: kernels.axial_sum(),
         step_mm: 0.25 * spacing_mm[0].min(spacing_mm[1]),
     };
     if let Some(n) = &spec.needle {

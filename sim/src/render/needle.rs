@@ -16,6 +16,8 @@ pub(crate) struct Levels {
     pub reference: f64,
     /// Peak gain of a continuous lateral line per unit density (sum of lateral taps).
     pub lateral_sum: f64,
+    /// Peak gain of a coherent continuum along the beam (sum of axial envelope taps).
+    pub axial_sum: f64,
     /// Sampling step along reflectors, mm.
     pub step_mm: f64,
 }
@@ -34,10 +36,20 @@ pub(crate) fn no_shadows(grid: &BeamGrid) -> BeamShadows {
     vec![(f32::INFINITY, 0.0); grid.n_lat]
 }
 
-/// Adds a point echo of real amplitude `amp` and phase `phase` at fractional beam-space
-/// position `ar`, spread bilinearly over the four neighbours with phases corrected to the
-/// true range so the axial PSF stays coherent.
-pub(crate) fn splat(f: &mut Field, grid: &BeamGrid, k_per_sample: f64, ar: [f64; 2], amp: f64, phase: f64) {
+/// Adds a point echo of real amplitude `amp` at fractional beam-space position `ar`,
+/// spread bilinearly over the four neighbours with phases corrected to the true range.
+/// `phase: None` makes the echo coherent with every other coherent echo (a smooth
+/// specular surface seen with a steering-compensated aperture; directivity is modelled
+/// by the specular exponent instead); `Some(phi)` gives a scatterer of that phase.
+pub(crate) fn splat(
+    f: &mut Field,
+    grid: &BeamGrid,
+    k_per_sample: f64,
+    ar: [f64; 2],
+    amp: f64,
+    phase: Option<f64>,
+) {
+    let phase = phase.unwrap_or(k_per_sample * ar[1]);
     let (a0, r0) = (ar[0].floor(), ar[1].floor());
     let (fa, fr) = (ar[0] - a0, ar[1] - r0);
     for (da, wa) in [(0.0, 1.0 - fa), (1.0, fa)] {
@@ -83,13 +95,12 @@ pub(crate) fn cast_shadow(
     if hi < 0.0 {
         return;
     }
-    for a in lo..=hi as usize {
+    for (a, e) in shadows.iter_mut().enumerate().take(hi as usize + 1).skip(lo) {
         let taper = (hw + 0.5 - (a as f64 - ar[0]).abs()).clamp(0.0, 1.0);
         let s = (strength * taper) as f32;
         if s <= 0.0 {
             continue;
         }
-        let e = &mut shadows[a];
         e.0 = e.0.min(start_r as f32);
         e.1 = e.1.max(s);
     }
@@ -105,6 +116,32 @@ pub(crate) fn apply_shadows(transmission: &mut [f32], grid: &BeamGrid, shadows: 
         for r in r_lo..grid.n_ax {
             let ramp = ((r as f32 - start) / 3.0).clamp(0.0, 1.0);
             transmission[r * grid.n_lat + a] *= 1.0 - s.min(1.0) * ramp;
+        }
+    }
+}
+
+/// Ring-down: `source` (coherent wall echoes) smeared along each beam behind the echo by
+/// a decaying exponential (one-pole recursion, phase-advanced so it stays coherent), added
+/// to `out` with the gain `gain`.
+fn add_ring_down(out: &mut Field, source: &Field, grid: &BeamGrid, kps: f64, decay_mm: f64, gain: f64) {
+    if gain.is_nan() || gain <= 0.0 || decay_mm.is_nan() || decay_mm <= 0.0 {
+        return;
+    }
+    let alpha = (-grid.ax_step_mm / decay_mm).exp();
+    let (c, s) = ((alpha * kps.cos()) as f32, (alpha * kps.sin()) as f32);
+    let g = gain as f32;
+    let nl = grid.n_lat;
+    let mut yr = vec![0.0f32; nl];
+    let mut yi = vec![0.0f32; nl];
+    for r in 0..grid.n_ax {
+        for a in 0..nl {
+            let i = r * nl + a;
+            out.re[i] += g * yr[a];
+            out.im[i] += g * yi[a];
+            // y <- alpha * e^{ik} * (y + x)
+            let (xr, xi) = (yr[a] + source.re[i], yi[a] + source.im[i]);
+            yr[a] = c * xr - s * xi;
+            yi[a] = c * xi + s * xr;
         }
     }
 }
@@ -128,6 +165,7 @@ pub(crate) fn render_needle(
     let reverb_gain = 10f64.powf(-opts.reverb_decay_db / 20.0);
     let reverb_step = n.diameter_mm / grid.ax_step_mm;
     let mut shadows = no_shadows(grid);
+    let mut walls = Field::zeros(grid.n_lat, grid.n_ax);
     // Long enough to cross any image: the image diagonals are < 150 mm.
     let n_steps = (250.0 / step) as usize;
     for i in 0..n_steps {
@@ -143,7 +181,7 @@ pub(crate) fn render_needle(
         let b3 = Vector3::new(b[0], b[1], 0.0);
         let perp = b3 - d * b3.dot(&d);
         let sin = perp.norm();
-        let c = grid.from_plane([p.x, p.y]);
+        let c = grid.beam_at([p.x, p.y]);
         if !grid.contains(c, 3.0 + radius / grid.ax_step_mm) {
             continue;
         }
@@ -151,15 +189,16 @@ pub(crate) fn render_needle(
         if sin > 1e-3 {
             let wall = p - perp * (radius / sin);
             let w = opts.elevation_weight(wall.z);
-            let ar = grid.from_plane([wall.x, wall.y]);
+            let ar = grid.beam_at([wall.x, wall.y]);
             let amp = density * step / grid.lat_step_mm(ar[1]) * w * sin.powf(opts.specular_exponent);
             if amp > 0.0 {
-                splat(specular, grid, kps, ar, amp, 0.0);
+                splat(specular, grid, kps, ar, amp, None);
+                splat(&mut walls, grid, kps, ar, amp, None);
                 let mut ra = amp;
                 for k in 1..=opts.reverb_count {
                     ra *= reverb_gain;
                     let rr = [ar[0], ar[1] + k as f64 * reverb_step];
-                    splat(specular, grid, kps, rr, ra, 0.0);
+                    splat(specular, grid, kps, rr, ra, None);
                 }
             }
         }
@@ -173,4 +212,6 @@ pub(crate) fn render_needle(
         );
     }
     apply_shadows(transmission, grid, &shadows);
+    let ring_gain = 10f64.powf(opts.ring_down_db / 20.0) / levels.axial_sum.max(1e-9);
+    add_ring_down(specular, &walls, grid, kps, opts.ring_down_mm, ring_gain);
 }

@@ -22,7 +22,7 @@ pub(crate) fn convex_image(gray: &[f32], grid: &BeamGrid, plane: &ConvexPlane) -
     let [sx, sy] = plane.spacing_mm;
     let (nl, na) = (grid.n_lat, grid.n_ax);
     for (u, v, px) in img.enumerate_pixels_mut() {
-        let ar = grid.from_plane([u as f64 * sx, v as f64 * sy]);
+        let ar = grid.beam_at([u as f64 * sx, v as f64 * sy]);
         if !(ar[0] >= 0.0 && ar[1] >= 0.0 && ar[0] <= (nl - 1) as f64 && ar[1] <= (na - 1) as f64) {
             continue;
         }

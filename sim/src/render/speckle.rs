@@ -95,6 +95,15 @@ impl Kernels {
         self.lateral.iter().map(|v| *v as f64).sum()
     }
 
+    /// Sum of the axial envelope taps (peak gain of a coherent continuum along the beam).
+    pub fn axial_sum(&self) -> f64 {
+        self.axial_re
+            .iter()
+            .zip(&self.axial_im)
+            .map(|(r, i)| (*r as f64).hypot(*i as f64))
+            .sum()
+    }
+
     /// The field convolved with the axial (complex) then the lateral (real) kernel.
     pub fn convolve(&self, f: &Field) -> Field {
         let (nl, na) = (f.n_lat, f.n_ax);
@@ -139,6 +148,7 @@ impl Kernels {
 
 /// Fills `field` with tissue scatterers: complex Gaussian samples scaled by
 /// `sqrt(echogenicity) * gain * transmission`.
+#[allow(clippy::needless_range_loop)]
 pub(crate) fn fill_tissue<R: RngCore>(
     field: &mut Field,
     transmission: &[f32],
@@ -147,7 +157,7 @@ pub(crate) fn fill_tissue<R: RngCore>(
     gain: f64,
     rng: &mut R,
 ) {
-    if !(gain > 0.0) || !gain.is_finite() {
+    if !gain.is_finite() || gain <= 0.0 {
         return;
     }
     let nl = grid.n_lat;
@@ -165,7 +175,7 @@ pub(crate) fn fill_tissue<R: RngCore>(
         for a in 0..nl {
             let idx = r * nl + a;
             let p = match grid.kind {
-                GridKind::Linear { sx_mm } => [a as f64 * sx_mm, r as f64 * grid.ax_step_mm],
+                GridKind::Linear { .. } => grid.plane_at(a as f64, r as f64),
                 GridKind::Convex { apex_mm, r0_mm, .. } => {
                     let rho = r0_mm + r as f64 * grid.ax_step_mm;
                     let (s, c) = trig[a];

@@ -1,0 +1,234 @@
+//! Detection accuracy against labels: median / p95 / max error in pixels and millimetres per
+//! plane, found rate, and false positives on frames labelled as needle-free.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use truscal_geometry::{PixelSpacing, Plane};
+
+use crate::detection::{DetectJob, DetectOptions};
+use crate::error::{PipelineError, Warning};
+use crate::session::{Session, SessionConfig};
+use crate::tracks::{image_key, parse_labels, Tracks};
+
+/// Frames with labels, ready for detection.
+#[derive(Debug, Clone)]
+pub struct LabelledSet {
+    /// One detection job per labelled image and plane.
+    pub jobs: Vec<DetectJob>,
+    /// The label of each job (`None`: labelled as not visible).
+    pub labels: Vec<Option<(f64, f64)>>,
+    /// `session.toml` of the set (spacing, apex, needle diameter), default when absent.
+    pub config: SessionConfig,
+    /// Problems found while reading.
+    pub warnings: Vec<Warning>,
+}
+
+impl LabelledSet {
+    /// Detector options for the set (see [`DetectOptions::for_session`]).
+    pub fn detect_options(&self) -> DetectOptions {
+        DetectOptions::for_session(&self.config)
+    }
+}
+
+/// A folder of images with a `labels.csv` (`image,plane,u,v`, paths relative to the folder)
+/// and, optionally, a `session.toml` giving spacing, fan apex and needle diameter.
+pub fn labelled_folder(dir: &Path) -> Result<LabelledSet, PipelineError> {
+    let file = dir.join("labels.csv");
+    let bytes = std::fs::read(&file).map_err(|e| PipelineError::io(&file, "read", e))?;
+    let (labels, mut warnings) = parse_labels(&bytes, &file)?;
+    let toml = dir.join("session.toml");
+    let config = if toml.is_file() {
+        let text = std::fs::read_to_string(&toml).map_err(|e| PipelineError::io(&toml, "read", e))?;
+        let (config, w) = SessionConfig::parse(&text, &toml)?;
+        warnings.extend(w);
+        config
+    } else {
+        SessionConfig::default()
+    };
+    let stage = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut set = LabelledSet { jobs: Vec::new(), labels: Vec::new(), config, warnings };
+    for (i, l) in labels.labels.iter().enumerate() {
+        set.jobs.push(DetectJob {
+            stage: stage.clone(),
+            frame: i64::try_from(i).unwrap_or(i64::MAX),
+            plane: l.plane,
+            image: l.image.clone(),
+            path: dir.join(&l.image),
+            poses_line: (file.clone(), l.line),
+        });
+        set.labels.push(l.uv);
+    }
+    Ok(set)
+}
+
+/// Every stage's `labels.csv` of a session, as a labelled set.
+pub fn labelled_session(session: &Session) -> LabelledSet {
+    let mut set =
+        LabelledSet { jobs: Vec::new(), labels: Vec::new(), config: session.config.clone(), warnings: Vec::new() };
+    for stage in &session.stages {
+        let Some(labels) = &stage.labels else { continue };
+        for (i, l) in labels.labels.iter().enumerate() {
+            let frame = stage
+                .rows
+                .iter()
+                .find(|r| r.image(l.plane) == Some(l.image.as_path()))
+                .map_or(i64::try_from(i).unwrap_or(i64::MAX), |r| r.frame);
+            set.jobs.push(DetectJob {
+                stage: stage.name.clone(),
+                frame,
+                plane: l.plane,
+                image: l.image.clone(),
+                path: stage.image_path(&l.image),
+                poses_line: (labels.file.clone(), l.line),
+            });
+            set.labels.push(l.uv);
+        }
+    }
+    set
+}
+
+/// One frame's outcome, for listing the worst.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameOutcome {
+    /// Stage (or folder) name.
+    pub stage: String,
+    /// Image path relative to the stage folder.
+    pub image: String,
+    /// The image file.
+    pub path: PathBuf,
+    /// Label, pixels.
+    pub label: Option<(f64, f64)>,
+    /// Best detection, pixels.
+    pub detection: Option<(f64, f64)>,
+    /// Distance between them, pixels (`None` when either is missing).
+    pub error_px: Option<f64>,
+}
+
+/// Accuracy of one plane's detector on a labelled set.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlaneEvaluation {
+    /// The plane.
+    pub plane: Plane,
+    /// Frames whose label marks a visible needle.
+    pub visible: usize,
+    /// Of those, frames with a detection.
+    pub found: usize,
+    /// Frames labelled needle-free.
+    pub needle_free: usize,
+    /// Of those, frames with a detection (false positives).
+    pub false_positives: usize,
+    /// Median error over found frames, pixels.
+    pub median_px: f64,
+    /// 95th percentile error, pixels.
+    pub p95_px: f64,
+    /// Largest error, pixels.
+    pub max_px: f64,
+    /// Pixel spacing used for the millimetre figures (mean of sx, sy), when known.
+    pub mm_per_px: Option<f64>,
+    /// Frames, worst first (misses and false positives before the largest errors).
+    pub worst: Vec<FrameOutcome>,
+}
+
+impl PlaneEvaluation {
+    /// Found rate over visible frames (1 when there are none).
+    pub fn found_rate(&self) -> f64 {
+        if self.visible == 0 {
+            1.0
+        } else {
+            self.found as f64 / self.visible as f64
+        }
+    }
+
+    /// False-positive rate over needle-free frames (0 when there are none).
+    pub fn false_positive_rate(&self) -> f64 {
+        if self.needle_free == 0 {
+            0.0
+        } else {
+            self.false_positives as f64 / self.needle_free as f64
+        }
+    }
+}
+
+/// The `q`-quantile (0..1) of sorted values by linear interpolation; NaN when empty.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    match sorted.len() {
+        0 => f64::NAN,
+        1 => sorted[0],
+        n => {
+            let x = q.clamp(0.0, 1.0) * (n - 1) as f64;
+            let i = x.floor() as usize;
+            let j = (i + 1).min(n - 1);
+            sorted[i] + (sorted[j] - sorted[i]) * (x - i as f64)
+        }
+    }
+}
+
+/// Compares the detections in `tracks` with the set's labels, per plane; `worst` keeps at
+/// most `keep_worst` frames per plane.
+pub fn evaluate(set: &LabelledSet, tracks: &Tracks, keep_worst: usize) -> Vec<PlaneEvaluation> {
+    let mut by_plane: BTreeMap<Plane, Vec<FrameOutcome>> = BTreeMap::new();
+    for (job, label) in set.jobs.iter().zip(&set.labels) {
+        let key = image_key(&job.image);
+        let detection = tracks.at_image(&job.stage, &key, job.plane).find_map(|p| p.uv);
+        let error_px = match (label, detection) {
+            (Some(l), Some(d)) => Some(((l.0 - d.0).powi(2) + (l.1 - d.1).powi(2)).sqrt()),
+            _ => None,
+        };
+        by_plane.entry(job.plane).or_default().push(FrameOutcome {
+            stage: job.stage.clone(),
+            image: key,
+            path: job.path.clone(),
+            label: *label,
+            detection,
+            error_px,
+        });
+    }
+    by_plane
+        .into_iter()
+        .map(|(plane, mut frames)| {
+            let visible = frames.iter().filter(|f| f.label.is_some()).count();
+            let found = frames.iter().filter(|f| f.label.is_some() && f.detection.is_some()).count();
+            let needle_free = frames.iter().filter(|f| f.label.is_none()).count();
+            let false_positives = frames.iter().filter(|f| f.label.is_none() && f.detection.is_some()).count();
+            let mut errors: Vec<f64> = frames.iter().filter_map(|f| f.error_px).collect();
+            errors.sort_by(f64::total_cmp);
+            // Misses and false positives first, then by error.
+            let badness = |f: &FrameOutcome| match (f.label.is_some(), f.detection.is_some()) {
+                (true, false) | (false, true) => f64::INFINITY,
+                _ => f.error_px.unwrap_or(0.0),
+            };
+            frames.sort_by(|a, b| badness(b).total_cmp(&badness(a)));
+            frames.truncate(keep_worst);
+            let mm_per_px: Option<f64> =
+                set.config.spacing(plane).map(|s: PixelSpacing| 0.5 * (s.sx_mm + s.sy_mm));
+            PlaneEvaluation {
+                plane,
+                visible,
+                found,
+                needle_free,
+                false_positives,
+                median_px: quantile(&errors, 0.5),
+                p95_px: quantile(&errors, 0.95),
+                max_px: errors.last().copied().unwrap_or(f64::NAN),
+                mm_per_px,
+                worst: frames,
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_interpolate() {
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(quantile(&v, 0.5), 3.0);
+        assert!((quantile(&v, 0.95) - 4.8).abs() < 1e-12);
+        assert!(quantile(&[], 0.5).is_nan());
+        assert_eq!(quantile(&[7.0], 0.95), 7.0);
+    }
+}

@@ -1,0 +1,335 @@
+//! `report.html`: a self-contained calibration report (inline SVG plots and `data:` PNG
+//! thumbnails, no scripts, no network), deterministic (no dates: the same run gives the same
+//! bytes).
+//!
+//! Contents, each table and figure with a stable `id`:
+//! - header: session folder, stage and frame counts, warnings (`id="warnings"`, collapsible);
+//! - calibrated parameters (`table-parameters`: `P_t(0)`, `v_n` in `R`; `v_p`, `n`, `c0` in
+//!   `L`) and `L_T_S(0,0)`, `L_T_T(0,0)` as 4x4 matrices with their spacing
+//!   (`table-image-to-flange`, `table-image-to-flange-S`, `-T`);
+//! - the seed paper's tables: (a) `table-initial-accuracy` (and `table-initial-truth` for
+//!   simulated sessions), (b) `table-motion-fitting` (and `table-motion-truth`), (c)
+//!   `table-system-error` (per validation state and "all states");
+//! - figures: `plot-needle-translation`, `plot-probe-translation`, `plot-probe-rotation`,
+//!   `plot-validation-errors`; outliers are red crosses;
+//! - `thumbnails`: frames with the detection marked, worst residual first.
+//!
+//! Millimetres are shown with 3 decimals (`format!("{:.3}")`), proportions with 4, angles in
+//! degrees with 3.
+
+mod chart;
+mod html;
+mod plots;
+mod tables;
+mod thumbs;
+
+use std::fmt::Write as _;
+
+use crate::error::PipelineError;
+use crate::run::RunOutput;
+use crate::session::StageKind;
+use html::{esc, mm};
+
+/// Options of [`render_report`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReportOptions {
+    /// Number of frame thumbnails (worst residuals first); 0 for none. Default 12.
+    pub thumbnails: usize,
+    /// Side of each square thumbnail, px (clamped to 16..=1024). Default 160.
+    pub thumbnail_px: u32,
+}
+
+impl Default for ReportOptions {
+    fn default() -> Self {
+        Self {
+            thumbnails: 12,
+            thumbnail_px: 160,
+        }
+    }
+}
+
+/// The `id`s of the tables every report has.
+pub const TABLE_IDS: [&str; 5] = [
+    "table-parameters",
+    "table-image-to-flange",
+    "table-initial-accuracy",
+    "table-motion-fitting",
+    "table-system-error",
+];
+
+/// The `id`s of the figures every report has (a figure whose data is missing holds a note).
+pub const PLOT_IDS: [&str; 4] = [
+    "plot-needle-translation",
+    "plot-probe-translation",
+    "plot-probe-rotation",
+    "plot-validation-errors",
+];
+
+const STYLE: &str = r#"
+:root { --ink: #222; --muted: #666; --rule: #ccc; --band: #f4f6f8; --bad: #b3261e; }
+* { box-sizing: border-box; }
+body { font: 14px/1.45 -apple-system, "Segoe UI", "DejaVu Sans", Helvetica, Arial, sans-serif;
+  color: var(--ink); margin: 0; background: #fff; }
+main { max-width: 1000px; margin: 0 auto; padding: 24px 28px 48px; }
+h1 { font-size: 24px; margin: 0 0 6px; }
+h2 { font-size: 18px; margin: 32px 0 10px; padding-bottom: 4px; border-bottom: 2px solid var(--rule); }
+h3 { font-size: 15px; margin: 20px 0 6px; }
+code, .mono { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 13px; }
+.meta { color: var(--muted); margin: 2px 0; }
+.meta b { color: var(--ink); font-weight: 600; }
+.badge { display: inline-block; padding: 1px 8px; border-radius: 10px; background: var(--band); }
+.badge.warn { background: #fdecea; color: var(--bad); }
+table { border-collapse: collapse; margin: 8px 0 16px; width: 100%; }
+caption { text-align: left; font-weight: 600; padding: 4px 0 6px; }
+th, td { padding: 4px 8px; border-bottom: 1px solid #e3e3e3; text-align: right; vertical-align: top; }
+th[scope=row], td:first-child { text-align: left; }
+thead th { background: var(--band); border-bottom: 1px solid var(--rule); text-align: right; }
+thead th:first-child { text-align: left; }
+tfoot th, tfoot td { font-weight: 700; border-top: 2px solid var(--rule); }
+#table-parameters td:nth-child(3) { text-align: left; }
+.matrices { display: flex; flex-wrap: wrap; gap: 24px; }
+table.matrix { width: auto; font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 13px;
+  border-left: 2px solid var(--ink); border-right: 2px solid var(--ink); }
+table.matrix caption { font-family: -apple-system, "Segoe UI", "DejaVu Sans", Arial, sans-serif; font-size: 14px; }
+table.matrix td { border: none; padding: 2px 10px; }
+table.matrix tr.spacing td { font-family: -apple-system, "Segoe UI", "DejaVu Sans", Arial, sans-serif;
+  text-align: left; color: var(--muted); border-top: 1px solid #e3e3e3; }
+figure { margin: 12px 0 24px; break-inside: avoid; page-break-inside: avoid; }
+figure svg { width: 100%; height: auto; display: block; border: 1px solid #e6e6e6; }
+figcaption { color: var(--muted); font-size: 13px; margin-top: 4px; }
+.note { color: var(--muted); font-style: italic; }
+details { background: var(--band); padding: 6px 10px; border-radius: 4px; margin: 10px 0; }
+details summary { cursor: pointer; font-weight: 600; }
+details li { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 12px; word-break: break-all; }
+.thumbs { display: flex; flex-wrap: wrap; gap: 12px; }
+.thumb { margin: 0; width: calc(var(--px) + 2px); break-inside: avoid; }
+.thumb img { display: block; border: 1px solid #999; image-rendering: auto; }
+.thumb figcaption { font-size: 11.5px; line-height: 1.3; color: var(--ink); }
+.thumb figcaption .err { font-weight: 700; }
+.thumb.outlier figcaption .err { color: var(--bad); }
+@media print {
+  main { max-width: none; padding: 0; }
+  details { background: none; }
+  details > *:not(summary) { display: block; }
+  h2 { break-after: avoid; }
+  table { break-inside: avoid; }
+}
+"#;
+
+fn header(out: &mut String, o: &RunOutput) {
+    let s = &o.session;
+    let frames: usize = s.stages.iter().map(|st| st.rows.len()).sum();
+    let _ = write!(
+        out,
+        "<header>\n<h1>truscal calibration report</h1>\n<p class=\"meta\"><b>Session:</b> <code>{}</code></p>\n",
+        esc(&s.root.display().to_string())
+    );
+    let _ = writeln!(
+        out,
+        "<p class=\"meta\"><b>Stages:</b> {} ({} recorded states, {} track points); <b>ground truth:</b> {}</p>",
+        s.stages.len(),
+        frames,
+        o.tracks.len(),
+        if o.truth.is_some() { "truth.json compared" } else { "none" }
+    );
+    let sys = o.run.overall_validation();
+    let _ = writeln!(
+        out,
+        "<p class=\"meta\"><b>System error (all states):</b> MAE {} mm, RMSE {} mm, SD {} mm over {} tips</p>",
+        mm(sys.mae_mm),
+        mm(sys.rmse_mm),
+        mm(sys.sd_mm),
+        sys.n
+    );
+    let n = o.warnings.len();
+    let class = if n > 0 { "badge warn" } else { "badge" };
+    let _ = writeln!(
+        out,
+        "<p class=\"meta\"><b>Warnings:</b> <span class=\"{class}\" id=\"warning-count\">{n}</span></p>"
+    );
+    let _ = writeln!(
+        out,
+        "<details id=\"warnings\"><summary>{n} warning{}</summary>",
+        if n == 1 { "" } else { "s" }
+    );
+    if n == 0 {
+        out.push_str("<p class=\"note\">No warnings.</p>\n");
+    } else {
+        out.push_str("<ol>\n");
+        for w in &o.warnings {
+            let _ = writeln!(out, "<li>{}</li>", esc(&w.to_string()));
+        }
+        out.push_str("</ol>\n");
+    }
+    out.push_str("</details>\n</header>\n");
+}
+
+fn figure(out: &mut String, id: &str, svg: Result<String, String>, caption: &str) {
+    let _ = writeln!(out, "<figure id=\"{id}\">");
+    match svg {
+        Ok(svg) => out.push_str(&svg),
+        Err(why) => {
+            let _ = write!(out, "<p class=\"note\">Not drawn: {}</p>", esc(&why));
+        }
+    }
+    let _ = writeln!(out, "\n<figcaption>{caption}</figcaption>\n</figure>");
+}
+
+fn figures(out: &mut String, o: &RunOutput) {
+    out.push_str("<h2>Trajectory fits (cf. Fig. 7 of the paper)</h2>\n");
+    let kinds = [
+        (
+            StageKind::NeedleTranslation,
+            "plot-needle-translation",
+            "R",
+            "needle translation d_n (mm)",
+            "Needle translation: the S-plane tip mapped into R while the needle advances, in \
+             coordinates along and across the fitted line v<sub>n</sub> (across-line offsets \
+             magnified); the along-line position against d<sub>n</sub>; residuals against d<sub>n</sub>.",
+        ),
+        (
+            StageKind::ProbeTranslation,
+            "plot-probe-translation",
+            "L",
+            "probe translation d_p (mm)",
+            "Probe translation: the displacement d<sub>p</sub>·v<sub>p</sub> in L, in coordinates along \
+             and across the fitted line v<sub>p</sub>; the along-line position against d<sub>p</sub>; \
+             residuals against d<sub>p</sub>.",
+        ),
+    ];
+    for (kind, id, frame, motor, caption) in kinds {
+        let title = kind.folder();
+        let _ = writeln!(out, "<h3>{title}</h3>");
+        let svg = tables::stage(&o.run, title)
+            .ok_or_else(|| format!("stage {title} was not run"))
+            .and_then(|s| plots::translation_figure(s, frame, motor));
+        figure(out, id, svg, &format!("{caption} Blue: inliers; red crosses: outliers."));
+    }
+    out.push_str("<h3>probe-rotation</h3>\n");
+    let svg = tables::stage(&o.run, "probe-rotation")
+        .ok_or_else(|| "stage probe-rotation was not run".to_string())
+        .and_then(plots::rotation_figure);
+    figure(
+        out,
+        "plot-probe-rotation",
+        svg,
+        "Probe rotation: the T-plane points in L (at d<sub>p</sub> = 0, θ = 0) projected onto the fitted \
+         circle's plane, with the circle and its centre c<sub>0</sub>; radial and axial deviations and \
+         residuals against the commanded angle θ. Blue: inliers; red crosses: outliers.",
+    );
+    out.push_str("<h2>Validation error distribution</h2>\n");
+    let fence = plots::upper_fence(
+        &o.run
+            .validation
+            .iter()
+            .flat_map(|v| v.points.iter().map(|p| p.error_mm))
+            .collect::<Vec<_>>(),
+    );
+    let fence_text = if fence.is_finite() {
+        format!("errors above Q3 + 1.5 IQR = {} mm are red crosses", mm(fence))
+    } else {
+        "too few errors for an outlier fence".to_string()
+    };
+    figure(
+        out,
+        "plot-validation-errors",
+        plots::validation_figure(&o.run.validation),
+        &format!(
+            "Tip error |B_T_R P(d<sub>n</sub>) − B_T_L L_T_img(d<sub>p</sub>, θ) p| of every validation \
+             frame: histogram over all states (dashed: MAE) and per state; {fence_text}."
+        ),
+    );
+}
+
+fn thumbnails(out: &mut String, o: &RunOutput, opts: &ReportOptions) {
+    out.push_str("<h2>Frames with the largest errors</h2>\n<section id=\"thumbnails\">\n");
+    if opts.thumbnails == 0 {
+        out.push_str("<p class=\"note\">Thumbnails turned off.</p>\n</section>\n");
+        return;
+    }
+    let t = thumbs::make(o, opts.thumbnails, opts.thumbnail_px);
+    let px = opts.thumbnail_px.clamp(16, 1024);
+    let _ = writeln!(
+        out,
+        "<p class=\"note\">Validation errors and stage residuals, worst first; a {crop}×{crop} px crop \
+         around the detected pixel (red cross) scaled to {px}×{px} px.</p>",
+        crop = thumbs::CROP_PX
+    );
+    let _ = writeln!(out, "<div class=\"thumbs\" style=\"--px: {px}px\">");
+    for th in &t.shown {
+        let c = &th.candidate;
+        let class = if c.inlier { "thumb" } else { "thumb outlier" };
+        let alt = format!("{} frame {} plane {}", c.stage, c.frame, c.plane);
+        let _ = writeln!(
+            out,
+            "<figure class=\"{class}\"><img width=\"{px}\" height=\"{px}\" alt=\"{}\" \
+             src=\"data:image/png;base64,{}\"><figcaption>{}<br>frame {} · plane {} · uv ({}, {})<br>\
+             {}: <span class=\"err\">{} mm</span>{}</figcaption></figure>",
+            esc(&alt),
+            th.png_base64,
+            esc(&c.stage),
+            c.frame,
+            c.plane,
+            html::num(c.uv.0, 1),
+            html::num(c.uv.1, 1),
+            c.kind,
+            mm(c.error_mm),
+            if c.inlier { "" } else { " (outlier)" }
+        );
+    }
+    out.push_str("</div>\n");
+    if t.shown.is_empty() {
+        out.push_str("<p class=\"note\">No frame could be shown.</p>\n");
+    }
+    if !t.skipped.is_empty() || t.not_tried > 0 {
+        let _ = writeln!(
+            out,
+            "<details id=\"thumbnails-skipped\" open><summary>{} frame{} could not be read</summary><ul>",
+            t.skipped.len(),
+            if t.skipped.len() == 1 { "" } else { "s" }
+        );
+        for s in &t.skipped {
+            let _ = writeln!(out, "<li>{}</li>", esc(s));
+        }
+        if t.not_tried > 0 {
+            let _ = writeln!(out, "<li>{} further frames not tried</li>", t.not_tried);
+        }
+        out.push_str("</ul></details>\n");
+    }
+    out.push_str("</section>\n");
+}
+
+/// The calibration report of a run as one self-contained HTML document.
+///
+/// Frames that cannot be read are skipped with a note in the report; a figure whose data is
+/// missing holds a note instead. The output depends only on `out` and `opts` (and the frame
+/// files): no dates, no randomness. Errors are reserved for future inputs; this version
+/// always returns `Ok`.
+pub fn render_report(out: &RunOutput, opts: &ReportOptions) -> Result<String, PipelineError> {
+    let mut h = String::with_capacity(1 << 20);
+    h.push_str("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n");
+    h.push_str("<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n");
+    let name = out
+        .session
+        .root
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| out.session.root.display().to_string());
+    let _ = writeln!(h, "<title>truscal calibration report: {}</title>", esc(&name));
+    let _ = writeln!(h, "<style>{STYLE}</style>\n</head>\n<body>\n<main>");
+    header(&mut h, out);
+    h.push_str("<h2>Calibrated parameters</h2>\n");
+    h.push_str(
+        "<p class=\"note\">R: right flange (needle end-effector); L: left flange (probe end-effector); \
+         image planes in mm with z = 0 in plane, pixel (u, v) at (u·s<sub>x</sub>, v·s<sub>y</sub>).</p>\n",
+    );
+    tables::parameters(&mut h, &out.run);
+    h.push_str("<h2>Accuracy tables</h2>\n");
+    tables::initial_accuracy(&mut h, &out.run, out.truth.as_ref());
+    tables::motion_fitting(&mut h, &out.run, out.truth.as_ref());
+    tables::system_error(&mut h, &out.run);
+    figures(&mut h, out);
+    thumbnails(&mut h, out, opts);
+    h.push_str("</main>\n</body>\n</html>\n");
+    Ok(h)
+}

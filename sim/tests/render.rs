@@ -1,0 +1,307 @@
+//! Frame-level rendering: the needle is where the label says, hard cases do what they claim.
+
+use image::GrayImage;
+use nalgebra::Vector3;
+use truscal_sim::{
+    render_s_frame, render_t_frame, ConvexPlane, Decoy, FrameSpec, LinearPlane, PlaneNeedle, RenderOptions,
+    TissueMap,
+};
+
+fn mean_box(img: &GrayImage, u0: i64, u1: i64, v0: i64, v1: i64) -> f64 {
+    let (mut s, mut n) = (0.0f64, 0.0f64);
+    for v in v0.max(0)..=v1.min(img.height() as i64 - 1) {
+        for u in u0.max(0)..=u1.min(img.width() as i64 - 1) {
+            s += img.get_pixel(u as u32, v as u32).0[0] as f64;
+            n += 1.0;
+        }
+    }
+    s / n.max(1.0)
+}
+
+fn max_box(img: &GrayImage, u0: i64, u1: i64, v0: i64, v1: i64) -> (f64, i64, i64) {
+    let mut best = (-1.0, 0, 0);
+    for v in v0.max(0)..=v1.min(img.height() as i64 - 1) {
+        for u in u0.max(0)..=u1.min(img.width() as i64 - 1) {
+            let g = img.get_pixel(u as u32, v as u32).0[0] as f64;
+            if g > best.0 {
+                best = (g, u, v);
+            }
+        }
+    }
+    best
+}
+
+fn s_needle(tip: [f64; 2], elevation_mm: f64, tilt_deg: f64) -> PlaneNeedle {
+    let a = tilt_deg.to_radians();
+    PlaneNeedle::from_pixel(
+        tip,
+        elevation_mm,
+        Vector3::new(a.cos(), a.sin(), 0.0),
+        [0.1, 0.1],
+        1.27,
+    )
+}
+
+/// Mean brightness along the needle wall (half a diameter above the axis), `from..to`
+/// pixels behind the tip (negative: beyond the tip), with the brightest of +-2 rows.
+fn along_wall(img: &GrayImage, n: &PlaneNeedle, from_px: f64, to_px: f64) -> f64 {
+    let d = n.direction;
+    let (tu, tv) = (n.tip_mm.x / 0.1, n.tip_mm.y / 0.1 - 0.5 * n.diameter_mm / 0.1);
+    let mut s = 0.0;
+    let mut k = 0.0;
+    let mut t = from_px;
+    while t <= to_px {
+        let (u, v) = (tu - d.x * t, tv - d.y * t);
+        let (g, _, _) = max_box(
+            img,
+            u.round() as i64,
+            u.round() as i64,
+            v.round() as i64 - 2,
+            v.round() as i64 + 2,
+        );
+        s += g;
+        k += 1.0;
+        t += 1.0;
+    }
+    s / k
+}
+
+#[test]
+fn s_needle_is_bright_behind_the_label_and_drops_beyond_the_tip() {
+    let plane = LinearPlane::default();
+    let opts = RenderOptions::default();
+    for (i, (tip, tilt)) in [
+        ([420.0, 300.0], 0.0),
+        ([600.5, 180.25], 8.0),
+        ([300.0, 450.0], -9.0),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let n = s_needle(tip, 0.0, tilt);
+        let f = render_s_frame(&plane, &opts, &FrameSpec::with_needle(Some(n)), 40 + i as u64);
+        let l = f.axis_px.expect("visible");
+        assert!((l[0] - tip[0]).abs() < 1e-9 && (l[1] - tip[1]).abs() < 1e-9);
+        let shaft = along_wall(&f.image, &n, 10.0, 80.0);
+        let beyond = along_wall(&f.image, &n, -80.0, -15.0);
+        let background = mean_box(&f.image, 0, 799, 20, 60);
+        assert!(shaft > background + 80.0, "shaft {shaft} background {background}");
+        assert!(shaft - beyond > 60.0, "shaft {shaft} beyond {beyond}");
+        // The echo is the wall nearest the transducer, above the axis label.
+        let (_, _, vmax) = max_box(
+            &f.image,
+            tip[0] as i64 - 40,
+            tip[0] as i64 - 20,
+            tip[1] as i64 - 15,
+            tip[1] as i64 + 3,
+        );
+        let expect_v = tip[1] - 6.35 - 30.0 * tilt.to_radians().tan();
+        assert!(
+            (vmax as f64 - expect_v).abs() < 4.0,
+            "wall echo at v {vmax}, expected {expect_v}"
+        );
+        // Acoustic shadow: below the reverberations, darker than beside the needle.
+        let below = mean_box(
+            &f.image,
+            tip[0] as i64 - 60,
+            tip[0] as i64 - 20,
+            tip[1] as i64 + 80,
+            tip[1] as i64 + 120,
+        );
+        let beside = mean_box(
+            &f.image,
+            tip[0] as i64 + 40,
+            tip[0] as i64 + 80,
+            tip[1] as i64 + 80,
+            tip[1] as i64 + 120,
+        );
+        assert!(below + 15.0 < beside, "shadow {below} vs beside {beside}");
+    }
+}
+
+#[test]
+fn out_of_plane_needle_is_dimmer_and_unlabelled_when_far() {
+    let plane = LinearPlane::default();
+    let opts = RenderOptions::default();
+    let bright = |z: f64| {
+        let n = s_needle([450.0, 300.0], z, 0.0);
+        let f = render_s_frame(&plane, &opts, &FrameSpec::with_needle(Some(n)), 7);
+        (along_wall(&f.image, &n, 10.0, 100.0), f.axis_px)
+    };
+    let (b0, l0) = bright(0.0);
+    let (b1, l1) = bright(1.2);
+    let (b3, l3) = bright(3.0);
+    assert!(l0.is_some() && l1.is_some() && l3.is_none());
+    assert!(b0 > b1 + 10.0, "in plane {b0}, 1.2 mm off {b1}");
+    assert!(b1 > b3 + 10.0, "1.2 mm off {b1}, 3 mm off {b3}");
+}
+
+#[test]
+fn t_cross_section_is_a_bright_spot_at_the_label_with_a_comet_tail() {
+    let plane = ConvexPlane::default();
+    let opts = RenderOptions::default();
+    for (i, (tip, d)) in [
+        ([320.0, 200.0], Vector3::new(0.0, 0.0, 1.0)),
+        ([200.0, 150.0], Vector3::new(0.2, -0.1, 1.0)),
+        ([450.0, 330.0], Vector3::new(-0.15, 0.2, 1.0)),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let n = PlaneNeedle::from_pixel(tip, 0.0, d, plane.spacing_mm, 1.27);
+        let f = render_t_frame(&plane, &opts, &FrameSpec::with_needle(Some(n)), 90 + i as u64);
+        let l = f.axis_px.expect("visible");
+        assert!((l[0] - tip[0]).abs() < 1e-9 && (l[1] - tip[1]).abs() < 1e-9);
+        let (g, u, v) = max_box(
+            &f.image,
+            tip[0] as i64 - 12,
+            tip[0] as i64 + 12,
+            tip[1] as i64 - 12,
+            tip[1] as i64 + 12,
+        );
+        let dist = ((u as f64 - tip[0]).powi(2) + (v as f64 - tip[1]).powi(2)).sqrt();
+        assert!(dist < 9.0, "brightest pixel {dist} px from the label");
+        let background = mean_box(&f.image, 280, 360, 400, 440);
+        assert!(g > background + 100.0, "spot {g} background {background}");
+        let near = mean_box(
+            &f.image,
+            tip[0] as i64 - 3,
+            tip[0] as i64 + 3,
+            tip[1] as i64 - 8,
+            tip[1] as i64 + 2,
+        );
+        assert!(
+            near > background + 50.0,
+            "near the label {near} vs background {background}"
+        );
+        // Comet tail: radially below the spot brighter than beside it at the same range.
+        let (ax, ay) = (plane.apex_px[0], plane.apex_px[1]);
+        let (rx, ry) = ((tip[0] - ax), (tip[1] - ay));
+        let rn = rx.hypot(ry);
+        let (ux, uy) = (rx / rn, ry / rn);
+        let sample = |along: f64, across: f64| {
+            let (u, v) = (
+                tip[0] + ux * along - uy * across,
+                tip[1] + uy * along + ux * across,
+            );
+            mean_box(&f.image, u as i64 - 1, u as i64 + 1, v as i64 - 1, v as i64 + 1)
+        };
+        let tail = (8..40).map(|k| sample(k as f64, 0.0)).fold(0.0, f64::max);
+        let side = (8..40).map(|k| sample(k as f64, 25.0)).fold(0.0, f64::max);
+        assert!(tail > side + 30.0, "tail {tail} vs side {side}");
+    }
+}
+
+#[test]
+fn t_outside_the_fan_is_black() {
+    let plane = ConvexPlane::default();
+    let f = render_t_frame(
+        &plane,
+        &RenderOptions::default(),
+        &FrameSpec::with_needle(None),
+        1,
+    );
+    assert!(f.axis_px.is_none());
+    // The top corners lie outside the 65 degree fan.
+    assert_eq!(f.image.get_pixel(0, 0).0[0], 0);
+    assert_eq!(f.image.get_pixel(639, 0).0[0], 0);
+    assert!(mean_box(&f.image, 300, 340, 200, 240) > 30.0);
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_speckle() {
+    let plane = LinearPlane::default();
+    let opts = RenderOptions::default();
+    let spec = FrameSpec::with_needle(Some(s_needle([400.0, 300.0], 0.0, 3.0)));
+    let a = render_s_frame(&plane, &opts, &spec, 5);
+    let b = render_s_frame(&plane, &opts, &spec, 5);
+    let c = render_s_frame(&plane, &opts, &spec, 6);
+    assert_eq!(a.image.as_raw(), b.image.as_raw());
+    assert_ne!(a.image.as_raw(), c.image.as_raw());
+    let tp = ConvexPlane::default();
+    let ts = FrameSpec::with_needle(None);
+    assert_eq!(
+        render_t_frame(&tp, &opts, &ts, 9).image.as_raw(),
+        render_t_frame(&tp, &opts, &ts, 9).image.as_raw()
+    );
+}
+
+#[test]
+fn hard_cases_change_the_picture_as_documented() {
+    let plane = LinearPlane::default();
+    let opts = RenderOptions::default();
+    let n = s_needle([450.0, 250.0], 0.0, 0.0);
+    let clean = render_s_frame(&plane, &opts, &FrameSpec::with_needle(Some(n)), 3);
+    // No needle: no label and no bright wall.
+    let none = render_s_frame(&plane, &opts, &FrameSpec::with_needle(None), 3);
+    assert!(none.axis_px.is_none());
+    assert!(along_wall(&clean.image, &n, 10.0, 80.0) > along_wall(&none.image, &n, 10.0, 80.0) + 60.0);
+    // Low contrast: dimmer needle, same label.
+    let low = render_s_frame(
+        &plane,
+        &opts,
+        &FrameSpec {
+            needle_gain_db: -16.0,
+            ..FrameSpec::with_needle(Some(n))
+        },
+        3,
+    );
+    assert_eq!(low.axis_px, clean.axis_px);
+    let (bc, bl) = (
+        along_wall(&clean.image, &n, 10.0, 80.0),
+        along_wall(&low.image, &n, 10.0, 80.0),
+    );
+    assert!(bc > bl + 40.0, "clean {bc} low {bl}");
+    // Heavy speckle: brighter tissue.
+    let heavy = render_s_frame(
+        &plane,
+        &opts,
+        &FrameSpec {
+            tissue_gain_db: 9.0,
+            ..FrameSpec::with_needle(Some(n))
+        },
+        3,
+    );
+    let bg = |f: &GrayImage| mean_box(f, 0, 799, 50, 150);
+    assert!(bg(&heavy.image) > bg(&clean.image) + 20.0);
+    // Decoys: a calcification is a bright spot with a shadow.
+    let calc = render_s_frame(
+        &plane,
+        &opts,
+        &FrameSpec {
+            decoys: vec![Decoy::Calcification {
+                center_mm: [20.0, 40.0],
+                radius_mm: 0.8,
+                echo_db: 28.0,
+            }],
+            ..FrameSpec::with_needle(None)
+        },
+        3,
+    );
+    let (g, _, _) = max_box(&calc.image, 190, 210, 390, 410);
+    assert!(g > 180.0, "calcification peak {g}");
+    let shadow = mean_box(&calc.image, 196, 204, 440, 500);
+    let beside = mean_box(&calc.image, 236, 244, 440, 500);
+    assert!(
+        shadow + 15.0 < beside,
+        "calcification shadow {shadow} vs {beside}"
+    );
+    // A prostate-like map: the gland is darker than the background.
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(4);
+    let mut tissue = TissueMap::random_prostate([80.0, 60.0], [40.0, 30.0], &mut rng);
+    tissue.regions.truncate(1);
+    let g0 = tissue.regions[0];
+    let f = render_s_frame(
+        &plane,
+        &opts,
+        &FrameSpec {
+            tissue,
+            ..FrameSpec::with_needle(None)
+        },
+        3,
+    );
+    let (cu, cv) = ((g0.center_mm[0] / 0.1) as i64, (g0.center_mm[1] / 0.1) as i64);
+    let inside = mean_box(&f.image, cu - 30, cu + 30, cv - 30, cv + 30);
+    let outside = mean_box(&f.image, 0, 40, cv - 30, cv + 30);
+    assert!(inside + 10.0 < outside, "gland {inside} vs beside {outside}");
+}

@@ -1,0 +1,167 @@
+//! `truscal detect`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use truscal_geometry::Plane;
+use truscal_pipeline::atomic::OutputDir;
+use truscal_pipeline::detection::{detect_jobs, detect_sequence, session_jobs, DetectJob, DetectOptions, DetectStats};
+use truscal_pipeline::error::Warning;
+use truscal_pipeline::evaluate::labelled_folder;
+use truscal_pipeline::overlay::overlay;
+use truscal_pipeline::session::{load_frame, load_session};
+use truscal_pipeline::tracks::Tracks;
+
+use super::progress::Bar;
+use super::summary;
+
+/// Options of `truscal detect`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A session folder, one stage folder of a session, a folder of images with labels.csv,
+    /// or a PLUS sequence file (.mha / .seq.mha).
+    pub input: PathBuf,
+    /// Output folder for tracks.csv (and overlays/).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Detect in this plane only (required for a PLUS sequence).
+    #[arg(long)]
+    pub plane: Option<Plane>,
+    /// T plane: return up to N separated spots per frame (e.g. 6 for a wire phantom).
+    #[arg(long, default_value_t = 1)]
+    pub max_spots: usize,
+    /// T plane: fan apex "U,V" in pixels (default: session.toml's apex_px, else beams along +v).
+    #[arg(long, value_parser = parse_pair)]
+    pub apex: Option<(f64, f64)>,
+    /// Echo-to-axis shift in pixels (default: needle radius / spacing from session.toml, else 0).
+    #[arg(long)]
+    pub axis_offset_px: Option<f64>,
+    /// Also write each frame with its detection drawn to OUT/overlays/.
+    #[arg(long)]
+    pub overlays: bool,
+    /// Print frames/s and the decode/detect time shares.
+    #[arg(long)]
+    pub stats: bool,
+    /// Write into an existing non-empty output folder.
+    #[arg(long)]
+    pub force: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+fn parse_pair(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = s.split_once(',').ok_or_else(|| format!("expected U,V, got {s:?}"))?;
+    let p = |t: &str| t.trim().parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
+    Ok((p(a)?, p(b)?))
+}
+
+impl Args {
+    fn apply(&self, mut o: DetectOptions) -> DetectOptions {
+        o.plane = self.plane;
+        o.t.max_spots = self.max_spots.max(1);
+        if let Some(a) = self.apex {
+            o.t.apex_px = Some(a);
+        }
+        if let Some(off) = self.axis_offset_px {
+            o.s.axis_offset_px = off;
+            o.t.axis_offset_px = off;
+        }
+        o
+    }
+}
+
+fn is_sequence(p: &Path) -> bool {
+    p.is_file() && p.extension().is_some_and(|e| e.eq_ignore_ascii_case("mha"))
+}
+
+/// The frames named by a folder input, with their detector options.
+fn folder_jobs(args: &Args) -> anyhow::Result<(Vec<DetectJob>, DetectOptions, Vec<Warning>)> {
+    let input = &args.input;
+    if input.join("session.toml").is_file() {
+        let s = load_session(input)?;
+        let opts = args.apply(DetectOptions::for_session(&s.config));
+        return Ok((session_jobs(&s, opts.plane), opts, s.warnings));
+    }
+    if input.join("poses.csv").is_file() {
+        let root = input.parent().and_then(|p| if p.join("session.toml").is_file() { Some(p) } else { p.parent() });
+        if let Some(root) = root.filter(|r| r.join("session.toml").is_file()) {
+            let s = load_session(root)?;
+            let opts = args.apply(DetectOptions::for_session(&s.config));
+            let dir = std::fs::canonicalize(input).unwrap_or_else(|_| input.clone());
+            let jobs = session_jobs(&s, opts.plane)
+                .into_iter()
+                .filter(|j| s.stage(&j.stage).is_some_and(|st| std::fs::canonicalize(&st.dir).ok().as_ref() == Some(&dir)))
+                .collect();
+            return Ok((jobs, opts, s.warnings));
+        }
+    }
+    if input.join("labels.csv").is_file() {
+        let set = labelled_folder(input)?;
+        let opts = args.apply(set.detect_options());
+        let jobs = set.jobs.into_iter().filter(|j| opts.plane.is_none_or(|p| p == j.plane)).collect();
+        return Ok((jobs, opts, set.warnings));
+    }
+    anyhow::bail!(
+        "{}: not a session (session.toml), a stage folder (poses.csv), a labelled folder (labels.csv) or a PLUS sequence (.mha)",
+        input.display()
+    )
+}
+
+fn write_overlays(out: &OutputDir, tracks: &Tracks, jobs: &[DetectJob]) -> anyhow::Result<usize> {
+    let mut n = 0;
+    for job in jobs {
+        let Ok(frame) = load_frame(&job.path) else { continue };
+        let key = truscal_pipeline::tracks::image_key(&job.image);
+        let dets: Vec<(f64, f64)> = tracks.at_image(&job.stage, &key, job.plane).filter_map(|p| p.uv).collect();
+        let img = overlay(&frame, None, &dets);
+        let name = format!("overlays/{}/{}_{}.png", job.stage.replace('/', "_"), job.plane, key.replace('/', "_"));
+        let path = out.path(&name)?;
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent).with_context(|| format!("{}: cannot create folder", parent.display()))?;
+        }
+        img.save(&path).with_context(|| format!("{}: cannot write overlay", path.display()))?;
+        n += 1;
+    }
+    Ok(n)
+}
+
+/// Runs `truscal detect`.
+pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
+    let out = OutputDir::prepare(&args.out, args.force)?;
+    let bar = Bar::new("detecting", args.quiet);
+    let (tracks, stats, warnings): (Tracks, DetectStats, Vec<Warning>) = if is_sequence(&args.input) {
+        let plane = args.plane.context("a PLUS sequence holds one plane: say which with --plane S or --plane T")?;
+        let opts = args.apply(DetectOptions::default());
+        let (tracks, stats) = detect_sequence(&args.input, plane, &opts, &bar)?;
+        if args.overlays {
+            eprintln!("note: --overlays is not supported for sequence files yet");
+        }
+        (tracks, stats, Vec::new())
+    } else {
+        let (jobs, opts, mut warnings) = folder_jobs(args)?;
+        let (tracks, w, stats) = detect_jobs(&jobs, &opts, &bar);
+        warnings.extend(w);
+        if args.overlays {
+            let n = write_overlays(&out, &tracks, &jobs)?;
+            eprintln!("{n} overlays written to {}", out.dir().join("overlays").display());
+        }
+        (tracks, stats, warnings)
+    };
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
+    let path = out.write("tracks.csv", tracks.to_csv().as_bytes())?;
+    if args.stats {
+        println!("{}", summary::detect_stats(&stats));
+    }
+    println!(
+        "{} frames, needle found in {}; {} warning(s); wrote {}",
+        stats.frames,
+        stats.found,
+        warnings.len(),
+        path.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
