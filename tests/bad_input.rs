@@ -148,3 +148,42 @@ fn too_few_pivot_poses_is_a_clear_error() {
         "{stderr}"
     );
 }
+
+/// A pivot whose poses were corrupted by a few millimetres everywhere exceeds the 1 mm pivot RMS
+/// limit: refused, naming the stage; with --accept-poor it is written with a warning.
+#[test]
+fn poor_pivot_is_refused_unless_accepted() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let s = session(tmp.path());
+    let p = s.join("pivot/poses.csv");
+    let text = std::fs::read_to_string(&p).expect("read");
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
+    let ix = header.iter().position(|h| *h == "right_x").expect("right_x");
+    let lines: Vec<String> = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == 0 {
+                return l.to_string();
+            }
+            let mut f: Vec<String> = l.split(',').map(String::from).collect();
+            let x: f64 = f[ix].parse().expect("number");
+            // +-3 mm alternating: an RMS of ~3 mm, no single outlier to reject.
+            f[ix] = format!("{:.4}", x + if i % 2 == 0 { 3.0 } else { -3.0 });
+            f.join(",")
+        })
+        .collect();
+    std::fs::write(&p, lines.join("\n") + "\n").expect("write");
+    let (ok, stderr, wrote) = calibrate(&s, &tmp.path().join("out"));
+    assert!(!ok && !wrote, "poor pivot accepted: {stderr}");
+    assert!(stderr.contains("stage pivot") && stderr.contains("exceeds the limit"), "{stderr}");
+    let o = Command::new(env!("CARGO_BIN_EXE_truscal"))
+        .args(["calibrate", "--labels", "--accept-poor", "--out"])
+        .arg(tmp.path().join("out2"))
+        .arg(&s)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("(accepted)"));
+    assert!(tmp.path().join("out2/calibration.json").is_file());
+}

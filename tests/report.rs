@@ -10,6 +10,7 @@ use std::process::Command;
 use std::sync::OnceLock;
 
 use truscal_pipeline::calibrate::CalibrateOptions;
+use truscal_pipeline::detection::NoProgress;
 use truscal_pipeline::report::{render_report, ReportOptions};
 use truscal_pipeline::run::{run_calibration, RunOptions, RunOutput, TrackSource};
 use truscal_sim::SimOptions;
@@ -62,7 +63,8 @@ fn image_session() -> &'static Path {
 
 fn calibrate(session: &Path) -> (tempfile::TempDir, RunOutput) {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let out = run_calibration(session, &tmp.path().join("out"), &label_opts()).expect("calibrate");
+    let out =
+        run_calibration(session, &tmp.path().join("out"), &label_opts(), &NoProgress).expect("calibrate");
     (tmp, out)
 }
 
@@ -70,7 +72,9 @@ fn calibrate(session: &Path) -> (tempfile::TempDir, RunOutput) {
 fn section<'a>(html: &'a str, id: &str, end: &str) -> &'a str {
     let key = format!("id=\"{id}\"");
     let start = html.find(&key).unwrap_or_else(|| panic!("no element with {key}"));
-    let len = html[start..].find(end).unwrap_or_else(|| panic!("{id}: no {end}"));
+    let len = html[start..]
+        .find(end)
+        .unwrap_or_else(|| panic!("{id}: no {end}"));
     &html[start..start + len]
 }
 
@@ -146,7 +150,10 @@ fn report_shows_every_table_figure_and_the_runs_numbers() {
         assert!(html.contains(&format!("id=\"{id}\"")), "missing id {id}");
     }
     for id in PLOTS {
-        assert!(section(&html, id, "</figure>").contains("<svg"), "{id} has no SVG");
+        assert!(
+            section(&html, id, "</figure>").contains("<svg"),
+            "{id} has no SVG"
+        );
     }
     // Self-contained: no scripts, no external resources.
     assert!(!html.contains("<script"));
@@ -183,8 +190,17 @@ fn report_shows_every_table_figure_and_the_runs_numbers() {
             "{} has no row",
             s.name
         );
-        assert!(table.contains(&format!("<td>{:.3}</td>", s.rms_mm)), "{}: RMS {:.3}", s.name, s.rms_mm);
-        assert!(table.contains(&format!("<td>{} / {}</td>", s.used, s.frames)), "{}: used", s.name);
+        assert!(
+            table.contains(&format!("<td>{:.3}</td>", s.rms_mm)),
+            "{}: RMS {:.3}",
+            s.name,
+            s.rms_mm
+        );
+        assert!(
+            table.contains(&format!("<td>{} / {}</td>", s.used, s.frames)),
+            "{}: used",
+            s.name
+        );
         for key in ["spacing_proportion", "angle_proportion"] {
             if let Some(p) = s.detail.get(key).and_then(|v| v.as_f64()) {
                 assert!(table.contains(&format!("{p:.4}")), "{}: {key} {p:.4}", s.name);
@@ -208,7 +224,10 @@ fn report_shows_every_table_figure_and_the_runs_numbers() {
     let c0 = out.run.calibration.probe.rotation_center_mm;
     assert!(params.contains(&format!("({:.3}, {:.3}, {:.3})", c0.x, c0.y, c0.z)));
     let s_matrix = section(&html, "table-image-to-flange-S", "</table>");
-    let m = out.run.calibration.planes[&truscal_geometry::Plane::S].image_to_flange.0.to_homogeneous();
+    let m = out.run.calibration.planes[&truscal_geometry::Plane::S]
+        .image_to_flange
+        .0
+        .to_homogeneous();
     assert!(s_matrix.contains(&format!("<td>{:.3}</td>", m[(0, 3)])));
     assert_eq!(s_matrix.matches("<tr>").count(), 4, "4x4 matrix rows");
 
@@ -252,10 +271,19 @@ fn thumbnails_are_embedded_worst_first() {
         .run
         .stages
         .iter()
-        .flat_map(|s| s.observations.iter().filter(|o| o.image.is_some()).map(|o| o.residual_mm))
+        .flat_map(|s| {
+            s.observations
+                .iter()
+                .filter(|o| o.image.is_some())
+                .map(|o| o.residual_mm)
+        })
         .fold(0.0_f64, f64::max);
     let worst = worst_validation.max(worst_stage);
-    assert!((errs[0] - worst).abs() < 6e-4, "first {} vs worst {worst:.3}", errs[0]);
+    assert!(
+        (errs[0] - worst).abs() < 6e-4,
+        "first {} vs worst {worst:.3}",
+        errs[0]
+    );
 
     let small = ReportOptions {
         thumbnails: 3,
@@ -317,7 +345,10 @@ fn missing_frame_is_noted_not_fatal() {
 
     let html = render_report(&out, &opts).expect("a missing frame does not fail the report");
     assert_eq!(pngs(&html).len(), 4, "the next frames fill in");
-    assert!(!html.contains(&format!("alt=\"{alt}\"")), "the deleted frame is not shown");
+    assert!(
+        !html.contains(&format!("alt=\"{alt}\"")),
+        "the deleted frame is not shown"
+    );
     let skipped = section(&html, "thumbnails-skipped", "</details>");
     assert!(
         skipped.contains(&format!("{stage_name} frame {frame} ({plane})")),
@@ -350,7 +381,10 @@ fn chromium_renders_the_report() {
             "--no-first-run",
             "--hide-scrollbars",
         ])
-        .arg(format!("--user-data-dir={}", dir.path().join("profile").display()))
+        .arg(format!(
+            "--user-data-dir={}",
+            dir.path().join("profile").display()
+        ))
         .arg(format!("--screenshot={}", shot.display()))
         .arg("--window-size=1200,3000")
         .arg(format!("file://{}", page.display()))

@@ -24,6 +24,8 @@
 pub mod filters;
 pub mod frame;
 pub mod hough;
+#[cfg(feature = "opencv")]
+pub mod opencv_ref;
 pub mod s_tip;
 pub mod subpixel;
 pub mod t_spot;

@@ -25,8 +25,11 @@ use crate::Detection;
 /// Options of [`detect_s_tip`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct STipOptions {
-    /// Shift from the echo to the needle axis along `+v` (away from the transducer), pixels: the
-    /// needle radius divided by the row spacing `sy`. Default 0 (report the echo's end itself).
+    /// Shift from the echo to the needle axis, pixels: the needle radius divided by the row
+    /// spacing `sy`. Applied along the needle line's normal that points away from the transducer
+    /// (`+v` for a horizontal needle; for a needle at angle `a` that is `(-sin a, cos a)` in
+    /// `(u, v)`, since the echoing wall lies one radius from the axis perpendicular to it).
+    /// Default 0 (report the echo's end itself).
     pub axis_offset_px: f64,
     /// Needle angles searched, degrees from `+u` toward `+v` (default `(-15, 15)`).
     pub angle_range_deg: (f64, f64),
@@ -441,8 +444,6 @@ fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Cand
     let len_factor = (shaft_len / (2.0 * opts.min_length_px)).min(1.0);
     let sharp = if edge.width > 8.0 { 8.0 / edge.width } else { 1.0 };
     let score = sat(z_shaft, 3.0) * sat(z_edge, 3.0) * inlier_frac.min(1.0).powi(2) * len_factor * sharp;
-    let (_, dir) = hl.point_direction();
-    let _ = dir;
     Some(Candidate {
         tip,
         score,

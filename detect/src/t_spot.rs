@@ -45,6 +45,13 @@ pub struct TSpotOptions {
     pub max_elongation: f64,
     /// Local maxima examined per frame, strongest first (default 64).
     pub max_candidates: usize,
+    /// Echoes are blurred by the point-spread function, screen graphics are crisp: spots whose
+    /// peak over background after the spot-scale blur is below this fraction of the raw peak's are
+    /// penalised (linearly down to 0 at 0.15 below; default 0.65).
+    pub min_blur_ratio: f64,
+    /// The centroid uses pixels within this distance of the peak along the beam, pixels
+    /// (default 4: keeps reverberations one diameter deeper out of the centre).
+    pub core_half_depth_px: f64,
 }
 
 impl Default for TSpotOptions {
@@ -60,6 +67,8 @@ impl Default for TSpotOptions {
             max_spot_radius_px: 16,
             max_elongation: 6.0,
             max_candidates: 64,
+            core_half_depth_px: 4.0,
+            min_blur_ratio: 0.65,
         }
     }
 }
@@ -198,8 +207,17 @@ struct Region {
     touches: bool,
 }
 
-/// Flood fill from `(u0, v0)` over pixels of `g` above `level` within `r` pixels (Chebyshev).
-fn flood(g: &Plane, u0: usize, v0: usize, level: f32, r: usize, s: &mut TScratch) -> Option<Region> {
+/// Flood fill from `(u0, v0)` over pixels of `g` above `level` within `r` pixels (Chebyshev) and,
+/// if `slab = Some((d, half))`, within `half` pixels of the seed along the unit direction `d`.
+fn flood(
+    g: &Plane,
+    u0: usize,
+    v0: usize,
+    level: f32,
+    r: usize,
+    slab: Option<((f64, f64), f64)>,
+    s: &mut TScratch,
+) -> Option<Region> {
     let (w, h) = (g.width(), g.height());
     let (ulo, uhi) = (u0.saturating_sub(r), (u0 + r).min(w - 1));
     let (vlo, vhi) = (v0.saturating_sub(r), (v0 + r).min(h - 1));
@@ -229,6 +247,12 @@ fn flood(g: &Plane, u0: usize, v0: usize, level: f32, r: usize, s: &mut TScratch
         for (nu, nv) in [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)] {
             if nu < ulo || nu > uhi || nv < vlo || nv > vhi {
                 continue;
+            }
+            if let Some(((du, dv), half)) = slab {
+                let along = (nu as f64 - u0 as f64) * du + (nv as f64 - v0 as f64) * dv;
+                if along.abs() > half {
+                    continue;
+                }
             }
             let i = nv * w + nu;
             if s.mark[i] != epoch && g.row(nv)[nu] > level {
@@ -273,7 +297,9 @@ fn evaluate_in(
     // shape at a low level (20 % of the height, at least 3 noise levels): long boundaries and
     // streaks show here even when their bright core is compact
     let lo = (base + (0.2 * (peak - base)).max(3.0 * noise)).min(base + 0.5 * (peak - base));
-    let outer = flood(g, u0, v0, lo as f32, r, s)?;
+    // (within a slab across the beam: the comet tail may be long, lateral extent may not)
+    let (du, dv) = radial(opts, u0 as f64, v0 as f64);
+    let outer = flood(g, u0, v0, lo as f32, r, Some(((du, dv), opts.core_half_depth_px + 2.0)), s)?;
     if outer.touches {
         return None;
     }
@@ -281,10 +307,11 @@ fn evaluate_in(
     if elong > opts.max_elongation {
         return None;
     }
-    // centre: intensity-weighted centroid of the region above half height
-    let core = flood(g, u0, v0, (base + 0.5 * (peak - base)) as f32, r, s)?;
+    // centre: intensity-weighted centroid of the region above half height, within a slab across
+    // the beam around the peak (reverberations a diameter further out may merge with the spot)
+    let slab = Some(((du, dv), opts.core_half_depth_px));
+    let core = flood(g, u0, v0, (base + 0.5 * (peak - base)) as f32, r, slab, s)?;
     let (cu, cv) = (u0 as f64 + core.mean.0, v0 as f64 + core.mean.1);
-    let (du, dv) = radial(opts, cu, cv);
     // ring just outside the low-level region and an annulus further out, leaving out the tail
     // sector (within 35 deg of the radial direction away from the apex)
     let ring_r = 2.0 * outer.eig.0.sqrt() + 3.0;
@@ -338,6 +365,33 @@ fn evaluate_in(
         }
     };
     let (z_tail, z_head) = (seg(1.0), seg(-1.0));
+    // a radial line (e.g. a boundary running along the beam) looks like a spot with a bright,
+    // continuous "tail"; a comet tail is dimmer and broken (reverberation lines)
+    let tail_cont = {
+        let (mut above, mut n) = (0usize, 0usize);
+        let mut t = t0;
+        while t < t0 + 20.0 {
+            if let Some(x) = g.sample(cu + t * du, cv + t * dv) {
+                n += 1;
+                if x > half {
+                    above += 1;
+                }
+            }
+            t += 1.0;
+        }
+        above as f64 / n.max(1) as f64
+    };
+    // echoes are blurred by the point-spread function; screen graphics are crisp
+    let raw_peak = {
+        let mut m = 0.0f32;
+        for v in v0.saturating_sub(1)..=(v0 + 1).min(s.img.height() - 1) {
+            for &x in &s.img.row(v)[u0.saturating_sub(1)..=(u0 + 1).min(s.img.width() - 1)] {
+                m = m.max(x);
+            }
+        }
+        f64::from(m)
+    };
+    let smooth_ratio = (peak - base) / (raw_peak - base).max(1e-6);
     let peak_above = {
         let mut m = f64::NEG_INFINITY;
         let mut t = t0;
@@ -361,8 +415,11 @@ fn evaluate_in(
     let _ = z_head;
     if std::env::var_os("TSPOT_DEBUG").is_some() {
         eprintln!("DBG {cu:.1} {cv:.1} peak {peak:.0} base {base:.0} z {z:.1} elong {elong:.2} clutter {clutter:.2} tail {z_tail:.1} head {z_head:.1} above {peak_above:.0} eig {:.1} {:.1}", outer.eig.0, outer.eig.1);
+        eprintln!("DBG2 cont {tail_cont:.2} smooth {smooth_ratio:.2} raw {raw_peak:.0}");
     }
-    let score = sat(z, 6.0) * shape * clear * reverb * (0.75 + 0.25 * sat(z_tail, 1.5));
+    let tail = if tail_cont > 0.6 { 0.3 } else { 0.75 + 0.25 * sat(z_tail, 1.5) };
+    let crisp = ((smooth_ratio - opts.min_blur_ratio) / 0.15 + 1.0).clamp(0.0, 1.0);
+    let score = sat(z, 6.0) * shape * clear * reverb * tail * crisp;
     Some(Detection { u: cu + opts.axis_offset_px * du, v: cv + opts.axis_offset_px * dv, score: score.clamp(0.0, 1.0) })
 }
 

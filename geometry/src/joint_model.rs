@@ -267,11 +267,6 @@ impl Layout {
         self.params.iter().map(|p| p.name.clone()).collect()
     }
 
-    /// Whether the layout has a pivot block.
-    pub(crate) fn has_pivot(&self) -> bool {
-        self.pivot.is_some()
-    }
-
     /// The values and derivative helpers at the increments `x` (length [`Self::len`]).
     pub(crate) fn state(&self, x: &DVector<f64>) -> State {
         let v3 = |i: usize| Vector3::new(x[i], x[i + 1], x[i + 2]);

@@ -55,6 +55,42 @@ pub struct CalibrateOptions {
     pub circle: CircleFitOptions,
     /// Estimate the pixel spacing in probe-init even where `session.toml` gives it.
     pub estimate_spacing: bool,
+    /// Largest acceptable residuals; a stage above its limit fails the calibration.
+    pub limits: SanityLimits,
+    /// Write the calibration even when a stage exceeds its limit (with a warning).
+    pub accept_poor: bool,
+}
+
+/// Largest acceptable RMS residual per procedure, mm: a calibration whose stage exceeds its
+/// limit is refused (unless accepted explicitly), since its data is likely wrong.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SanityLimits {
+    /// Pivot RMS residual (default 1 mm).
+    pub pivot_rms_mm: f64,
+    /// Image-to-flange registration RMS residual per plane (default 2 mm).
+    pub registration_rms_mm: f64,
+    /// Needle and probe translation line-fit RMS residual (default 1 mm).
+    pub line_rms_mm: f64,
+    /// Probe rotation circle-fit RMS residual (default 1 mm).
+    pub circle_rms_mm: f64,
+}
+
+impl Default for SanityLimits {
+    fn default() -> Self {
+        Self { pivot_rms_mm: 1.0, registration_rms_mm: 2.0, line_rms_mm: 1.0, circle_rms_mm: 1.0 }
+    }
+}
+
+impl SanityLimits {
+    /// The limit of the stage named `name` (as in [`StageResult::name`]).
+    pub fn for_stage(&self, name: &str) -> f64 {
+        match name {
+            "pivot" => self.pivot_rms_mm,
+            n if n.starts_with("probe-init") => self.registration_rms_mm,
+            "probe-rotation" => self.circle_rms_mm,
+            _ => self.line_rms_mm,
+        }
+    }
 }
 
 /// Why a calibration could not be produced.
@@ -75,6 +111,16 @@ pub enum CalibrateError {
         stage: String,
         /// The solver's error.
         source: GeometryError,
+    },
+    /// A stage's residuals exceed the sanity limit.
+    #[error("stage {stage}: RMS residual {rms_mm:.3} mm exceeds the limit of {limit_mm:.3} mm (poor or wrong data; accept with --accept-poor)")]
+    Poor {
+        /// The stage.
+        stage: String,
+        /// Its RMS residual, mm.
+        rms_mm: f64,
+        /// The limit, mm.
+        limit_mm: f64,
     },
     /// A stage had no usable observations.
     #[error("stage {stage}: {why}")]
@@ -715,6 +761,16 @@ pub fn calibrate(
             rotation_center_mm: c0,
         },
     };
+    for st in &stages {
+        let limit_mm = opts.limits.for_stage(&st.name);
+        if st.rms_mm.is_nan() || st.rms_mm > limit_mm {
+            let err = CalibrateError::Poor { stage: st.name.clone(), rms_mm: st.rms_mm, limit_mm };
+            if !opts.accept_poor {
+                return Err(err);
+            }
+            warnings.push(Warning::new(session.root.join(&st.name), None, format!("{err} (accepted)")));
+        }
+    }
     let validation = run_validation(session, tracks, &calibration, &mut warnings);
     Ok(CalibrationRun {
         calibration,

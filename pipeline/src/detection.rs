@@ -116,6 +116,8 @@ pub struct DetectStats {
     pub found: usize,
     /// Frames that could not be read.
     pub unreadable: usize,
+    /// Frames left out because their size differs from their plane's (see [`detect_jobs`]).
+    pub wrong_size: usize,
     /// Wall time of the whole run, seconds.
     pub wall_s: f64,
     /// Time spent reading and decoding frames, summed over workers, seconds.
@@ -138,6 +140,30 @@ impl DetectStats {
 struct JobOutcome {
     points: Vec<TrackPoint>,
     warning: Option<Warning>,
+    /// (width, height) of the decoded frame; `None` when unreadable.
+    dims: Option<(u32, u32)>,
+}
+
+/// The expected frame size of each plane: the most common size among the readable frames of
+/// that plane, ties going to the size seen first (in job order).
+fn plane_sizes(jobs: &[DetectJob], outcomes: &[JobOutcome]) -> Vec<(Plane, (u32, u32))> {
+    let mut out = Vec::new();
+    for plane in Plane::ALL {
+        // (size, count) in order of first appearance.
+        let mut counts: Vec<((u32, u32), usize)> = Vec::new();
+        for (job, o) in jobs.iter().zip(outcomes) {
+            let Some(d) = o.dims.filter(|_| job.plane == plane) else { continue };
+            match counts.iter_mut().find(|(s, _)| *s == d) {
+                Some((_, n)) => *n += 1,
+                None => counts.push((d, 1)),
+            }
+        }
+        // `max_by_key` keeps the last maximum: search in reverse for the first.
+        if let Some((size, _)) = counts.iter().rev().max_by_key(|(_, n)| *n) {
+            out.push((plane, *size));
+        }
+    }
+    out
 }
 
 fn nanos(d: Duration) -> u64 {
@@ -147,6 +173,11 @@ fn nanos(d: Duration) -> u64 {
 /// Runs the detectors on `jobs` in parallel on the current rayon pool; `progress` ticks
 /// once per finished frame (from worker threads). Unreadable frames give a warning naming the
 /// file and a "not found" track point; every job gives at least one track point.
+///
+/// All frames of a plane must have the same size (the image-to-flange transform and the
+/// spacing hold for one image geometry): the plane's size is the most common size among its
+/// readable frames (ties: the first seen), and a frame of another size is left out (a "not
+/// found" point) with a warning naming the file and both sizes.
 pub fn detect_jobs(
     jobs: &[DetectJob],
     opts: &DetectOptions,
@@ -183,6 +214,7 @@ pub fn detect_jobs(
                                 Some(job.poses_line.1),
                                 format!("frame {} ({}): {e}: left out", job.frame, job.plane),
                             )),
+                            dims: None,
                         }
                     }
                     Ok(img) => {
@@ -197,7 +229,7 @@ pub fn detect_jobs(
                         } else {
                             found.into_iter().map(|(u, v, s)| point(Some((u, v)), Some(s))).collect()
                         };
-                        JobOutcome { points, warning: None }
+                        JobOutcome { points, warning: None, dims: Some(img.dimensions()) }
                     }
                 };
                 progress.tick();
@@ -206,10 +238,40 @@ pub fn detect_jobs(
         )
         .collect();
     progress.finish();
+    let sizes = plane_sizes(jobs, &outcomes);
+    let mut wrong_size = 0;
     let mut tracks = Tracks::new();
     let mut warnings = Vec::new();
     let mut found = 0;
-    for o in outcomes {
+    for (job, mut o) in jobs.iter().zip(outcomes) {
+        let expected = sizes.iter().find(|(p, _)| *p == job.plane).map(|(_, s)| *s);
+        if let (Some(d), Some(e)) = (o.dims, expected) {
+            if d != e {
+                wrong_size += 1;
+                o.points = vec![TrackPoint {
+                    stage: job.stage.clone(),
+                    frame: job.frame,
+                    plane: job.plane,
+                    image: image_key(&job.image),
+                    uv: None,
+                    score: None,
+                }];
+                o.warning = Some(Warning::new(
+                    job.poses_line.0.clone(),
+                    Some(job.poses_line.1),
+                    format!(
+                        "frame {} ({}): {}: image is {}x{} pixels, the plane's frames are {}x{}: left out",
+                        job.frame,
+                        job.plane,
+                        job.path.display(),
+                        d.0,
+                        d.1,
+                        e.0,
+                        e.1
+                    ),
+                ));
+            }
+        }
         if o.points.iter().any(|p| p.uv.is_some()) {
             found += 1;
         }
@@ -222,6 +284,7 @@ pub fn detect_jobs(
         frames: jobs.len(),
         found,
         unreadable: unreadable.into_inner(),
+        wrong_size,
         wall_s: started.elapsed().as_secs_f64(),
         decode_s: decode_ns.into_inner() as f64 * 1e-9,
         detect_s: detect_ns.into_inner() as f64 * 1e-9,

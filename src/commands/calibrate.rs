@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use truscal_pipeline::calibrate::CalibrateOptions;
+use truscal_pipeline::calibrate::{CalibrateOptions, SanityLimits};
 use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
 
 use super::progress::Bar;
@@ -29,6 +29,15 @@ pub struct Args {
     /// Estimate the pixel spacing in probe-init even where session.toml gives it.
     #[arg(long)]
     pub estimate_spacing: bool,
+    /// Write the calibration even when a stage's residuals exceed the sanity limits.
+    #[arg(long)]
+    pub accept_poor: bool,
+    /// Largest acceptable pivot RMS residual, mm.
+    #[arg(long, default_value_t = 1.0)]
+    pub max_pivot_rms_mm: f64,
+    /// Largest acceptable registration RMS residual, mm.
+    #[arg(long, default_value_t = 2.0)]
+    pub max_registration_rms_mm: f64,
     /// Write into an existing non-empty output folder.
     #[arg(long)]
     pub force: bool,
@@ -85,12 +94,19 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         tracks: source,
         calibrate: CalibrateOptions {
             estimate_spacing: args.estimate_spacing,
+            accept_poor: args.accept_poor,
+            limits: SanityLimits {
+                pivot_rms_mm: args.max_pivot_rms_mm,
+                registration_rms_mm: args.max_registration_rms_mm,
+                ..SanityLimits::default()
+            },
             ..CalibrateOptions::default()
         },
         force: args.force,
     };
     let single = sessions.len() == 1;
     let mut failed = 0;
+    let mut rows = vec!["session,status,n,mae_mm,rmse_mm,sd_mm,max_mm,warnings,output".to_string()];
     for session in &sessions {
         let out_dir = if single {
             args.out.clone()
@@ -109,6 +125,17 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                     summary::print_warnings(&out, 20);
                 }
                 let sys = out.run.overall_validation();
+                rows.push(format!(
+                    "{},ok,{},{:.4},{:.4},{:.4},{:.4},{},{}",
+                    csv_field(&session.display().to_string()),
+                    sys.n,
+                    sys.mae_mm,
+                    sys.rmse_mm,
+                    sys.sd_mm,
+                    sys.max_mm,
+                    out.warnings.len(),
+                    csv_field(&out_dir.display().to_string())
+                ));
                 println!(
                     "{}: calibrated; system error MAE {:.3} mm, RMSE {:.3} mm (n = {}); wrote {}",
                     session.display(),
@@ -121,12 +148,26 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             Err(e) => {
                 failed += 1;
                 eprintln!("truscal: error: {}: {e}", session.display());
+                rows.push(format!("{},failed,,,,,,,{}", csv_field(&session.display().to_string()), csv_field(&e.to_string())));
             }
         }
     }
-    Ok(if failed == 0 {
-        ExitCode::SUCCESS
+    if !single {
+        let table = rows.join("\n") + "\n";
+        std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create folder", args.out.display()))?;
+        let path = args.out.join("summary.csv");
+        truscal_pipeline::atomic::write_atomic(&path, table.as_bytes())?;
+        println!("\n{}", table.replace(',', "\t"));
+        println!("{} of {} sessions calibrated; summary in {}", sessions.len() - failed, sessions.len(), path.display());
+    }
+    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+/// A CSV field, quoted when it holds a comma, quote or newline.
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
     } else {
-        ExitCode::from(2)
-    })
+        s.to_string()
+    }
 }

@@ -16,13 +16,30 @@ pub const ORANGE: RGBColor = RGBColor(230, 120, 20);
 /// One data series of a panel, in the panel's data units.
 pub enum Series {
     /// Filled circles.
-    Points { data: Vec<(f64, f64)>, color: RGBColor, label: String },
+    Points {
+        data: Vec<(f64, f64)>,
+        color: RGBColor,
+        label: String,
+    },
     /// Crosses (outliers).
-    Crosses { data: Vec<(f64, f64)>, color: RGBColor, label: String },
+    Crosses {
+        data: Vec<(f64, f64)>,
+        color: RGBColor,
+        label: String,
+    },
     /// A polyline.
-    Line { data: Vec<(f64, f64)>, color: RGBColor, label: String, dashed: bool },
+    Line {
+        data: Vec<(f64, f64)>,
+        color: RGBColor,
+        label: String,
+        dashed: bool,
+    },
     /// Vertical bars `(x0, x1, height)`.
-    Bars { data: Vec<(f64, f64, f64)>, color: RGBColor, label: String },
+    Bars {
+        data: Vec<(f64, f64, f64)>,
+        color: RGBColor,
+        label: String,
+    },
 }
 
 impl Series {
@@ -89,7 +106,9 @@ impl Panel {
 /// `[lo, hi]` of the finite values with 6 % padding; a unit interval around a single value.
 fn padded(values: &[f64]) -> (f64, f64) {
     let finite = values.iter().copied().filter(|v| v.is_finite());
-    let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
     if !lo.is_finite() {
         return (-1.0, 1.0);
     }
@@ -162,7 +181,12 @@ fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel) -> DrawR
     let y_label_px: u32 = if panel.y_categories.is_empty() {
         62
     } else {
-        let longest = panel.y_categories.iter().map(|c| c.chars().count()).max().unwrap_or(4);
+        let longest = panel
+            .y_categories
+            .iter()
+            .map(|c| c.chars().count())
+            .max()
+            .unwrap_or(4);
         (longest as u32 * 7 + 16).clamp(62, 220)
     };
     let (w, h) = area.dim_in_pixel();
@@ -228,7 +252,8 @@ fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel) -> DrawR
                     .draw_series(data.iter().map(|&p| Cross::new(p, 5, c.stroke_width(2))))
                     .map_err(err)?;
                 if !label.is_empty() {
-                    a.label(label).legend(move |p| Cross::new(p, 5, c.stroke_width(2)));
+                    a.label(label)
+                        .legend(move |p| Cross::new(p, 5, c.stroke_width(2)));
                 }
             }
             Series::Line {
@@ -237,7 +262,12 @@ fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel) -> DrawR
                 let c = *color;
                 let a = if *dashed {
                     chart
-                        .draw_series(DashedLineSeries::new(data.iter().copied(), 6, 4, c.stroke_width(1)))
+                        .draw_series(DashedLineSeries::new(
+                            data.iter().copied(),
+                            6,
+                            4,
+                            c.stroke_width(1),
+                        ))
                         .map_err(err)?
                 } else {
                     chart
@@ -251,15 +281,16 @@ fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel) -> DrawR
             }
             Series::Bars { data, color, .. } => {
                 let c = *color;
-                let a = chart
-                    .draw_series(
-                        data.iter()
-                            .map(|&(x0, x1, hgt)| Rectangle::new([(x0, 0.0), (x1, hgt)], c.mix(0.75).filled())),
-                    )
-                    .map_err(err)?;
+                let a =
+                    chart
+                        .draw_series(data.iter().map(|&(x0, x1, hgt)| {
+                            Rectangle::new([(x0, 0.0), (x1, hgt)], c.mix(0.75).filled())
+                        }))
+                        .map_err(err)?;
                 if !label.is_empty() {
-                    a.label(label)
-                        .legend(move |(px, py)| Rectangle::new([(px - 6, py - 5), (px + 6, py + 5)], c.filled()));
+                    a.label(label).legend(move |(px, py)| {
+                        Rectangle::new([(px - 6, py - 5), (px + 6, py + 5)], c.filled())
+                    });
                 }
             }
         }

@@ -50,7 +50,12 @@ pub fn deg(v: f64) -> String {
 
 /// A 3-vector as `(x, y, z)` with `decimals` decimals.
 pub fn vec3(v: &[f64; 3], decimals: usize) -> String {
-    format!("({}, {}, {})", num(v[0], decimals), num(v[1], decimals), num(v[2], decimals))
+    format!(
+        "({}, {}, {})",
+        num(v[0], decimals),
+        num(v[1], decimals),
+        num(v[2], decimals)
+    )
 }
 
 /// One table row: `<tr>` with `<th>` for the first cell and `<td class="n">` for the rest

@@ -203,7 +203,12 @@ fn figures(out: &mut String, o: &RunOutput) {
         let svg = tables::stage(&o.run, title)
             .ok_or_else(|| format!("stage {title} was not run"))
             .and_then(|s| plots::translation_figure(s, frame, motor));
-        figure(out, id, svg, &format!("{caption} Blue: inliers; red crosses: outliers."));
+        figure(
+            out,
+            id,
+            svg,
+            &format!("{caption} Blue: inliers; red crosses: outliers."),
+        );
     }
     out.push_str("<h3>probe-rotation</h3>\n");
     let svg = tables::stage(&o.run, "probe-rotation")

@@ -77,7 +77,13 @@ fn track(stage: &StageResult) -> Track {
 /// Centroid and principal direction of the inliers (a fallback when the stage detail has
 /// no fitted line).
 fn principal_line(t: &Track) -> Option<(Point3<f64>, Unit<Vector3<f64>>)> {
-    let pts: Vec<&Point3<f64>> = t.points.iter().zip(&t.inliers).filter(|(_, &k)| k).map(|(p, _)| p).collect();
+    let pts: Vec<&Point3<f64>> = t
+        .points
+        .iter()
+        .zip(&t.inliers)
+        .filter(|(_, &k)| k)
+        .map(|(p, _)| p)
+        .collect();
     if pts.len() < 2 {
         return None;
     }
@@ -144,7 +150,9 @@ pub fn translation_figure(stage: &StageResult, frame: &str, motor: &str) -> Resu
         .collect();
     let (smin, smax) = local
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), l| (a.min(l.0), b.max(l.0)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), l| {
+            (a.min(l.0), b.max(l.0))
+        });
     let fitted = |label: &str| Series::Line {
         data: vec![(smin, 0.0), (smax, 0.0)],
         color: FIT,
@@ -167,17 +175,25 @@ pub fn translation_figure(stage: &StageResult, frame: &str, motor: &str) -> Resu
     p2.series.push(fitted("fitted line"));
 
     // Along-line position against the command; the fitted slope through the inliers' means.
-    let mut p3 = Panel::new("position along the line vs command", motor, "along the fitted line (mm)");
+    let mut p3 = Panel::new(
+        "position along the line vs command",
+        motor,
+        "along the fitted line (mm)",
+    );
     let along = split(t.commands.iter().zip(&local).map(|(&c, l)| (c, l.0)), &t.inliers);
     let slope = f64_at(&stage.detail, &["mm_per_mm"]);
     let inl = &along.0;
     if let (Some(k), false) = (slope, inl.is_empty()) {
         let n = inl.len() as f64;
-        let (cm, sm) = inl.iter().fold((0.0, 0.0), |(a, b), p| (a + p.0 / n, b + p.1 / n));
+        let (cm, sm) = inl
+            .iter()
+            .fold((0.0, 0.0), |(a, b), p| (a + p.0 / n, b + p.1 / n));
         let (cmin, cmax) = t
             .commands
             .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
         p3.series.push(Series::Line {
             data: vec![(cmin, sm + (cmin - cm) * k), (cmax, sm + (cmax - cm) * k)],
             color: FIT,
@@ -191,7 +207,10 @@ pub fn translation_figure(stage: &StageResult, frame: &str, motor: &str) -> Resu
     p4.y_from_zero = true;
     scatter(
         &mut p4,
-        split(t.commands.iter().copied().zip(t.residuals.iter().copied()), &t.inliers),
+        split(
+            t.commands.iter().copied().zip(t.residuals.iter().copied()),
+            &t.inliers,
+        ),
     );
     render_grid(GRID_PX, 2, 2, &[p1, p2, p3, p4])
 }
@@ -202,7 +221,8 @@ pub fn rotation_figure(stage: &StageResult) -> Result<String, String> {
     let t = track(stage);
     let center = vec_at(&stage.detail, &["circle", "center_mm"]).map(Point3::from);
     let axis = vec_at(&stage.detail, &["circle", "axis"]).and_then(|a| Unit::try_new(a, 1e-12));
-    let radius = f64_at(&stage.detail, &["circle", "radius_mm"]).or_else(|| f64_at(&stage.detail, &["radius_mm"]));
+    let radius =
+        f64_at(&stage.detail, &["circle", "radius_mm"]).or_else(|| f64_at(&stage.detail, &["radius_mm"]));
     let (Some(c), Some(n), Some(r)) = (center, axis, radius) else {
         return Err("the stage has no fitted circle (centre, axis, radius)".into());
     };
@@ -240,21 +260,34 @@ pub fn rotation_figure(stage: &StageResult) -> Result<String, String> {
     });
     scatter(&mut p1, split(local.iter().map(|l| (l.0, l.1)), &t.inliers));
 
-    let mut p2 = Panel::new("radial deviation vs angle", "probe rotation θ (deg)", "radius − r (mm)");
+    let mut p2 = Panel::new(
+        "radial deviation vs angle",
+        "probe rotation θ (deg)",
+        "radius − r (mm)",
+    );
     scatter(
         &mut p2,
         split(
-            t.commands.iter().zip(&local).map(|(&a, l)| (a, l.0.hypot(l.1) - r)),
+            t.commands
+                .iter()
+                .zip(&local)
+                .map(|(&a, l)| (a, l.0.hypot(l.1) - r)),
             &t.inliers,
         ),
     );
     let mut p3 = Panel::new("axial offset vs angle", "probe rotation θ (deg)", "along n (mm)");
-    scatter(&mut p3, split(t.commands.iter().zip(&local).map(|(&a, l)| (a, l.2)), &t.inliers));
+    scatter(
+        &mut p3,
+        split(t.commands.iter().zip(&local).map(|(&a, l)| (a, l.2)), &t.inliers),
+    );
     let mut p4 = Panel::new("residual vs angle", "probe rotation θ (deg)", "residual (mm)");
     p4.y_from_zero = true;
     scatter(
         &mut p4,
-        split(t.commands.iter().copied().zip(t.residuals.iter().copied()), &t.inliers),
+        split(
+            t.commands.iter().copied().zip(t.residuals.iter().copied()),
+            &t.inliers,
+        ),
     );
     render_grid(GRID_PX, 2, 2, &[p1, p2, p3, p4])
 }
@@ -370,7 +403,11 @@ mod tests {
 
     #[test]
     fn perp_basis_is_orthonormal_and_right_handed() {
-        for d in [Vector3::new(0.1, 0.2, 1.0), Vector3::x(), Vector3::new(-3.0, 1.0, 0.5)] {
+        for d in [
+            Vector3::new(0.1, 0.2, 1.0),
+            Vector3::x(),
+            Vector3::new(-3.0, 1.0, 0.5),
+        ] {
             let d = Unit::new_normalize(d);
             let (e1, e2) = perp_basis(&d);
             assert!(e1.dot(&d).abs() < 1e-12 && e2.dot(&d).abs() < 1e-12 && e1.dot(&e2).abs() < 1e-12);

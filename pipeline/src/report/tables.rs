@@ -63,13 +63,27 @@ pub fn parameters(out: &mut String, run: &CalibrationRun) {
     let n = &c.needle;
     let p = &c.probe;
     let rows: [(&str, &str, String, &str); 6] = [
-        ("P<sub>t</sub>(0), needle tip", "R", vec3(&[n.tip_mm.x, n.tip_mm.y, n.tip_mm.z], 3), "mm"),
-        ("v<sub>n</sub>, needle direction", "R", vec3(&[n.direction.x, n.direction.y, n.direction.z], 6), "unit"),
+        (
+            "P<sub>t</sub>(0), needle tip",
+            "R",
+            vec3(&[n.tip_mm.x, n.tip_mm.y, n.tip_mm.z], 3),
+            "mm",
+        ),
+        (
+            "v<sub>n</sub>, needle direction",
+            "R",
+            vec3(&[n.direction.x, n.direction.y, n.direction.z], 6),
+            "unit",
+        ),
         (
             "v<sub>p</sub>, probe translation direction",
             "L",
             vec3(
-                &[p.translation_direction.x, p.translation_direction.y, p.translation_direction.z],
+                &[
+                    p.translation_direction.x,
+                    p.translation_direction.y,
+                    p.translation_direction.z,
+                ],
                 6,
             ),
             "unit",
@@ -84,7 +98,11 @@ pub fn parameters(out: &mut String, run: &CalibrationRun) {
             "c<sub>0</sub>, point on the rotation axis",
             "L",
             vec3(
-                &[p.rotation_center_mm.x, p.rotation_center_mm.y, p.rotation_center_mm.z],
+                &[
+                    p.rotation_center_mm.x,
+                    p.rotation_center_mm.y,
+                    p.rotation_center_mm.z,
+                ],
                 3,
             ),
             "mm",
@@ -106,7 +124,15 @@ pub fn parameters(out: &mut String, run: &CalibrationRun) {
         ),
     ];
     for (name, frame, value, unit) in rows {
-        row(out, &[name.to_string(), frame.to_string(), format!("<code>{value}</code>"), unit.to_string()]);
+        row(
+            out,
+            &[
+                name.to_string(),
+                frame.to_string(),
+                format!("<code>{value}</code>"),
+                unit.to_string(),
+            ],
+        );
     }
     out.push_str("</table>\n");
 
@@ -153,11 +179,30 @@ pub fn initial_accuracy(out: &mut String, run: &CalibrationRun, truth: Option<&T
     );
     head(
         out,
-        &["Procedure", "States used / recorded", "RMS (mm)", "Mean (mm)", "Max (mm)", "Outliers", "Notes"],
+        &[
+            "Procedure",
+            "States used / recorded",
+            "RMS (mm)",
+            "Mean (mm)",
+            "Max (mm)",
+            "Outliers",
+            "Notes",
+        ],
     );
     for name in ["pivot", "probe-init/S", "probe-init/T"] {
         let Some(s) = stage(run, name) else {
-            row(out, &[esc(name), "not run".into(), "–".into(), "–".into(), "–".into(), "–".into(), String::new()]);
+            row(
+                out,
+                &[
+                    esc(name),
+                    "not run".into(),
+                    "–".into(),
+                    "–".into(),
+                    "–".into(),
+                    "–".into(),
+                    String::new(),
+                ],
+            );
             continue;
         };
         let mean = if name == "pivot" {
@@ -166,10 +211,16 @@ pub fn initial_accuracy(out: &mut String, run: &CalibrationRun, truth: Option<&T
             inlier_mean(s)
         };
         let note = if name == "pivot" {
-            opt(detail_f64(s, "rotation_spread_deg"), |v| format!("rotation spread {} deg", num(v, 1)))
+            opt(detail_f64(s, "rotation_spread_deg"), |v| {
+                format!("rotation spread {} deg", num(v, 1))
+            })
         } else {
             let spacing = s.detail.get("spacing_mm").and_then(Value::as_array).map(|a| {
-                a.iter().filter_map(Value::as_f64).map(|v| num(v, 5)).collect::<Vec<_>>().join(" × ")
+                a.iter()
+                    .filter_map(Value::as_f64)
+                    .map(|v| num(v, 5))
+                    .collect::<Vec<_>>()
+                    .join(" × ")
             });
             let est = s.detail.get("spacing_estimated").and_then(Value::as_bool);
             match (spacing, est) {
@@ -195,19 +246,57 @@ pub fn initial_accuracy(out: &mut String, run: &CalibrationRun, truth: Option<&T
     let Some(t) = truth else {
         return;
     };
-    table_open(out, "table-initial-truth", "(a′) Initial parameters against the simulator's truth");
+    table_open(
+        out,
+        "table-initial-truth",
+        "(a′) Initial parameters against the simulator's truth",
+    );
     head(out, &["Parameter", "Error", "Unit", "Measure"]);
-    row(out, &["P<sub>t</sub>(0)".into(), mm(t.tip_mm), "mm".into(), "|P<sub>t</sub>(0) − P<sub>t</sub>*(0)| in R".into()]);
+    row(
+        out,
+        &[
+            "P<sub>t</sub>(0)".into(),
+            mm(t.tip_mm),
+            "mm".into(),
+            "|P<sub>t</sub>(0) − P<sub>t</sub>*(0)| in R".into(),
+        ],
+    );
     for (plane, p) in &t.planes {
         row(
             out,
-            &[format!("{plane} plane field of view, mean"), mm(p.fov_mean_mm), "mm".into(), "9×9 pixel grid mapped into L".into()],
+            &[
+                format!("{plane} plane field of view, mean"),
+                mm(p.fov_mean_mm),
+                "mm".into(),
+                "9×9 pixel grid mapped into L".into(),
+            ],
         );
-        row(out, &[format!("{plane} plane field of view, max"), mm(p.fov_max_mm), "mm".into(), String::new()]);
-        row(out, &[format!("{plane} plane orientation"), deg(p.rotation_deg), "deg".into(), String::new()]);
         row(
             out,
-            &[format!("{plane} plane spacing"), num(p.spacing_rel * 100.0, 3), "%".into(), "largest relative error".into()],
+            &[
+                format!("{plane} plane field of view, max"),
+                mm(p.fov_max_mm),
+                "mm".into(),
+                String::new(),
+            ],
+        );
+        row(
+            out,
+            &[
+                format!("{plane} plane orientation"),
+                deg(p.rotation_deg),
+                "deg".into(),
+                String::new(),
+            ],
+        );
+        row(
+            out,
+            &[
+                format!("{plane} plane spacing"),
+                num(p.spacing_rel * 100.0, 3),
+                "%".into(),
+                "largest relative error".into(),
+            ],
         );
     }
     out.push_str("</table>\n");
@@ -222,7 +311,16 @@ pub fn motion_fitting(out: &mut String, run: &CalibrationRun, truth: Option<&Tru
     );
     head(
         out,
-        &["Procedure", "Fit", "States used / recorded", "RMS (mm)", "Max (mm)", "Proportion", "Outliers", "Notes"],
+        &[
+            "Procedure",
+            "Fit",
+            "States used / recorded",
+            "RMS (mm)",
+            "Max (mm)",
+            "Proportion",
+            "Outliers",
+            "Notes",
+        ],
     );
     for (name, fit, prop_key, prop_name) in [
         ("needle-translation", "3D line", "spacing_proportion", "spacing"),
@@ -230,17 +328,34 @@ pub fn motion_fitting(out: &mut String, run: &CalibrationRun, truth: Option<&Tru
         ("probe-rotation", "3D circle", "angle_proportion", "angle"),
     ] {
         let Some(s) = stage(run, name) else {
-            row(out, &[esc(name), fit.into(), "not run".into(), "–".into(), "–".into(), "–".into(), "–".into(), String::new()]);
+            row(
+                out,
+                &[
+                    esc(name),
+                    fit.into(),
+                    "not run".into(),
+                    "–".into(),
+                    "–".into(),
+                    "–".into(),
+                    "–".into(),
+                    String::new(),
+                ],
+            );
             continue;
         };
         let prop = opt(detail_f64(s, prop_key), ratio);
         let note = if name == "probe-rotation" {
             opt(
-                s.detail.get("circle").and_then(|c| c.get("radius_mm")).and_then(Value::as_f64),
+                s.detail
+                    .get("circle")
+                    .and_then(|c| c.get("radius_mm"))
+                    .and_then(Value::as_f64),
                 |r| format!("radius {} mm", num(r, 3)),
             )
         } else {
-            let mut n = opt(detail_f64(s, "mm_per_mm"), |k| format!("slope {} mm/mm", num(k, 4)));
+            let mut n = opt(detail_f64(s, "mm_per_mm"), |k| {
+                format!("slope {} mm/mm", num(k, 4))
+            });
             if let Some(d) = detail_f64(s, "tip_at_zero_vs_pivot_mm") {
                 let _ = write!(n, "; tip at d_n = 0 vs pivot {} mm", num(d, 3));
             }
@@ -264,16 +379,50 @@ pub fn motion_fitting(out: &mut String, run: &CalibrationRun, truth: Option<&Tru
     let Some(t) = truth else {
         return;
     };
-    table_open(out, "table-motion-truth", "(b′) Motion parameters against the simulator's truth");
+    table_open(
+        out,
+        "table-motion-truth",
+        "(b′) Motion parameters against the simulator's truth",
+    );
     head(out, &["Parameter", "Error", "Unit", "Measure"]);
     let rows: [(&str, String, &str, &str); 7] = [
-        ("v<sub>n</sub>", deg(t.needle_direction_deg), "deg", "angle to the true v<sub>n</sub>"),
-        ("needle tip at 55 mm", mm(t.needle_at_55_mm), "mm", "|P(55) − P*(55)| in R"),
-        ("v<sub>p</sub>", deg(t.probe_direction_deg), "deg", "angle to the true v<sub>p</sub>"),
-        ("v<sub>p</sub> within the S plane", deg(t.probe_direction_in_s_plane_deg), "deg", "the part S-plane tracks observe"),
+        (
+            "v<sub>n</sub>",
+            deg(t.needle_direction_deg),
+            "deg",
+            "angle to the true v<sub>n</sub>",
+        ),
+        (
+            "needle tip at 55 mm",
+            mm(t.needle_at_55_mm),
+            "mm",
+            "|P(55) − P*(55)| in R",
+        ),
+        (
+            "v<sub>p</sub>",
+            deg(t.probe_direction_deg),
+            "deg",
+            "angle to the true v<sub>p</sub>",
+        ),
+        (
+            "v<sub>p</sub> within the S plane",
+            deg(t.probe_direction_in_s_plane_deg),
+            "deg",
+            "the part S-plane tracks observe",
+        ),
         ("n", deg(t.rotation_axis_deg), "deg", "angle to the true n"),
-        ("true n vs T-plane normal", deg(t.true_axis_tilt_from_t_normal_deg), "deg", "unobservable by a T-plane circle"),
-        ("c<sub>0</sub>", mm(t.rotation_center_mm), "mm", "distance to the true axis"),
+        (
+            "true n vs T-plane normal",
+            deg(t.true_axis_tilt_from_t_normal_deg),
+            "deg",
+            "unobservable by a T-plane circle",
+        ),
+        (
+            "c<sub>0</sub>",
+            mm(t.rotation_center_mm),
+            "mm",
+            "distance to the true axis",
+        ),
     ];
     for (a, b, c, d) in rows {
         row(out, &[a.into(), b, c.into(), d.into()]);
@@ -295,8 +444,23 @@ fn stats_cells(name: String, s: &ErrorStats) -> Vec<String> {
 
 /// Table (c): system error per validation state and over all states.
 pub fn system_error(out: &mut String, run: &CalibrationRun) {
-    table_open(out, "table-system-error", "(c) System error per motion state (tip from the needle's kinematics vs tip seen in the image)");
-    head(out, &["State", "n", "MAE (mm)", "RMSE (mm)", "SD (mm)", "Median (mm)", "Max (mm)"]);
+    table_open(
+        out,
+        "table-system-error",
+        "(c) System error per motion state (tip from the needle's kinematics vs tip seen in the image)",
+    );
+    head(
+        out,
+        &[
+            "State",
+            "n",
+            "MAE (mm)",
+            "RMSE (mm)",
+            "SD (mm)",
+            "Median (mm)",
+            "Max (mm)",
+        ],
+    );
     if run.validation.is_empty() {
         out.push_str("<tr><td colspan=\"7\">No validation states in the session.</td></tr>\n");
     }

@@ -143,7 +143,12 @@ pub fn thumbnail(img: &GrayImage, uv: (f64, f64), side_px: u32) -> RgbImage {
 pub fn png(img: &RgbImage) -> Result<Vec<u8>, String> {
     let mut bytes = Vec::new();
     image::codecs::png::PngEncoder::new(&mut bytes)
-        .write_image(img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
+        .write_image(
+            img.as_raw(),
+            img.width(),
+            img.height(),
+            image::ExtendedColorType::Rgb8,
+        )
         .map_err(|e| e.to_string())?;
     Ok(bytes)
 }
@@ -190,7 +195,11 @@ pub fn make(out: &RunOutput, count: usize, side_px: u32) -> Thumbs {
         }
         // The same image can be a candidate twice (a validation frame is not a stage frame,
         // but keep this robust): show each image once.
-        if res.shown.iter().any(|t| t.candidate.path == c.path && t.candidate.plane == c.plane) {
+        if res
+            .shown
+            .iter()
+            .any(|t| t.candidate.path == c.path && t.candidate.plane == c.plane)
+        {
             continue;
         }
         let made = load_frame(&c.path)

@@ -170,6 +170,7 @@ pub(crate) fn fill_tissue<R: RngCore>(
         GridKind::Linear { .. } => Vec::new(),
     };
     let inv_sqrt2 = std::f32::consts::FRAC_1_SQRT_2;
+    let tissue = tissue.prepared();
     for r in 0..grid.n_ax {
         let depth = grid.depth_mm(r as f64);
         for a in 0..nl {

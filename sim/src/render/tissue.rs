@@ -95,27 +95,101 @@ impl TissueMap {
 
     /// Scattering power at plane point `(x, y)` (mm), `depth_mm` below the array surface.
     pub fn echogenicity(&self, x: f64, y: f64, depth_mm: f64) -> f64 {
+        self.prepared().echogenicity(x, y, depth_mm)
+    }
+
+    /// The map with its regions' trigonometry precomputed, for evaluation per sample.
+    pub(crate) fn prepared(&self) -> PreparedTissue {
+        PreparedTissue {
+            background: self.background,
+            near_field_mm: self.near_field_mm,
+            near_field_echogenicity: self.near_field_echogenicity,
+            regions: self
+                .regions
+                .iter()
+                .map(|r| {
+                    let (s, c) = r.angle_deg.to_radians().sin_cos();
+                    let (a, b) = (r.semi_axes_mm[0].max(1e-3), r.semi_axes_mm[1].max(1e-3));
+                    let h = 0.5 * r.capsule_mm;
+                    PreparedEllipse {
+                        cx: r.center_mm[0],
+                        cy: r.center_mm[1],
+                        c,
+                        s,
+                        inv_a: 1.0 / a,
+                        inv_b: 1.0 / b,
+                        min_ab: a.min(b),
+                        // Beyond this distance outside, neither the blend nor the capsule matter.
+                        reach_mm: 0.5
+                            + if r.capsule_echogenicity > 0.0 && h > 0.0 {
+                                4.0 * h
+                            } else {
+                                0.0
+                            },
+                        e: r.echogenicity,
+                        cap_e: if h > 0.0 { r.capsule_echogenicity } else { 0.0 },
+                        inv_h: if h > 0.0 { 1.0 / h } else { 0.0 },
+                    }
+                })
+                .collect(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PreparedEllipse {
+    cx: f64,
+    cy: f64,
+    c: f64,
+    s: f64,
+    inv_a: f64,
+    inv_b: f64,
+    min_ab: f64,
+    reach_mm: f64,
+    e: f64,
+    cap_e: f64,
+    inv_h: f64,
+}
+
+/// A [`TissueMap`] ready for fast evaluation.
+#[derive(Debug, Clone)]
+pub(crate) struct PreparedTissue {
+    background: f64,
+    near_field_mm: f64,
+    near_field_echogenicity: f64,
+    regions: Vec<PreparedEllipse>,
+}
+
+impl PreparedTissue {
+    /// Scattering power at plane point `(x, y)` (mm), `depth_mm` below the array surface.
+    #[inline]
+    pub fn echogenicity(&self, x: f64, y: f64, depth_mm: f64) -> f64 {
         let mut e = self.background;
         if self.near_field_mm > 0.0 && depth_mm >= 0.0 && depth_mm < self.near_field_mm {
             e = self.near_field_echogenicity;
         }
         for r in &self.regions {
-            let (s, c) = r.angle_deg.to_radians().sin_cos();
-            let (dx, dy) = (x - r.center_mm[0], y - r.center_mm[1]);
-            let xr = c * dx + s * dy;
-            let yr = -s * dx + c * dy;
-            let (a, b) = (r.semi_axes_mm[0].max(1e-3), r.semi_axes_mm[1].max(1e-3));
-            let q = ((xr / a).powi(2) + (yr / b).powi(2)).sqrt();
-            // Approximate signed distance to the boundary (mm), negative inside.
-            let dist = (q - 1.0) * a.min(b);
-            if dist < 0.5 {
-                let t = ((0.5 - dist) / 1.0).clamp(0.0, 1.0);
-                e = e + (r.echogenicity - e) * t;
+            let (dx, dy) = (x - r.cx, y - r.cy);
+            let xr = (r.c * dx + r.s * dy) * r.inv_a;
+            let yr = (-r.s * dx + r.c * dy) * r.inv_b;
+            let q2 = xr * xr + yr * yr;
+            // Quick reject: far outside (q - 1) * min_ab > reach.
+            let lim = 1.0 + r.reach_mm / r.min_ab;
+            if q2 > lim * lim {
+                continue;
             }
-            if r.capsule_echogenicity > 0.0 && r.capsule_mm > 0.0 {
-                let h = 0.5 * r.capsule_mm;
-                let g = (-0.5 * (dist / h).powi(2)).exp();
-                e = e.max(r.capsule_echogenicity * g + e * (1.0 - g));
+            // Approximate signed distance to the boundary (mm), negative inside.
+            let dist = (q2.sqrt() - 1.0) * r.min_ab;
+            if dist < 0.5 {
+                let t = (0.5 - dist).clamp(0.0, 1.0);
+                e += (r.e - e) * t;
+            }
+            if r.cap_e > 0.0 {
+                let z = dist * r.inv_h;
+                if z.abs() < 4.0 {
+                    let g = (-0.5 * z * z).exp();
+                    e = e.max(r.cap_e * g + e * (1.0 - g));
+                }
             }
         }
         e.max(0.0)
