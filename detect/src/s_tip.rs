@@ -443,7 +443,36 @@ fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Cand
     };
     let len_factor = (shaft_len / (2.0 * opts.min_length_px)).min(1.0);
     let sharp = if edge.width > 8.0 { 8.0 / edge.width } else { 1.0 };
-    let score = sat(z_shaft, 3.0) * sat(z_edge, 3.0) * inlier_frac.min(1.0).powi(2) * len_factor * sharp;
+    // A needle enters the image: its shaft reaches the border on the entry side (a straight
+    // tissue reflector ends inside the image).
+    let c0 = s.cols[0];
+    let t_entry = line.param((c0.u, line.v_at(c0.u).unwrap_or(c0.v)));
+    let entry = if t_first - t_entry < 20.0 { 1.0 } else { 0.6 };
+    // Reverberations: the echo repeats one diameter (2 x axis offset) deeper along the beam.
+    let reverb = if opts.axis_offset_px > 0.0 {
+        let d = 2.0 * opts.axis_offset_px;
+        let (mut acc, mut n) = (0.0, 0usize);
+        let mut t = t_first;
+        while t < t_tip - 2.0 * edge.width {
+            let (u, v) = line.at(t);
+            if let Some(x) = img.sample(u, v + d) {
+                acc += f64::from(x);
+                n += 1;
+            }
+            t += 2.0;
+        }
+        let z_rev = if n > 0 { (acc / n as f64 - bg_mean) / bg_sd } else { 0.0 };
+        0.4 + 0.6 * sat(z_rev, 1.5)
+    } else {
+        1.0
+    };
+    let score = sat(z_shaft, 2.0)
+        * sat(z_edge, 2.0)
+        * inlier_frac.min(1.0).powi(2)
+        * len_factor
+        * sharp
+        * entry
+        * reverb;
     Some(Candidate {
         tip,
         score,

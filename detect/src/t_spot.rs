@@ -49,6 +49,11 @@ pub struct TSpotOptions {
     /// peak over background after the spot-scale blur is below this fraction of the raw peak's are
     /// penalised (linearly down to 0 at 0.15 below; default 0.65).
     pub min_blur_ratio: f64,
+    /// The centre is the intensity-weighted centroid of the pixels above this fraction of the
+    /// peak's height over the local background (default 0.8: close to the peak, which stays on
+    /// the crossing when a tilted needle's cross-section smears to one side; still a centroid
+    /// for saturated spots).
+    pub core_level: f64,
     /// The centroid uses pixels within this distance of the peak along the beam, pixels
     /// (default 4: keeps reverberations one diameter deeper out of the centre).
     pub core_half_depth_px: f64,
@@ -68,6 +73,7 @@ impl Default for TSpotOptions {
             max_elongation: 6.0,
             max_candidates: 64,
             core_half_depth_px: 4.0,
+            core_level: 0.8,
             min_blur_ratio: 0.65,
         }
     }
@@ -310,7 +316,7 @@ fn evaluate_in(
     // centre: intensity-weighted centroid of the region above half height, within a slab across
     // the beam around the peak (reverberations a diameter further out may merge with the spot)
     let slab = Some(((du, dv), opts.core_half_depth_px));
-    let core = flood(g, u0, v0, (base + 0.5 * (peak - base)) as f32, r, slab, s)?;
+    let core = flood(g, u0, v0, (base + opts.core_level * (peak - base)) as f32, r, slab, s)?;
     let (cu, cv) = (u0 as f64 + core.mean.0, v0 as f64 + core.mean.1);
     // ring just outside the low-level region and an annulus further out, leaving out the tail
     // sector (within 35 deg of the radial direction away from the apex)
@@ -417,9 +423,31 @@ fn evaluate_in(
         eprintln!("DBG {cu:.1} {cv:.1} peak {peak:.0} base {base:.0} z {z:.1} elong {elong:.2} clutter {clutter:.2} tail {z_tail:.1} head {z_head:.1} above {peak_above:.0} eig {:.1} {:.1}", outer.eig.0, outer.eig.1);
         eprintln!("DBG2 cont {tail_cont:.2} smooth {smooth_ratio:.2} raw {raw_peak:.0}");
     }
-    let tail = if tail_cont > 0.6 { 0.3 } else { 0.75 + 0.25 * sat(z_tail, 1.5) };
+    let tail = if tail_cont > 0.6 {
+        0.3
+    } else if opts.axis_offset_px > 0.0 {
+        // the needle's comet tail: reverberations one diameter (2 x radius) apart along the beam;
+        // calcifications and other compact reflectors cast a shadow there instead
+        let step = 2.0 * opts.axis_offset_px;
+        let mut z_rev = 0.0;
+        for k in 1..=2 {
+            let mut m = f64::NEG_INFINITY;
+            for j in -3..=3 {
+                let t = k as f64 * step + 0.5 * j as f64;
+                if let Some(x) = g.sample(cu + t * du, cv + t * dv) {
+                    m = m.max(f64::from(x));
+                }
+            }
+            if m.is_finite() {
+                z_rev += 0.5 * (m - ring_mean) / noise;
+            }
+        }
+        0.2 + 0.8 * sat(z_rev, 2.0)
+    } else {
+        0.75 + 0.25 * sat(z_tail, 1.5)
+    };
     let crisp = ((smooth_ratio - opts.min_blur_ratio) / 0.15 + 1.0).clamp(0.0, 1.0);
-    let score = sat(z, 6.0) * shape * clear * reverb * tail * crisp;
+    let score = sat(z, 4.5) * shape * clear * reverb * tail * crisp;
     Some(Detection { u: cu + opts.axis_offset_px * du, v: cv + opts.axis_offset_px * dv, score: score.clamp(0.0, 1.0) })
 }
 

@@ -65,6 +65,46 @@ fn create_temp(dir: &Path, name: &str) -> Result<(PathBuf, fs::File), PipelineEr
     Err(PipelineError::io(dir, "create a temporary file in", e))
 }
 
+/// The writer's process id in a temporary file name made by [`create_temp`]
+/// (`.<name>.<pid>.<n>.tmp`), or `None` for any other name.
+fn temp_owner(file_name: &str) -> Option<u32> {
+    let rest = file_name.strip_prefix('.')?.strip_suffix(".tmp")?;
+    let mut parts = rest.rsplitn(3, '.');
+    let n = parts.next()?;
+    let pid = parts.next()?;
+    let name = parts.next()?;
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    if name.is_empty() || !digits(n) || !digits(pid) {
+        return None;
+    }
+    pid.parse().ok()
+}
+
+/// Whether process `pid` is known to have ended (Linux: no `/proc/<pid>`); elsewhere never
+/// known, so temporary files are then kept.
+fn process_ended(pid: u32) -> bool {
+    if pid == std::process::id() {
+        return false;
+    }
+    cfg!(target_os = "linux") && Path::new("/proc/self").exists() && !Path::new(&format!("/proc/{pid}")).exists()
+}
+
+/// Removes the temporary files (see [`create_temp`]) left directly in `dir` by writers that
+/// were killed before they could rename them; files of running processes are kept.
+fn remove_stale_temps(dir: &Path) {
+    let Ok(entries) = fs::read_dir(dir) else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let stale = name
+            .to_str()
+            .and_then(temp_owner)
+            .is_some_and(process_ended);
+        if stale && entry.file_type().is_ok_and(|t| t.is_file()) {
+            let _ = fs::remove_file(entry.path());
+        }
+    }
+}
+
 /// An output folder whose files are all written atomically.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct OutputDir {
@@ -76,7 +116,9 @@ impl OutputDir {
     ///
     /// An existing folder that is not empty is refused unless `force`; with `force` its
     /// files are kept and overwritten one by one as they are written (see
-    /// [`OutputDir::remove_stale`] to drop results of an earlier run first).
+    /// [`OutputDir::remove_stale`] to drop results of an earlier run first). Temporary files
+    /// left by an earlier writer that was killed (its process has ended) are removed first,
+    /// so they neither linger nor make the folder count as non-empty.
     pub fn prepare(dir: &Path, force: bool) -> Result<Self, PipelineError> {
         match fs::metadata(dir) {
             Ok(m) if !m.is_dir() => {
@@ -86,6 +128,7 @@ impl OutputDir {
                 })
             }
             Ok(_) => {
+                remove_stale_temps(dir);
                 let mut entries = fs::read_dir(dir).map_err(|e| PipelineError::io(dir, "list", e))?;
                 if !force && entries.next().is_some() {
                     return Err(PipelineError::Output {
@@ -196,6 +239,30 @@ mod tests {
         // A missing destination folder is an error naming the temp file's folder.
         let err = write_atomic(&tmp.path().join("nope/x.json"), b"{}").expect_err("no folder");
         assert!(err.to_string().contains("nope"), "{err}");
+    }
+
+    #[test]
+    fn stale_temp_files_of_ended_writers_are_removed() {
+        assert_eq!(temp_owner(".calibration.json.123.4.tmp"), Some(123));
+        assert_eq!(temp_owner(".a.b.csv.9.0.tmp"), Some(9));
+        for other in ["calibration.json", ".x.tmp", ".calibration.json.12.tmp", "..1.2.tmp", ".a.b1.2.tmp"] {
+            assert_eq!(temp_owner(other), None, "{other}");
+        }
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let out = tmp.path().join("out");
+        fs::create_dir(&out).expect("mkdir");
+        // u32::MAX is above any Linux pid_max: that writer has ended.
+        let dead = format!(".calibration.json.{}.0.tmp", u32::MAX);
+        let alive = format!(".calibration.json.{}.0.tmp", std::process::id());
+        fs::write(out.join(&dead), b"{\"form").expect("write");
+        fs::write(out.join(&alive), b"{").expect("write");
+        let err = OutputDir::prepare(&out, false).expect_err("a live writer's file counts");
+        assert!(err.to_string().contains("not empty"), "{err}");
+        if cfg!(target_os = "linux") {
+            assert_eq!(names(&out), vec![alive.clone()]);
+            fs::remove_file(out.join(&alive)).expect("rm");
+            OutputDir::prepare(&out, false).expect("only a dead writer's temp file: empty");
+        }
     }
 
     #[test]

@@ -120,6 +120,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     std::fs::write(out.join("labels.csv"), labels)?;
+    // Spacing, fan apex and needle diameter, so detectors can shift echoes to the axis.
+    let session = truscal_sim::SimOptions {
+        s_plane: s_plane.clone(),
+        t_plane: t_plane.clone(),
+        needle_diameter_mm: diameter,
+        ..truscal_sim::SimOptions::default()
+    };
+    truscal_sim::write::write_session_toml(&out, &session)?;
     std::fs::write(out.join("cases.csv"), cases)?;
     let readme = format!(
         "# Simulated TRUS frames with true labels\n\n\
@@ -133,6 +141,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
            pixel (S: the tip; T: where the axis crosses the plane). The bright echo is the wall\n  \
            nearest the transducer, half a diameter (about 6 px in S, 5 px in T) toward the array.\n  \
            Empty `u,v`: not visible (no needle, or the tip too far out of plane).\n\
+         - `session.toml`: spacings, fan apex and needle diameter (for the echo-to-axis shift).\n\
          - `cases.csv`: the case of each frame, the tip's elevation off the plane (mm) and the\n  \
            needle direction in the plane frame (x along u, y along v, z elevation).\n\n\
          Cases (S and T each): clean 4, no-needle 3, decoys 4 (two calcifications with shadows and a\n\

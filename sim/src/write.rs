@@ -63,8 +63,8 @@ pub fn image_path(plane: Plane, frame: u32) -> String {
     format!("{}/{:04}.png", plane.as_str(), frame)
 }
 
-/// Writes `session.toml`.
-pub(crate) fn write_session_toml(dir: &Path, opts: &SimOptions) -> Result<(), SimError> {
+/// Writes `session.toml` (spacings, T fan apex, needle diameter of `opts`) into `dir`.
+pub fn write_session_toml(dir: &Path, opts: &SimOptions) -> Result<(), SimError> {
     let s = opts.s_plane.spacing_mm;
     let t = opts.t_plane.spacing_mm;
     let a = opts.t_plane.apex_px;

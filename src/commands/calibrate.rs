@@ -81,14 +81,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let sessions = expand_sessions(&args.sessions)?;
     let source = match (&args.tracks, args.labels) {
         (Some(file), _) => TrackSource::File(file.clone()),
-        (None, _) => {
-            if !args.labels && !args.quiet {
-                eprintln!(
-                    "note: needle detection is not wired into calibrate yet: using each stage's labels.csv"
-                );
-            }
-            TrackSource::Labels
-        }
+        (None, true) => TrackSource::Labels,
+        (None, false) => TrackSource::Detect,
     };
     let opts = RunOptions {
         tracks: source,

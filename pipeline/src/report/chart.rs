@@ -86,6 +86,8 @@ pub struct Panel {
     pub y_from_zero: bool,
     /// Tick labels of the vertical axis at integer positions (categorical strip plots).
     pub y_categories: Vec<String>,
+    /// Vertical tick labels as integers (counts).
+    pub integer_y: bool,
 }
 
 impl Panel {
@@ -99,6 +101,7 @@ impl Panel {
             equal_aspect: false,
             y_from_zero: false,
             y_categories: Vec::new(),
+            integer_y: false,
         }
     }
 }
@@ -135,8 +138,18 @@ fn equalise(x: (f64, f64), y: (f64, f64), w: f64, h: f64) -> ((f64, f64), (f64, 
     }
 }
 
-/// Tick label text: few significant digits, no `-0`.
-fn tick(v: f64, span: f64) -> String {
+/// Tick label text: decimals to suit the axis span, scientific for tiny spans, no `-0`.
+fn tick(v: f64, span: f64, integer: bool) -> String {
+    if integer {
+        return format!("{:.0}", v.round()).trim_start_matches('-').to_string();
+    }
+    if span > 0.0 && span < 1e-3 {
+        return if v.abs() < span * 1e-6 {
+            "0".to_string()
+        } else {
+            format!("{v:.1e}")
+        };
+    }
     let decimals = if span >= 50.0 {
         0
     } else if span >= 5.0 {
@@ -154,6 +167,65 @@ fn tick(v: f64, span: f64) -> String {
     } else {
         s
     }
+}
+
+/// Sample positions of a series, for placing the legend where it hides the least.
+fn samples(s: &Series) -> Vec<(f64, f64)> {
+    match s {
+        Series::Points { data, .. } | Series::Crosses { data, .. } => data.clone(),
+        Series::Line { data, .. } => data
+            .windows(2)
+            .flat_map(|w| {
+                (0..20).map(move |i| {
+                    let t = f64::from(i) / 20.0;
+                    (w[0].0 + (w[1].0 - w[0].0) * t, w[0].1 + (w[1].1 - w[0].1) * t)
+                })
+            })
+            .chain(data.last().copied())
+            .collect(),
+        Series::Bars { data, .. } => data
+            .iter()
+            .flat_map(|&(x0, x1, h)| {
+                (0..=10).flat_map(move |i| {
+                    let y = h * f64::from(i) / 10.0;
+                    [(x0, y), (0.5 * (x0 + x1), y), (x1, y)]
+                })
+            })
+            .collect(),
+    }
+}
+
+/// The corner whose legend-sized box (40 % x 30 % of the plot) covers the fewest samples;
+/// ties prefer upper right, upper left, lower right, lower left.
+fn legend_corner(series: &[Series], x: (f64, f64), y: (f64, f64)) -> SeriesLabelPosition {
+    let pts: Vec<(f64, f64)> = series.iter().flat_map(samples).collect();
+    let (xs, ys) = (x.1 - x.0, y.1 - y.0);
+    let count = |right: bool, upper: bool| {
+        let (xa, xb) = if right {
+            (x.1 - 0.4 * xs, x.1)
+        } else {
+            (x.0, x.0 + 0.4 * xs)
+        };
+        let (ya, yb) = if upper {
+            (y.1 - 0.3 * ys, y.1)
+        } else {
+            (y.0, y.0 + 0.3 * ys)
+        };
+        pts.iter()
+            .filter(|p| p.0 >= xa && p.0 <= xb && p.1 >= ya && p.1 <= yb)
+            .count()
+    };
+    let options = [
+        (SeriesLabelPosition::UpperRight, count(true, true)),
+        (SeriesLabelPosition::UpperLeft, count(false, true)),
+        (SeriesLabelPosition::LowerRight, count(true, false)),
+        (SeriesLabelPosition::LowerLeft, count(false, false)),
+    ];
+    let best = options.iter().map(|o| o.1).min().unwrap_or(0);
+    options
+        .into_iter()
+        .find(|o| o.1 == best)
+        .map_or(SeriesLabelPosition::UpperRight, |o| o.0)
 }
 
 type DrawResult = Result<(), String>;
@@ -196,18 +268,19 @@ fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel) -> DrawR
         (x, y) = equalise(x, y, plot_w, plot_h);
     }
     let mut chart = ChartBuilder::on(area)
-        .caption(&panel.title, ("sans-serif", 15))
+        .caption(&panel.title, ("sans-serif", 17))
         .margin(10)
         .x_label_area_size(45)
         .y_label_area_size(y_label_px)
         .build_cartesian_2d(x.0..x.1, y.0..y.1)
         .map_err(err)?;
     let (xspan, yspan) = (x.1 - x.0, y.1 - y.0);
-    let xfmt = move |v: &f64| tick(*v, xspan);
+    let xfmt = move |v: &f64| tick(*v, xspan, false);
+    let integer_y = panel.integer_y;
     let cats = panel.y_categories.clone();
     let yfmt = move |v: &f64| {
         if cats.is_empty() {
-            tick(*v, yspan)
+            tick(*v, yspan, integer_y)
         } else {
             let i = v.round();
             if (v - i).abs() < 1e-6 && i >= 0.0 {
@@ -225,10 +298,16 @@ fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel) -> DrawR
         .y_label_formatter(&yfmt)
         .light_line_style(RGBColor(235, 235, 235))
         .bold_line_style(RGBColor(210, 210, 210))
-        .label_style(("sans-serif", 12))
-        .axis_desc_style(("sans-serif", 13));
+        .label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 14));
     if panel.y_categories.is_empty() {
-        mesh.y_labels(6);
+        // Integer labels: no more ticks than integers in range (no repeated labels).
+        let n = if panel.integer_y {
+            ((y.1 - y.0).floor() as usize + 1).clamp(2, 6)
+        } else {
+            6
+        };
+        mesh.y_labels(n);
     } else {
         mesh.y_labels(panel.y_categories.len() * 2 + 1);
     }
@@ -299,10 +378,10 @@ fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel) -> DrawR
     if labelled {
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
+            .position(legend_corner(&panel.series, x, y))
             .background_style(WHITE.mix(0.85))
             .border_style(RGBColor(180, 180, 180))
-            .label_font(("sans-serif", 12))
+            .label_font(("sans-serif", 13))
             .draw()
             .map_err(err)?;
     }

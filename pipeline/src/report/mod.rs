@@ -86,7 +86,12 @@ th[scope=row], td:first-child { text-align: left; }
 thead th { background: var(--band); border-bottom: 1px solid var(--rule); text-align: right; }
 thead th:first-child { text-align: left; }
 tfoot th, tfoot td { font-weight: 700; border-top: 2px solid var(--rule); }
-#table-parameters td:nth-child(3) { text-align: left; }
+th[scope=row] { white-space: nowrap; }
+#table-parameters th, #table-parameters td { text-align: left; }
+#table-initial-accuracy td:last-child, #table-motion-fitting td:last-child,
+#table-initial-truth td:last-child, #table-initial-truth thead th:last-child,
+#table-motion-truth td:last-child, #table-motion-truth thead th:last-child,
+#table-initial-accuracy thead th:last-child, #table-motion-fitting thead th:last-child { text-align: left; }
 .matrices { display: flex; flex-wrap: wrap; gap: 24px; }
 table.matrix { width: auto; font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 13px;
   border-left: 2px solid var(--ink); border-right: 2px solid var(--ink); }

@@ -338,6 +338,7 @@ pub fn validation_figure(validation: &[ValidationResult]) -> Result<String, Stri
         "frames",
     );
     h.y_from_zero = true;
+    h.integer_y = true;
     h.series.push(Series::Bars {
         data: counts
             .iter()

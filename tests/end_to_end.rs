@@ -1,0 +1,40 @@
+//! End to end with the detector (not labels): simulated sessions rendered as B-mode frames,
+//! detection in every frame, the five procedures, validation; on two seeds not used during
+//! development. Tolerances are those of the pipeline issue: tip <= 0.2 mm, S and T
+//! image-to-flange reconstruction over the field of view <= 0.25 mm, needle position at 55 mm
+//! <= 0.4 mm, system error MAE <= 0.3 mm.
+
+use truscal_pipeline::detection::NoProgress;
+use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
+use truscal_sim::SimOptions;
+
+#[test]
+fn detector_calibration_meets_tolerances_on_unseen_seeds() {
+    for seed in [101, 202] {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let session = tmp.path().join("session");
+        truscal_sim::simulate_session(&SimOptions { seed, ..SimOptions::default() }, &session).expect("simulate");
+        let opts = RunOptions { tracks: TrackSource::Detect, calibrate: Default::default(), force: false };
+        let out = run_calibration(&session, &tmp.path().join("out"), &opts, &NoProgress).expect("calibrate");
+        let stats = out.detect_stats.as_ref().expect("detection ran");
+        assert!(stats.found as f64 >= 0.98 * stats.frames as f64, "seed {seed}: found {}/{}", stats.found, stats.frames);
+        let t = out.truth.as_ref().expect("truth");
+        assert!(t.tip_mm <= 0.2, "seed {seed}: tip {:.3} mm", t.tip_mm);
+        for (plane, p) in &t.planes {
+            assert!(p.fov_max_mm <= 0.25, "seed {seed}: {plane} FOV error {:.3} mm", p.fov_max_mm);
+        }
+        assert!(t.needle_at_55_mm <= 0.4, "seed {seed}: needle at 55 mm {:.3} mm", t.needle_at_55_mm);
+        let sys = out.run.overall_validation();
+        assert!(sys.n >= 60, "seed {seed}: {} validation tips", sys.n);
+        assert!(sys.mae_mm <= 0.3, "seed {seed}: system error MAE {:.3} mm", sys.mae_mm);
+        eprintln!(
+            "seed {seed}: tip {:.3} mm, FOV S/T {:.3}/{:.3} mm, needle@55 {:.3} mm, system MAE {:.3} RMSE {:.3} mm",
+            t.tip_mm,
+            t.planes.get(&truscal_geometry::Plane::S).map_or(f64::NAN, |p| p.fov_max_mm),
+            t.planes.get(&truscal_geometry::Plane::T).map_or(f64::NAN, |p| p.fov_max_mm),
+            t.needle_at_55_mm,
+            sys.mae_mm,
+            sys.rmse_mm
+        );
+    }
+}
