@@ -1,1 +1,155 @@
-fn main() {}
+//! Whole-session detection benchmarks: every frame of a small simulated session (S 800x600 and T
+//! 640x480 PNGs, generated into a temporary folder at start) through
+//! `truscal_pipeline::detection::detect_jobs` (PNG decode included) on rayon pools of 1 and 2
+//! threads; decode alone for reference; with `--features opencv` the OpenCV reference pipelines
+//! over the same frames with OpenCV's own decoder (`imgcodecs::imread`), frames in parallel on the
+//! same pools and OpenCV's internal threading off (`set_num_threads(1)`), so ratios come from one run.
+//!
+//! `Throughput::Elements(frames)`: criterion's time is per session, its throughput in frames/s.
+//!
+//! Run: `cargo bench --bench session [--features opencv]`.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throughput};
+use rayon::prelude::*;
+use truscal_pipeline::detection::{detect_jobs, session_jobs, DetectJob, DetectOptions, NoProgress};
+use truscal_pipeline::session::{load_frame, load_session};
+use truscal_sim::{SimOptions, StageOptions, Sweep};
+
+const THREADS: [usize; 2] = [1, 2];
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    jobs: Vec<DetectJob>,
+    opts: DetectOptions,
+}
+
+/// A small session: a few frames per stage, both planes, no validation sweeps.
+fn fixture() -> Fixture {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let sweep = |start: f64, end: f64, step: f64| Sweep { start, end, step };
+    let opts = SimOptions {
+        seed: 11,
+        stages: StageOptions {
+            pivot_poses: 6,
+            probe_init_s: 6,
+            probe_init_t: 6,
+            needle_sweep_mm: sweep(0.0, 20.0, 5.0),
+            probe_sweep_mm: sweep(0.0, 20.0, 5.0),
+            rotation_sweep_deg: sweep(-12.0, 12.0, 4.0),
+            validation: false,
+            ..StageOptions::default()
+        },
+        ..SimOptions::default()
+    };
+    let report = truscal_sim::simulate_session(&opts, dir.path()).expect("simulate the session");
+    let session = load_session(dir.path()).expect("load the session");
+    let jobs = session_jobs(&session, None);
+    let opts = DetectOptions::for_session(&session.config);
+    let n_s = jobs.iter().filter(|j| j.plane == truscal_geometry::Plane::S).count();
+    eprintln!(
+        "session: {} PNG frames written, {} detection jobs ({} S, {} T) in {}",
+        report.images_written,
+        jobs.len(),
+        n_s,
+        jobs.len() - n_s,
+        dir.path().display()
+    );
+    Fixture { _dir: dir, jobs, opts }
+}
+
+fn pool(n: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new().num_threads(n).build().expect("rayon pool")
+}
+
+fn session(c: &mut Criterion) {
+    let fx = fixture();
+    let pools: Vec<(usize, rayon::ThreadPool)> = THREADS.iter().map(|&n| (n, pool(n))).collect();
+    let mut g = c.benchmark_group("session_detect");
+    g.sampling_mode(SamplingMode::Flat)
+        .sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(4))
+        .throughput(Throughput::Elements(fx.jobs.len() as u64));
+    for (n, p) in &pools {
+        g.bench_function(format!("ours_decode+detect/{n}t"), |b| {
+            b.iter(|| p.install(|| black_box(detect_jobs(&fx.jobs, &fx.opts, &NoProgress))))
+        });
+        g.bench_function(format!("ours_decode_only/{n}t"), |b| {
+            b.iter(|| {
+                p.install(|| {
+                    fx.jobs.par_iter().for_each(|j| {
+                        black_box(load_frame(&j.path).expect("decode"));
+                    })
+                })
+            })
+        });
+        #[cfg(feature = "opencv")]
+        cv::session(&mut g, &fx, *n, p);
+    }
+    g.finish();
+}
+
+#[cfg(feature = "opencv")]
+mod cv {
+    use super::*;
+    use opencv::imgcodecs;
+    use truscal_detect::opencv_ref::{cv_s_tip_mat, cv_t_spots_mat, CvSTipOptions, CvScratch, CvTSpotOptions};
+    use truscal_geometry::Plane;
+
+    type Group<'a> = criterion::BenchmarkGroup<'a, criterion::measurement::WallTime>;
+
+    fn imread(path: &std::path::Path) -> opencv::core::Mat {
+        let mat = imgcodecs::imread(path, imgcodecs::IMREAD_GRAYSCALE).expect("imread");
+        assert!(opencv::prelude::MatTraitConst::rows(&mat) > 0, "imread {}", path.display());
+        mat
+    }
+
+    pub fn session(g: &mut Group<'_>, fx: &Fixture, n: usize, p: &rayon::ThreadPool) {
+        opencv::core::set_num_threads(1).expect("cv::setNumThreads");
+        let s = CvSTipOptions {
+            axis_offset_px: fx.opts.s.axis_offset_px,
+            angle_range_deg: fx.opts.s.angle_range_deg,
+            min_length_px: fx.opts.s.min_length_px,
+            ..CvSTipOptions::default()
+        };
+        let t = CvTSpotOptions {
+            axis_offset_px: fx.opts.t.axis_offset_px,
+            apex_px: fx.opts.t.apex_px,
+            max_spots: fx.opts.t.max_spots,
+            ..CvTSpotOptions::default()
+        };
+        g.bench_function(format!("opencv_imread+detect/{n}t"), |b| {
+            b.iter(|| {
+                p.install(|| {
+                    let found: Vec<usize> = fx
+                        .jobs
+                        .par_iter()
+                        .map_init(CvScratch::default, |sc, j| {
+                            let mat = imread(&j.path);
+                            match j.plane {
+                                Plane::S => usize::from(cv_s_tip_mat(&mat, &s, sc).expect("opencv").is_some()),
+                                Plane::T => cv_t_spots_mat(&mat, &t, sc).expect("opencv").len(),
+                            }
+                        })
+                        .collect();
+                    black_box(found)
+                })
+            })
+        });
+        g.bench_function(format!("opencv_imread_only/{n}t"), |b| {
+            b.iter(|| {
+                p.install(|| {
+                    fx.jobs.par_iter().for_each(|j| {
+                        black_box(imread(&j.path));
+                    })
+                })
+            })
+        });
+    }
+}
+
+criterion_group!(benches, session);
+criterion_main!(benches);

@@ -28,6 +28,8 @@ enum Command {
     Detect(commands::detect::Args),
     /// Detection accuracy against labels: error in px and mm, found rate, false positives.
     Evaluate(commands::evaluate::Args),
+    /// Planning aid: poses and spread each stage needs for a target accuracy, from simulation.
+    Plan(commands::plan::Args),
 }
 
 fn run() -> anyhow::Result<ExitCode> {
@@ -38,6 +40,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Calibrate(args) => commands::calibrate::run(&args),
         Command::Detect(args) => commands::detect::run(&args),
         Command::Evaluate(args) => commands::evaluate::run(&args),
+        Command::Plan(args) => commands::plan::run(&args),
     }
 }
 

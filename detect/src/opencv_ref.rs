@@ -195,8 +195,9 @@ fn blur(src: &(impl ToInputArray + MatTraitConst), sigma: f64, scratch: &mut CvS
     Ok(())
 }
 
-/// The gray level below which `percent` % of `data` lies.
-fn percentile_gray(data: &[u8], percent: f64) -> f64 {
+/// The gray level below which `percent` % of `data` lies (the threshold of
+/// [`CvThreshold::Percentile`]).
+pub fn percentile_gray(data: &[u8], percent: f64) -> f64 {
     let mut hist = [0usize; 256];
     for &g in data {
         hist[usize::from(g)] += 1;

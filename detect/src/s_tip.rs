@@ -37,6 +37,9 @@ pub struct STipOptions {
     pub min_score: f64,
     /// Denoising Gaussian, pixels (default 1.5).
     pub smooth_sigma_px: f32,
+    /// Scale of the Hessian ridge filter that feeds the Hough transform, pixels (default 2.5: the
+    /// echo of a needle wall is a few pixels thick after log compression, speckle grains are finer).
+    pub ridge_sigma_px: f32,
     /// Shortest visible shaft accepted, pixels (default 40).
     pub min_length_px: f64,
     /// `true` (default): the needle enters from the left, the tip is the end toward `+u`.
@@ -56,6 +59,7 @@ impl Default for STipOptions {
             angle_range_deg: (-15.0, 15.0),
             min_score: 0.3,
             smooth_sigma_px: 1.5,
+            ridge_sigma_px: 2.5,
             min_length_px: 40.0,
             tip_toward_positive_u: true,
             max_candidates: 6,
@@ -70,6 +74,7 @@ pub struct SScratch {
     img: Plane,
     tmp: Plane,
     smooth: Plane,
+    coarse: Plane,
     ridge: Plane,
     hough: HoughScratch,
     cols: Vec<ColumnPeak>,
@@ -127,10 +132,17 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
     );
     let max_abs = opts.angle_range_deg.0.abs().max(opts.angle_range_deg.1.abs());
     let cos2 = ((max_abs + 10.0).min(80.0).to_radians().cos().powi(2)) as f32;
-    ridge_strength(&scratch.smooth, cos2, &mut scratch.ridge);
+    // the ridge filter works at the echo's scale, coarser than speckle grains
+    let extra = (opts.ridge_sigma_px.powi(2) - opts.smooth_sigma_px.powi(2)).max(0.0).sqrt();
+    gaussian_blur(&scratch.smooth, extra, &mut scratch.tmp, &mut scratch.coarse);
+    ridge_strength(&scratch.coarse, cos2, &mut scratch.ridge);
     let thr = vote_threshold(&scratch.ridge);
     let hopts = HoughOptions {
-        angle_range_deg: opts.angle_range_deg,
+        // a little margin so that needles at the range's ends are not clamped to the edge bin
+        angle_range_deg: (
+            opts.angle_range_deg.0.min(opts.angle_range_deg.1) - 2.0,
+            opts.angle_range_deg.0.max(opts.angle_range_deg.1) + 2.0,
+        ),
         vote_threshold: thr,
         max_peaks: opts.max_candidates.max(1),
         ..HoughOptions::default()
@@ -368,6 +380,13 @@ fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Cand
             s.ys.push(y);
         }
         t += 1.0;
+    }
+    // bright speckle or a calcification on the line must not dominate the linear-amplitude fit:
+    // clip at twice the shaft's median level
+    let mut shaft_lin: Vec<f64> = s.ts.iter().zip(&s.ys).filter(|(&t, _)| t < t_end0).map(|(_, &y)| y).collect();
+    let cap = 2.0 * median(&mut shaft_lin);
+    if cap > 0.0 {
+        s.ys.iter_mut().for_each(|y| *y = y.min(cap));
     }
     let edge = fit_falling_edge(&s.ts, &s.ys, t_end0, 2.0)?;
     let t_tip = edge.position;

@@ -351,8 +351,7 @@ fn evaluate_in(
     s.ring.sort_unstable_by(f64::total_cmp);
     let ring_p90 = s.ring[(s.ring.len() * 9 / 10).min(s.ring.len() - 1)];
     let z = (peak - ring_p90) / noise;
-    // comet tail (radially away from the apex) is evidence for the needle; something as bright
-    // radially toward the apex means this spot is itself a reverberation of another
+    // comet tail (radially away from the apex) is evidence for the needle
     let t0 = 2.0 * outer.eig.0.sqrt().min(3.0 * outer.eig.1.sqrt()) + 2.0;
     let seg = |sign: f64| {
         let (mut ts, mut tn) = (0.0, 0usize);
@@ -370,7 +369,7 @@ fn evaluate_in(
             0.0
         }
     };
-    let (z_tail, z_head) = (seg(1.0), seg(-1.0));
+    let z_tail = seg(1.0);
     // a radial line (e.g. a boundary running along the beam) looks like a spot with a bright,
     // continuous "tail"; a comet tail is dimmer and broken (reverberation lines)
     let tail_cont = {
@@ -418,11 +417,6 @@ fn evaluate_in(
         1.0 - 0.6 * (elong - 0.6 * opts.max_elongation) / (0.4 * opts.max_elongation)
     };
     let clear = (1.0 - clutter / 0.05).clamp(0.0, 1.0);
-    let _ = z_head;
-    if std::env::var_os("TSPOT_DEBUG").is_some() {
-        eprintln!("DBG {cu:.1} {cv:.1} peak {peak:.0} base {base:.0} z {z:.1} elong {elong:.2} clutter {clutter:.2} tail {z_tail:.1} head {z_head:.1} above {peak_above:.0} eig {:.1} {:.1}", outer.eig.0, outer.eig.1);
-        eprintln!("DBG2 cont {tail_cont:.2} smooth {smooth_ratio:.2} raw {raw_peak:.0}");
-    }
     let tail = if tail_cont > 0.6 {
         0.3
     } else if opts.axis_offset_px > 0.0 {

@@ -37,6 +37,12 @@ impl Tally {
     }
 
     fn add(&mut self, label: Option<(f64, f64)>, det: Option<(f64, f64)>) {
+        if std::env::var_os("DETECT_VERBOSE").is_some() {
+            let err = label.zip(det).map(|(l, d)| (d.0 - l.0).hypot(d.1 - l.1));
+            if err.is_none_or(|e| e > 2.0) && (label.is_some() || det.is_some()) {
+                eprintln!("  label {label:?} detection {det:?} error {err:?}");
+            }
+        }
         match (label, det) {
             (Some(l), d) => {
                 self.needles += 1;

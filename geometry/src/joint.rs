@@ -15,6 +15,8 @@
 //!   `(u sx, v sy, 0)`: `r = (p_x - u sx, p_y - v sy) / in_plane_sigma_mm` and
 //!   `p_z / elevation_sigma_mm`. The elevation (off-plane) error of a detection is large (beam
 //!   thickness), the in-plane error small, hence the two sigmas (as PLUS's 2D cost does);
+//! - **Image, [`ImagePoint::TipProjection`]** (the tip seen within the beam but off the plane
+//!   by an unknown elevation, e.g. S frames of the probe translation): the in-plane part only;
 //! - **Image, [`ImagePoint::AxisCrossing`]** (where the needle axis crosses the plane, e.g. T
 //!   frames): the needle axis (through the kinematic tip, direction `R_R v_n`) intersected with
 //!   the plane, `p - (p_z / d_z) d` in the plane frame, minus the seen point, in-plane only.
@@ -61,6 +63,10 @@ pub enum ImagePoint {
     Tip,
     /// Where the needle axis crosses the plane (T frames with the needle passing through).
     AxisCrossing,
+    /// The tip seen within the beam but not necessarily in the plane (e.g. S frames of the
+    /// probe translation, where the plane moves past a still tip): in-plane residuals only,
+    /// the tip's elevation is not taken as an error.
+    TipProjection,
 }
 
 /// One observation of the joint refinement.
@@ -188,7 +194,8 @@ pub struct ObservationResidual {
     /// In-plane distance between predicted and seen point, mm (pivot: 3D distance to the
     /// pivot point).
     pub in_plane_mm: f64,
-    /// `|elevation|` of the predicted tip off the plane, mm (0 for axis crossings and pivots).
+    /// `|elevation|` of the predicted tip off the plane, mm (tip observations only; 0 for the
+    /// others).
     pub elevation_mm: f64,
     /// IRLS weight used in the final round (1 = full weight, near 0 = treated as outlier).
     pub weight: f64,
@@ -223,10 +230,9 @@ fn rows_of(o: &JointObservation) -> usize {
     match o {
         JointObservation::Pivot { .. } => 3,
         JointObservation::Image {
-            point: ImagePoint::AxisCrossing,
-            ..
-        } => 2,
-        JointObservation::Image { .. } => 3,
+            point: ImagePoint::Tip, ..
+        } => 3,
+        JointObservation::Image { .. } => 2,
     }
 }
 
@@ -281,6 +287,7 @@ fn evaluate(
                 let se = sw / opts.elevation_sigma_mm;
                 let (ex, ey, ez, rows) = match point {
                     ImagePoint::Tip => (ev.p.x - u * sx, ev.p.y - v * sy, ev.p.z, 3),
+                    ImagePoint::TipProjection => (ev.p.x - u * sx, ev.p.y - v * sy, 0.0, 2),
                     ImagePoint::AxisCrossing => {
                         let dz = if ev.d.z.abs() < MIN_CROSSING_COSINE {
                             MIN_CROSSING_COSINE.copysign(ev.d.z)
@@ -299,6 +306,7 @@ fn evaluate(
                 if let Some(j) = j.as_mut() {
                     match point {
                         ImagePoint::Tip => put_rows(j, row, &ev.jp, 3, &[si, si, se]),
+                        ImagePoint::TipProjection => put_rows(j, row, &ev.jp, 2, &[si, si, 0.0]),
                         ImagePoint::AxisCrossing => {
                             let dz = ev.d.z;
                             let (p, d) = (ev.p, ev.d);
@@ -509,7 +517,7 @@ pub fn refine_joint(
     }
     let ones = vec![1.0; obs.len()];
     let zero = DVector::zeros(layout0.len());
-    let start = evaluate(&layout0, &zero, obs, opts, &ones, true).ok_or_else(|| GeometryError::Degenerate {
+    let start = evaluate(&layout0, &zero, obs, opts, &ones, false).ok_or_else(|| GeometryError::Degenerate {
         solver: SOLVER,
         why: "the model cannot be evaluated at the initial calibration".into(),
     })?;
@@ -595,7 +603,17 @@ pub fn refine_joint(
     })?;
     let jw = fin.j.unwrap_or_else(|| DMatrix::zeros(m, layout.len()));
     let observability = analyse(&jw, &layout.params, opts.weak_singular_value_rel);
-    let covariance = covariance_of(&jw, &fin.r, layout.clone());
+    let kinds: Vec<usize> = obs
+        .iter()
+        .flat_map(|(_, o)| match o {
+            JointObservation::Pivot { .. } => vec![2, 2, 2],
+            JointObservation::Image {
+                point: ImagePoint::Tip, ..
+            } => vec![0, 0, 1],
+            JointObservation::Image { .. } => vec![0, 0],
+        })
+        .collect();
+    let covariance = covariance_of(&jw, &fin.r, &kinds, layout.clone());
     let residuals = fin
         .per_obs
         .iter()

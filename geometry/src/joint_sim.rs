@@ -32,6 +32,9 @@ pub struct SimConfig {
     pub perturb_deg: f64,
     /// Tilt of the needle against `z_L` in the probe-rotation stage, degrees.
     pub rotation_needle_tilt_deg: f64,
+    /// 1-sigma distance off the plane (mm) of a tip that is seen "in" the plane (beam
+    /// thickness): the probe-init and validation tips and the needle-translation track.
+    pub elevation_sigma_mm: f64,
 }
 
 impl SimConfig {
@@ -43,6 +46,7 @@ impl SimConfig {
             pose_sigma_deg: 0.01,
             perturb_deg: 1.5,
             rotation_needle_tilt_deg: 4.0,
+            elevation_sigma_mm: 0.5,
         }
     }
 }
@@ -72,6 +76,8 @@ pub struct Dataset {
     /// T-plane axis crossings during the probe translation (not used by the sequential solver).
     pub probe_t: Vec<Frame>,
     pub rotation: Vec<Frame>,
+    /// A second rotation sweep with the needle tilted 20 deg (not used by the sequential solver).
+    pub rotation2: Vec<Frame>,
     pub validation: Vec<Frame>,
 }
 
@@ -159,7 +165,7 @@ impl Gen<'_> {
         let ll = LeftFlangeToBase(*left);
         let q = base_to_plane(&ll, &self.truth.probe, &pc.image_to_flange, &m, &tip_b);
         let q = match point {
-            ImagePoint::Tip => q,
+            ImagePoint::Tip | ImagePoint::TipProjection => q,
             ImagePoint::AxisCrossing => {
                 let img = self.truth.probe.image_to_flange(&pc.image_to_flange, m.probe_mm, m.probe_deg);
                 let d = img.0.inverse_transform_vector(
@@ -187,6 +193,13 @@ impl Gen<'_> {
     fn pixel_point(&self, plane: Plane, left: &Isometry3<f64>, m: &MotorState, uv: (f64, f64)) -> Point3<f64> {
         let pc = self.plane(plane);
         pixel_to_base(&LeftFlangeToBase(*left), &self.truth.probe, &pc.image_to_flange, &pc.spacing, m, uv.0, uv.1)
+    }
+
+    /// `p` (B) moved off `plane` (at motors `m`, `B_T_L = left`) by N(0, elevation sigma).
+    fn off_plane(&mut self, plane: Plane, left: &Isometry3<f64>, m: &MotorState, p: Point3<f64>) -> Point3<f64> {
+        let img = self.truth.probe.image_to_flange(&self.plane(plane).image_to_flange, m.probe_mm, m.probe_deg);
+        let normal = left.rotation * (img.0.rotation * Vector3::z());
+        p + normal * gauss(&mut self.g, self.cfg.elevation_sigma_mm)
     }
 
     fn random_pixel(&mut self, plane: Plane) -> (f64, f64) {
@@ -227,6 +240,7 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
             let left = Isometry3::from_parts(Translation3::from(offset(&mut gen.g, 10.0)), small(&mut gen.g, 5.0)) * left0;
             let uv = gen.random_pixel(plane);
             let target = gen.pixel_point(plane, &left, &zero, uv);
+            let target = gen.off_plane(plane, &left, &zero, target);
             let dir = gen.dir_near_shaft(&left, 15.0);
             let right = gen.place(&target, &dir, 0.0);
             init.push(gen.frame(plane, &right, &left, zero, ImagePoint::Tip));
@@ -239,6 +253,7 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
     };
     // 3. needle-translation: d_n = 0..40 mm in 2 mm steps, tip tracked in S from u = 100 px.
     let target = gen.pixel_point(Plane::S, &left0, &zero, (100.0, 200.0));
+    let target = gen.off_plane(Plane::S, &left0, &zero, target);
     let dir = s_u(&gen, &left0);
     let right = gen.place(&target, &dir, 0.0);
     let needle = (0..=20)
@@ -253,7 +268,7 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
     let (mut probe, mut probe_t) = (Vec::new(), Vec::new());
     for i in -10..=10 {
         let m = MotorState { needle_mm: 20.0, probe_mm: 2.0 * i as f64, probe_deg: 0.0 };
-        probe.push(gen.frame(Plane::S, &right, &left0, m, ImagePoint::Tip));
+        probe.push(gen.frame(Plane::S, &right, &left0, m, ImagePoint::TipProjection));
         probe_t.push(gen.frame(Plane::T, &right, &left0, m, ImagePoint::AxisCrossing));
     }
     // 5. probe-rotation: theta = -40..40 deg in 4 deg steps, needle through (0, 30, 150) in L,
@@ -262,12 +277,19 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
     let dir_l = Vector3::new(tilt.sin(), 0.3 * tilt.sin(), tilt.cos()).normalize();
     let target = left0 * Point3::new(0.0, 30.0, 150.0);
     let right = gen.place(&target, &(left0.rotation * dir_l), 10.0);
-    let rotation = (-10..=10)
-        .map(|i| {
-            let m = MotorState { needle_mm: 10.0, probe_mm: 0.0, probe_deg: 4.0 * i as f64 };
-            gen.frame(Plane::T, &right, &left0, m, ImagePoint::AxisCrossing)
-        })
-        .collect();
+    let sweep = |gen: &mut Gen<'_>, right: &Isometry3<f64>| -> Vec<Frame> {
+        (-10..=10)
+            .map(|i| {
+                let m = MotorState { needle_mm: 10.0, probe_mm: 0.0, probe_deg: 4.0 * i as f64 };
+                gen.frame(Plane::T, right, &left0, m, ImagePoint::AxisCrossing)
+            })
+            .collect()
+    };
+    let rotation = sweep(&mut gen, &right);
+    // The second sweep: the needle tilted 20 deg (towards -x_L), through (5, 20, 150) in L.
+    let dir2 = Vector3::new(-(20f64.to_radians().sin()), 0.0, 20f64.to_radians().cos());
+    let right2 = gen.place(&(left0 * Point3::new(5.0, 20.0, 150.0)), &(left0.rotation * dir2), 10.0);
+    let rotation2 = sweep(&mut gen, &right2);
     // Validation: 40 combined states at another probe pose, tips at random pixels of S and T.
     let left_v = Isometry3::from_parts(
         Translation3::new(20.0, -15.0, 10.0),
@@ -284,6 +306,7 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
         };
         let uv = gen.random_pixel(plane);
         let target = gen.pixel_point(plane, &left_v, &m, uv);
+        let target = gen.off_plane(plane, &left_v, &m, target);
         let dir = gen.dir_near_shaft(&left_v, 10.0);
         let right = gen.place(&target, &dir, m.needle_mm);
         validation.push(gen.frame(plane, &right, &left_v, m, ImagePoint::Tip));
@@ -297,6 +320,7 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
         probe,
         probe_t,
         rotation,
+        rotation2,
         validation,
     }
 }
@@ -355,6 +379,24 @@ fn image_obs(f: &Frame) -> JointObservation {
         uv_px: f.uv,
         point: f.point,
     }
+}
+
+/// Observations beyond the paper's protocol that only the joint refinement can use.
+#[derive(Debug, Clone, Copy)]
+pub struct Extras {
+    /// T-plane axis crossings during the probe translation.
+    pub probe_t: bool,
+    /// The second rotation sweep (needle tilted 20 deg against the shaft).
+    pub rotation2: bool,
+}
+
+/// The joint observations of the calibration stages (with the chosen extras), grouped by stage.
+pub fn joint_obs_with(ds: &Dataset, extras: Extras) -> Vec<(String, JointObservation)> {
+    let mut out = joint_obs(ds, extras.probe_t);
+    if extras.rotation2 {
+        out.extend(ds.rotation2.iter().map(|f| ("probe-rotation".to_string(), image_obs(f))));
+    }
+    out
 }
 
 /// The joint observations of the calibration stages (T crossings of the probe translation

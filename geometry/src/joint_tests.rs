@@ -2,7 +2,9 @@
 //! sessions ([`crate::joint_sim`]).
 
 use super::*;
-use crate::joint_sim::{generate, joint_obs, mapping_error, sequential, system_errors, Dataset, SimConfig};
+use crate::joint_sim::{
+    generate, joint_obs, joint_obs_with, mapping_error, sequential, system_errors, Dataset, Extras, SimConfig,
+};
 use crate::metrics::error_stats;
 use crate::testutil::{angle_deg, rng};
 use crate::uncertainty::{pixel_to_base_covariance_mm2, pixel_to_base_sigma_mm, system_error_covariance_mm2};
@@ -38,6 +40,7 @@ fn noise_free(seed: u64) -> Dataset {
         pixel_sigma_px: 0.0,
         pose_sigma_mm: 0.0,
         pose_sigma_deg: 0.0,
+        elevation_sigma_mm: 0.0,
         ..SimConfig::new(seed)
     })
 }
@@ -80,15 +83,8 @@ fn analytic_jacobian_matches_numeric() {
 
 #[test]
 fn noise_free_data_recovers_truth_from_perturbed_start() {
-    // The S frames of the probe translation are left out: their tips are really off the plane
-    // (v_p is not in the S plane), which the tip model counts as elevation error.
     let ds = noise_free(2);
-    let obs: Vec<_> = joint_obs(&ds, true)
-        .into_iter()
-        .filter(|(g, o)| {
-            !(g == "probe-translation" && matches!(o, JointObservation::Image { plane: Plane::S, .. }))
-        })
-        .collect();
+    let obs = joint_obs(&ds, true);
     let start = perturbed(&ds);
     let before = param_errors(&start, &ds);
     assert!(before[0] > 0.3 && before[2] > 0.3, "start not perturbed: {before:?}");
@@ -102,7 +98,10 @@ fn noise_free_data_recovers_truth_from_perturbed_start() {
     assert!(rep.before.iter().any(|g| g.rms_in_plane_mm > 0.5));
     assert_eq!(rep.residuals.len(), obs.len());
     assert_eq!(rep.before.len(), 5);
-    println!("{:#?}", rep.observability.weak);
+    // Pinned by the T crossings of the probe translation; the axis tilt (only second-order
+    // in T crossings of a near-parallel needle) is reported weak even on exact data.
+    assert!(rep.observability.weak_in("v_p.out_of_S").is_none());
+    assert!(rep.observability.weak.iter().any(|w| w.description.contains("rotation axis n")));
 }
 
 #[test]
@@ -135,18 +134,162 @@ fn bad_inputs_are_errors() {
 }
 
 
+
 /// Observability demo: with only S-plane tips in the probe translation (and T frames only in
 /// the rotation), the out-of-S-plane component of v_p is weak; adding the T-plane axis
-/// crossings of the probe translation pins it.
+/// crossings of the probe translation pins it (its 1-sigma drops more than 5-fold).
 #[test]
 fn v_p_out_of_s_plane_is_weak_without_t_crossings_in_probe_translation() {
     let ds = generate(&SimConfig::new(4));
     let (seq, pivot) = sequential(&ds);
+    let mut sigmas = Vec::new();
     for with_t in [false, true] {
         let rep = refine_joint(&seq, pivot, &joint_obs(&ds, with_t), &JointOptions::default()).expect("solvable");
-        let names: Vec<&str> = rep.observability.weak.iter().map(|w| w.description.as_str()).collect();
-        let i = rep.covariance.as_ref().map(|c| c.names.iter().position(|n| n == "v_p.out_of_S"));
-        println!("with T {with_t}: weak {names:#?}\n sv {:?}\n sigma v_p out {:?} deg err {:?}", rep.observability.singular_values_rel, rep.covariance.as_ref().and_then(|c| c.sigma("v_p.out_of_S")).map(f64::to_degrees), param_errors(&rep.calibration, &ds));
-        let _ = i;
+        let weak = rep.observability.weak_in("v_p.out_of_S");
+        let sigma = rep.covariance.as_ref().and_then(|c| c.sigma("v_p.out_of_S")).expect("covariance");
+        println!(
+            "T crossings in probe translation: {with_t}; v_p out of S: weak {:?}, 1-sigma {:.3} deg; weak: {:?}",
+            weak.map(|w| w.singular_value_rel),
+            sigma.to_degrees(),
+            rep.observability.weak.iter().map(|w| &w.description).collect::<Vec<_>>()
+        );
+        assert_eq!(weak.is_some(), !with_t, "with T {with_t}: {:?}", rep.observability.weak);
+        if let Some(w) = weak {
+            assert_eq!(w.description, "v_p out of the S plane");
+            assert!(w.main_parameters[0].1.abs() > 0.9, "{w:?}");
+        }
+        sigmas.push(sigma);
     }
+    assert!(sigmas[0] > 5.0 * sigmas[1], "{sigmas:?}");
+}
+
+/// 10 % of the image observations 20-300 px off: the robust loss keeps the refinement within
+/// 0.3 deg / 0.3 mm of the clean one, plain least squares does not.
+#[test]
+fn robust_loss_survives_gross_image_outliers() {
+    let ds = generate(&SimConfig::new(9));
+    let (seq, pivot) = sequential(&ds);
+    let extras = Extras { probe_t: true, rotation2: true };
+    let clean = refine_joint(&seq, pivot, &joint_obs_with(&ds, extras), &JointOptions::default()).expect("clean");
+    let mut obs = joint_obs_with(&ds, extras);
+    let mut g = rng(10);
+    let mut bad = Vec::new();
+    for (i, (_, o)) in obs.iter_mut().enumerate() {
+        if let JointObservation::Image { uv_px, .. } = o {
+            if i % 10 == 3 {
+                let a = g.random_range(0.0..std::f64::consts::TAU);
+                let d = g.random_range(20.0..300.0);
+                uv_px.0 += d * a.cos();
+                uv_px.1 += d * a.sin();
+                bad.push(i);
+            }
+        }
+    }
+    let dist = |c: &Calibration| {
+        let e = param_errors(c, &ds);
+        let r = param_errors(&clean.calibration, &ds);
+        // Differences to the clean solution's errors are a lower bound of the distance; use the
+        // v_p, v_n and plane figures, which the clean data determine well.
+        [(e[1] - r[1]).abs(), (e[4] - r[4]).abs(), (e[2] - r[2]).abs(), (e[3] - r[3]).abs()]
+    };
+    for loss in [RobustLoss::Huber { k: 1.345 }, RobustLoss::Cauchy { c: 2.0 }] {
+        let rep = refine_joint(&seq, pivot, &obs, &JointOptions { loss, ..JointOptions::default() }).expect("robust");
+        let d = dist(&rep.calibration);
+        println!("{loss:?}: {d:?}");
+        assert!(d.iter().all(|&v| v < 0.3), "{loss:?}: {d:?}");
+        let w_bad = bad.iter().map(|&i| rep.residuals[i].weight).fold(0.0, f64::max);
+        assert!(w_bad < 0.2, "{loss:?}: an outlier kept weight {w_bad}");
+    }
+    let plain = refine_joint(&seq, pivot, &obs, &JointOptions { loss: RobustLoss::None, ..JointOptions::default() })
+        .expect("plain");
+    let d = dist(&plain.calibration);
+    println!("None: {d:?}");
+    assert!(d.iter().any(|&v| v > 0.3), "plain least squares unexpectedly robust: {d:?}");
+}
+
+/// Sequential (the paper's five procedures) against joint refinement on held-out validation
+/// states (system error: needle-kinematics tip against the tip seen through the probe
+/// kinematics), 6 seeds. Joint uses the paper's observations, or those plus what only it can
+/// use (T-plane axis crossings during the probe translation, a second rotation sweep with a
+/// tilted needle). Run with `--nocapture` for the table.
+#[test]
+fn joint_lowers_system_error_against_sequential() {
+    println!("seed | sequential MAE / max | joint, paper data | joint, + T crossings + 2nd sweep   [mm]");
+    let (mut seq_sum, mut full_sum, mut seq_worst, mut full_worst) = (0.0, 0.0, 0.0_f64, 0.0_f64);
+    let seeds = 6;
+    for seed in 0..seeds {
+        let ds = generate(&SimConfig::new(100 + seed));
+        let (seq, pivot) = sequential(&ds);
+        let s = error_stats(&system_errors(&seq, &ds.validation));
+        let o = JointOptions::default();
+        let paper = refine_joint(&seq, pivot, &joint_obs(&ds, false), &o).expect("joint");
+        let j = error_stats(&system_errors(&paper.calibration, &ds.validation));
+        let all = Extras { probe_t: true, rotation2: true };
+        let full = refine_joint(&seq, pivot, &joint_obs_with(&ds, all), &o).expect("joint");
+        let f = error_stats(&system_errors(&full.calibration, &ds.validation));
+        println!(
+            "{seed:4} | {:.3} / {:.3} | {:.3} / {:.3} | {:.3} / {:.3}",
+            s.mae_mm, s.max_mm, j.mae_mm, j.max_mm, f.mae_mm, f.max_mm
+        );
+        let (es, ef) = (param_errors(&seq, &ds), param_errors(&full.calibration, &ds));
+        println!("       v_p error {:.3} -> {:.3} deg, n error {:.3} -> {:.3} deg", es[4], ef[4], es[5], ef[5]);
+        // The T crossings pin v_p out of the S plane, which the sequential line fit cannot see.
+        assert!(ef[4] < es[4].max(0.2), "seed {seed}: v_p error {:.3} vs {:.3} deg", ef[4], es[4]);
+        seq_sum += s.mae_mm;
+        full_sum += f.mae_mm;
+        seq_worst = seq_worst.max(s.max_mm);
+        full_worst = full_worst.max(f.max_mm);
+    }
+    let (sm, fm) = (seq_sum / seeds as f64, full_sum / seeds as f64);
+    println!("mean MAE sequential {sm:.3} mm, joint {fm:.3} mm; worst {seq_worst:.3} / {full_worst:.3} mm");
+    assert!(fm < 0.9 * sm, "joint {fm:.3} vs sequential {sm:.3} mm");
+}
+
+/// Coverage of the propagated covariance: over 60 seeds, the calibration's part of the
+/// mapping error of a held-out pixel (true pixel mapped with the estimate vs the truth) lies
+/// within the predicted 95 % ellipsoid (Mahalanobis^2 <= 7.815, chi^2 with 3 dof) in 85-100 %
+/// of the cases.
+#[test]
+fn predicted_95_percent_interval_covers_mapping_error() {
+    let (mut inside, mut total, mut inside_sys) = (0, 0, 0);
+    for seed in 0..60 {
+        let ds = generate(&SimConfig {
+            elevation_sigma_mm: std::env::var("EL").ok().and_then(|v| v.parse().ok()).unwrap_or(0.5),
+            pose_sigma_mm: std::env::var("PS").ok().and_then(|v| v.parse().ok()).unwrap_or(0.05),
+            pose_sigma_deg: std::env::var("PS").ok().and_then(|v: String| v.parse::<f64>().ok()).map_or(0.01, |v| v * 0.2),
+            ..SimConfig::new(500 + seed)
+        });
+        let (seq, pivot) = sequential(&ds);
+        let all = Extras { probe_t: true, rotation2: true };
+        let o = if std::env::var("PLAIN").is_ok() { JointOptions { loss: RobustLoss::None, ..JointOptions::default() } } else { JointOptions::default() };
+        let rep = refine_joint(&seq, pivot, &joint_obs_with(&ds, all), &o).expect("joint");
+        if seed < 3 { println!("factors {:?}", rep.covariance.as_ref().map(|c| c.variance_factors)); }
+        let f = &ds.validation[(seed as usize) % ds.validation.len()];
+        let c = pixel_to_base_covariance_mm2(&rep, f.plane, f.uv_true, &f.motors, &f.left_true).expect("cov");
+        let e = mapping_error(&rep.calibration, &ds.truth, f);
+        let m2 = e.dot(&(c.try_inverse().expect("positive definite") * e));
+        let sig = pixel_to_base_sigma_mm(&rep, f.plane, f.uv_true, &f.motors, &f.left_true).expect("sigma");
+        assert!(sig.iter().all(|s| s.is_finite() && *s > 0.0 && *s < 5.0), "{sig:?}");
+        inside += usize::from(m2 <= 7.815);
+        total += 1;
+        // The system error's calibration part: predicted tip minus mapped pixel, both through
+        // the estimate, against the truth.
+        let right_true = f.right; // recorded pose; the calibration part is the difference below
+        let cs = system_error_covariance_mm2(&rep, f.plane, f.uv_true, &f.motors, &f.left_true, &right_true)
+            .expect("cov");
+        let sys = |cal: &Calibration| {
+            let pc = cal.planes[&f.plane];
+            let seen = crate::kinematics::pixel_to_base(
+                &f.left_true, &cal.probe, &pc.image_to_flange, &pc.spacing, &f.motors, f.uv_true.0, f.uv_true.1,
+            );
+            cal.needle.tip_in_base(&right_true, f.motors.needle_mm) - seen
+        };
+        let es = sys(&rep.calibration) - sys(&ds.truth);
+        inside_sys += usize::from(es.dot(&(cs.try_inverse().expect("positive definite") * es)) <= 7.815);
+    }
+    let cov = inside as f64 / total as f64;
+    let cov_sys = inside_sys as f64 / total as f64;
+    println!("95 % coverage: pixel mapping {cov:.3}, system error {cov_sys:.3} ({total} seeds)");
+    assert!((0.85..=1.0).contains(&cov), "pixel mapping coverage {cov:.3}");
+    assert!((0.85..=1.0).contains(&cov_sys), "system error coverage {cov_sys:.3}");
 }

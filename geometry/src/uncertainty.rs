@@ -5,11 +5,17 @@
 //! the solution, see [`crate::joint_model`]), the covariance of the increments is
 //!
 //! ```text
-//! C = s0^2 (J^T J)^-1,   s0^2 = |r|^2 / (m - p)     (a-posteriori variance factor)
+//! C = (J^T S^-1 J)^-1,   S = diag(s_k^2) per row kind k,
+//! s_k^2 = sum_{i in k} r_i^2 / sum_{i in k} (1 - h_ii)     (a-posteriori variance factors)
 //! ```
 //!
-//! so that wrongly assumed sigmas (all too large or too small by a common factor) are
-//! corrected by the data. Units: mm^2 for lengths, rad^2 for angles (and the tangent
+//! with `h_ii` the diagonal of the hat matrix `J (J^T S^-1 J)^-1 J^T S^-1` (the redundancy of
+//! each row), iterated three times (Foerstner's variance component estimation). The three row
+//! kinds are in-plane, elevation and pivot residuals: their assumed sigmas
+//! ([`crate::joint::JointOptions`]) are each corrected by the data, so that a too large
+//! elevation sigma does not inflate the in-plane-determined parameters' variances or the
+//! reverse. With a single kind this is the classical `s0^2 (J^T J)^-1`,
+//! `s0^2 = |r|^2 / (m - p)`. Units: mm^2 for lengths, rad^2 for angles (and the tangent
 //! increments of unit vectors), (mm/px)^2 for spacings; names as in
 //! [`ParameterCovariance::names`].
 //!
@@ -35,8 +41,9 @@ pub struct ParameterCovariance {
     pub names: Vec<String>,
     /// The covariance, `names.len()` square; mm^2, rad^2, (mm/px)^2.
     pub matrix: DMatrix<f64>,
-    /// The a-posteriori variance factor `s0^2` already applied (1 when the sigmas were right).
-    pub variance_factor: f64,
+    /// The a-posteriori variance factors already applied, per row kind: in-plane, elevation,
+    /// pivot (1 when the assumed sigma was right; 1 for a kind without rows).
+    pub variance_factors: [f64; 3],
     pub(crate) layout: Layout,
 }
 
@@ -45,14 +52,14 @@ impl Serialize for ParameterCovariance {
         #[derive(Serialize)]
         struct Out<'a> {
             names: &'a [String],
-            variance_factor: f64,
+            variance_factors: [f64; 3],
             sigma: Vec<f64>,
             matrix: Vec<Vec<f64>>,
         }
         let n = self.names.len();
         Out {
             names: &self.names,
-            variance_factor: self.variance_factor,
+            variance_factors: self.variance_factors,
             sigma: (0..n).map(|i| self.matrix[(i, i)].max(0.0).sqrt()).collect(),
             matrix: (0..n).map(|i| (0..n).map(|j| self.matrix[(i, j)]).collect()).collect(),
         }
@@ -89,30 +96,62 @@ impl ParameterCovariance {
     }
 }
 
-/// `s0^2 (J^T J)^-1` (see the module docs); `None` when `J^T J` is not positive definite or
-/// there are no more residuals than parameters.
-pub(crate) fn covariance_of(jw: &DMatrix<f64>, r: &DVector<f64>, layout: Layout) -> Option<ParameterCovariance> {
+/// `(J^T S^-1 J)^-1` with per-kind variance factors (see the module docs); `kinds[i]` (0, 1, 2)
+/// is the kind of row `i`. `None` when the normal matrix is not positive definite or there are
+/// no more residuals than parameters.
+pub(crate) fn covariance_of(
+    jw: &DMatrix<f64>,
+    r: &DVector<f64>,
+    kinds: &[usize],
+    layout: Layout,
+) -> Option<ParameterCovariance> {
     let (m, p) = jw.shape();
-    if m <= p {
+    if m <= p || kinds.len() != m {
         return None;
     }
-    let normal = jw.transpose() * jw;
-    // Scale to unit diagonal for a meaningful definiteness test.
+    let mut factors = [1.0_f64; 3];
+    let mut inv = None;
+    for _ in 0..3 {
+        let scale: Vec<f64> = kinds.iter().map(|&k| 1.0 / factors[k].sqrt()).collect();
+        let js = DMatrix::from_fn(m, p, |i, j| jw[(i, j)] * scale[i]);
+        let n_inv = inverse_spd(&(js.transpose() * &js))?;
+        let (mut rr, mut red) = ([0.0; 3], [0.0; 3]);
+        for i in 0..m {
+            let row = js.row(i);
+            let h = (row * &n_inv * row.transpose())[(0, 0)];
+            rr[kinds[i]] += (r[i] * scale[i]).powi(2);
+            red[kinds[i]] += 1.0 - h;
+        }
+        for k in 0..3 {
+            if red[k] > 0.5 {
+                factors[k] *= rr[k] / red[k];
+            }
+        }
+        inv = Some(n_inv);
+    }
+    // The final factors (one more scaling after the last estimate).
+    let scale: Vec<f64> = kinds.iter().map(|&k| 1.0 / factors[k].sqrt()).collect();
+    let js = DMatrix::from_fn(m, p, |i, j| jw[(i, j)] * scale[i]);
+    let matrix = inverse_spd(&(js.transpose() * &js)).or(inv)?;
+    matrix.iter().all(|v| v.is_finite()).then(|| ParameterCovariance {
+        names: layout.names(),
+        matrix,
+        variance_factors: factors,
+        layout,
+    })
+}
+
+/// The inverse of a symmetric positive definite matrix (Jacobi-scaled Cholesky), `None` when
+/// it is not positive definite.
+fn inverse_spd(normal: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let p = normal.nrows();
     let d: Vec<f64> = (0..p).map(|i| normal[(i, i)].sqrt()).collect();
     if d.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
         return None;
     }
     let scaled = DMatrix::from_fn(p, p, |i, j| normal[(i, j)] / (d[i] * d[j]));
-    let chol = scaled.cholesky()?;
-    let inv_scaled = chol.inverse();
-    let s0 = r.norm_squared() / (m - p) as f64;
-    let matrix = DMatrix::from_fn(p, p, |i, j| s0 * inv_scaled[(i, j)] / (d[i] * d[j]));
-    matrix.iter().all(|v| v.is_finite()).then(|| ParameterCovariance {
-        names: layout.names(),
-        matrix,
-        variance_factor: s0,
-        layout,
-    })
+    let inv = scaled.cholesky()?.inverse();
+    Some(DMatrix::from_fn(p, p, |i, j| inv[(i, j)] / (d[i] * d[j])))
 }
 
 /// Covariance (mm^2, axes of `B`) of the pixel `uv_px` of `plane` mapped to the base,

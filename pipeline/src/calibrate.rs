@@ -634,6 +634,9 @@ fn run_probe_translation(
     Ok((fit.direction, result))
 }
 
+/// The rotation axis `n` and a point `c0` on it, in `L` (mm).
+type RotationAxis = (Unit<Vector3<f64>>, Point3<f64>);
+
 /// Procedure 5: the rotation axis `n` and centre `c0` in `L`.
 fn run_probe_rotation(
     session: &Session,
@@ -641,7 +644,7 @@ fn run_probe_rotation(
     t: &PlaneCalibration,
     opts: &CalibrateOptions,
     warnings: &mut Vec<Warning>,
-) -> Result<(Unit<Vector3<f64>>, Point3<f64>, StageResult), CalibrateError> {
+) -> Result<(RotationAxis, StageResult), CalibrateError> {
     let stage = required(session, StageKind::ProbeRotation, "rotation axis n and centre c0")?;
     let (frames, obs) = observations(stage, tracks, Plane::T, &[], warnings);
     // The still tip q = d_p v_p + Rot(n, c0, theta) w with w = L_T_T(0,0) p, so
@@ -665,7 +668,7 @@ fn run_probe_rotation(
     };
     let commands: Vec<f64> = obs.iter().map(|o| Motor::ProbeRotation.value(o.row)).collect();
     let result = stage_result(&stage.name, frames, &obs, Plane::T, &points, &commands, outcome, detail);
-    Ok((fit.axis, fit.center_mm, result))
+    Ok(((fit.axis, fit.center_mm), result))
 }
 
 /// The system error of every validation state.
@@ -749,7 +752,7 @@ pub fn calibrate(
     let (v_p, result) = run_probe_translation(session, tracks, &s, &needle, opts, &mut warnings)?;
     stages.push(result);
 
-    let (n, c0, result) = run_probe_rotation(session, tracks, &t, opts, &mut warnings)?;
+    let ((n, c0), result) = run_probe_rotation(session, tracks, &t, opts, &mut warnings)?;
     stages.push(result);
 
     let calibration = Calibration {

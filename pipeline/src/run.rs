@@ -11,6 +11,7 @@ use crate::atomic::OutputDir;
 use crate::detection::{detect_jobs, session_jobs, DetectOptions, DetectStats, Progress};
 use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationRun};
 use crate::error::{PipelineError, Warning};
+use crate::report::{render_report, ReportOptions};
 use crate::session::{load_session, Session};
 use crate::tracks::{read_tracks_file, Tracks};
 use crate::truth::{compare, load_truth, TruthComparison};
@@ -91,8 +92,8 @@ pub fn plane_sizes(session: &Session) -> BTreeMap<Plane, (u32, u32)> {
     sizes
 }
 
-/// Loads `session_dir`, gets its tracks, calibrates, and writes `calibration.json` and
-/// `tracks.csv` into `out_dir` (each file through a temporary file and a rename; nothing is
+/// Loads `session_dir`, gets its tracks, calibrates, and writes `calibration.json`,
+/// `tracks.csv` and `report.html` into `out_dir` (each file through a temporary file and a rename; nothing is
 /// written when the calibration fails).
 pub fn run_calibration(
     session_dir: &Path,
@@ -152,16 +153,12 @@ pub fn finish(
     }
     json.extra
         .insert("warnings".into(), serde_json::json!(warnings.len()));
-    let mut written = Vec::new();
-    written.push(out.write("tracks.csv", tracks.to_csv().as_bytes())?);
-    written.push(out.write_json("calibration.json", &json)?);
-    Ok(RunOutput {
-        session,
-        tracks,
-        run,
-        truth,
-        warnings,
-        written,
-        detect_stats: None,
-    })
+    let written = vec![
+        out.write("tracks.csv", tracks.to_csv().as_bytes())?,
+        out.write_json("calibration.json", &json)?,
+    ];
+    let mut result = RunOutput { session, tracks, run, truth, warnings, written, detect_stats: None };
+    let html = render_report(&result, &ReportOptions::default())?;
+    result.written.push(out.write("report.html", html.as_bytes())?);
+    Ok(result)
 }

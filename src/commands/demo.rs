@@ -65,6 +65,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         sys.mae_mm, sys.rmse_mm, sys.sd_mm, sys.n
     );
     println!("calibration: {}", cal_dir.join("calibration.json").display());
+    println!("report:      {}", cal_dir.join("report.html").display());
     println!("done in {:.1} s", started.elapsed().as_secs_f64());
     Ok(ExitCode::SUCCESS)
 }

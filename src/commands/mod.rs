@@ -4,6 +4,7 @@ pub mod calibrate;
 pub mod demo;
 pub mod detect;
 pub mod evaluate;
+pub mod plan;
 pub mod progress;
 pub mod simulate;
 pub mod summary;

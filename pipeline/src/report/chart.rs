@@ -263,6 +263,8 @@ fn draw_panel(area: &DrawingArea<SVGBackend<'_>, Shift>, panel: &Panel) -> DrawR
     };
     let (w, h) = area.dim_in_pixel();
     if panel.equal_aspect {
+        // Room above the data for the legend.
+        y.1 += 0.3 * (y.1 - y.0);
         let plot_w = f64::from(w.saturating_sub(y_label_px + 20).max(10));
         let plot_h = f64::from(h.saturating_sub(45 + 30 + 10).max(10));
         (x, y) = equalise(x, y, plot_w, plot_h);

@@ -87,6 +87,7 @@ thead th { background: var(--band); border-bottom: 1px solid var(--rule); text-a
 thead th:first-child { text-align: left; }
 tfoot th, tfoot td { font-weight: 700; border-top: 2px solid var(--rule); }
 th[scope=row] { white-space: nowrap; }
+#table-motion-fitting td:nth-child(2), #table-motion-fitting td:nth-child(6) { white-space: nowrap; }
 #table-parameters th, #table-parameters td { text-align: left; }
 #table-initial-accuracy td:last-child, #table-motion-fitting td:last-child,
 #table-initial-truth td:last-child, #table-initial-truth thead th:last-child,
@@ -105,7 +106,7 @@ figcaption { color: var(--muted); font-size: 13px; margin-top: 4px; }
 .note { color: var(--muted); font-style: italic; }
 details { background: var(--band); padding: 6px 10px; border-radius: 4px; margin: 10px 0; }
 details summary { cursor: pointer; font-weight: 600; }
-details li { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 12px; word-break: break-all; }
+details li { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 12px; overflow-wrap: anywhere; }
 .thumbs { display: flex; flex-wrap: wrap; gap: 12px; }
 .thumb { margin: 0; width: calc(var(--px) + 2px); break-inside: avoid; }
 .thumb img { display: block; border: 1px solid #999; image-rendering: auto; }
@@ -294,7 +295,8 @@ fn thumbnails(out: &mut String, o: &RunOutput, opts: &ReportOptions) {
     if !t.skipped.is_empty() || t.not_tried > 0 {
         let _ = writeln!(
             out,
-            "<details id=\"thumbnails-skipped\" open><summary>{} frame{} could not be read</summary><ul>",
+            "<details id=\"thumbnails-skipped\"{}><summary>{} frame{} could not be read</summary><ul>",
+            if t.skipped.len() <= 3 { " open" } else { "" },
             t.skipped.len(),
             if t.skipped.len() == 1 { "" } else { "s" }
         );

@@ -97,8 +97,11 @@ fn principal_line(t: &Track) -> Option<(Point3<f64>, Unit<Vector3<f64>>)> {
     Unit::try_new(eig.eigenvectors.column(i).into_owned(), 1e-12).map(|d| (Point3::from(c), d))
 }
 
+/// Points of a panel: the inliers and the outliers, `(x, y)` in data units.
+type Split = (Vec<(f64, f64)>, Vec<(f64, f64)>);
+
 /// Splits `(x, y)` pairs into inliers and outliers.
-fn split(xy: impl Iterator<Item = (f64, f64)>, inliers: &[bool]) -> (Vec<(f64, f64)>, Vec<(f64, f64)>) {
+fn split(xy: impl Iterator<Item = (f64, f64)>, inliers: &[bool]) -> Split {
     let (mut a, mut b) = (Vec::new(), Vec::new());
     for (p, &k) in xy.zip(inliers) {
         if p.0.is_finite() && p.1.is_finite() {
@@ -112,7 +115,7 @@ fn split(xy: impl Iterator<Item = (f64, f64)>, inliers: &[bool]) -> (Vec<(f64, f
     (a, b)
 }
 
-fn scatter(panel: &mut Panel, (inl, out): (Vec<(f64, f64)>, Vec<(f64, f64)>)) {
+fn scatter(panel: &mut Panel, (inl, out): Split) {
     panel.series.push(Series::Points {
         data: inl,
         color: BLUE,

@@ -58,7 +58,11 @@ fn table_open(out: &mut String, id: &str, caption: &str) {
 /// The calibrated vectors and the two image-to-flange matrices.
 pub fn parameters(out: &mut String, run: &CalibrationRun) {
     let c = &run.calibration;
-    table_open(out, "table-parameters", "Calibrated parameters");
+    table_open(
+        out,
+        "table-parameters",
+        "Needle parameters in R, probe motion parameters in L",
+    );
     head(out, &["Parameter", "Frame", "Value", "Unit"]);
     let n = &c.needle;
     let p = &c.probe;
@@ -148,7 +152,7 @@ pub fn parameters(out: &mut String, run: &CalibrationRun) {
         };
         let _ = writeln!(
             out,
-            "<table class=\"matrix\" id=\"table-image-to-flange-{plane}\">\n<caption>L_T_{plane}(0,0): \
+            "<table class=\"matrix\" id=\"table-image-to-flange-{plane}\">\n<caption><sup>L</sup>T<sub>{plane}</sub>(0,0): \
              {name} plane to L (translation in mm)</caption>"
         );
         for r in isometry_to_rows(&pc.image_to_flange.0) {
