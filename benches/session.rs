@@ -57,6 +57,15 @@ fn fixture() -> Fixture {
         jobs.len() - n_s,
         dir.path().display()
     );
+    // One untimed run: where the time goes (summed over workers) and how many frames hit.
+    let (_, _, st) = pool(1).install(|| detect_jobs(&jobs, &opts, &NoProgress));
+    eprintln!(
+        "session 1 thread: {:.2} ms/frame decode, {:.2} ms/frame detect, {}/{} frames with a detection",
+        1e3 * st.decode_s / st.frames.max(1) as f64,
+        1e3 * st.detect_s / st.frames.max(1) as f64,
+        st.found,
+        st.frames
+    );
     Fixture { _dir: dir, jobs, opts }
 }
 

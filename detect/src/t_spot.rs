@@ -45,9 +45,9 @@ pub struct TSpotOptions {
     pub max_elongation: f64,
     /// Local maxima examined per frame, strongest first (default 64).
     pub max_candidates: usize,
-    /// Echoes are blurred by the point-spread function, screen graphics are crisp: spots whose
-    /// peak over background after the spot-scale blur is below this fraction of the raw peak's are
-    /// penalised (linearly down to 0 at 0.15 below; default 0.65).
+    /// Echoes are blurred by the point-spread function, screen graphics are crisp: spots whose raw
+    /// 3x3 mean (over background) around the raw maximum is below this fraction of the maximum
+    /// are penalised (linearly down to 0 at 0.15 below; default 0.6).
     pub min_blur_ratio: f64,
     /// The centre is the intensity-weighted centroid of the pixels above this fraction of the
     /// peak's height over the local background (default 0.8: close to the peak, which stays on
@@ -74,7 +74,7 @@ impl Default for TSpotOptions {
             max_candidates: 64,
             core_half_depth_px: 4.0,
             core_level: 0.8,
-            min_blur_ratio: 0.65,
+            min_blur_ratio: 0.6,
         }
     }
 }
@@ -386,17 +386,29 @@ fn evaluate_in(
         }
         above as f64 / n.max(1) as f64
     };
-    // echoes are blurred by the point-spread function; screen graphics are crisp
-    let raw_peak = {
-        let mut m = 0.0f32;
-        for v in v0.saturating_sub(1)..=(v0 + 1).min(s.img.height() - 1) {
-            for &x in &s.img.row(v)[u0.saturating_sub(1)..=(u0 + 1).min(s.img.width() - 1)] {
-                m = m.max(x);
+    // echoes are blurred by the point-spread function; screen graphics are crisp (1-2 px
+    // strokes): compare the raw 3x3 mean around the raw maximum with that maximum
+    let smooth_ratio = {
+        let img = &s.img;
+        let (w, h) = (img.width(), img.height());
+        let (mut m, mut mu, mut mv) = (f32::NEG_INFINITY, u0, v0);
+        for v in v0.saturating_sub(1)..=(v0 + 1).min(h - 1) {
+            for u in u0.saturating_sub(1)..=(u0 + 1).min(w - 1) {
+                let x = img.row(v)[u];
+                if x > m {
+                    (m, mu, mv) = (x, u, v);
+                }
             }
         }
-        f64::from(m)
+        let (mut acc, mut n) = (0.0f64, 0usize);
+        for v in mv.saturating_sub(1)..=(mv + 1).min(h - 1) {
+            for &x in &img.row(v)[mu.saturating_sub(1)..=(mu + 1).min(w - 1)] {
+                acc += f64::from(x);
+                n += 1;
+            }
+        }
+        (acc / n.max(1) as f64 - base) / (f64::from(m) - base).max(1e-6)
     };
-    let smooth_ratio = (peak - base) / (raw_peak - base).max(1e-6);
     let peak_above = {
         let mut m = f64::NEG_INFINITY;
         let mut t = t0;

@@ -230,7 +230,8 @@ fn rows_of(o: &JointObservation) -> usize {
     match o {
         JointObservation::Pivot { .. } => 3,
         JointObservation::Image {
-            point: ImagePoint::Tip, ..
+            point: ImagePoint::Tip,
+            ..
         } => 3,
         JointObservation::Image { .. } => 2,
     }
@@ -314,7 +315,8 @@ fn evaluate(
                                 let (dp, dd) = (ev.jp.column(c), ev.jd.column(c));
                                 // x = p_x - p_z d_x / d_z (and y likewise).
                                 for (k, rr) in [(0usize, row), (1, row + 1)] {
-                                    let g = dp[k] - (dp[2] * d[k] + p.z * dd[k]) / dz + p.z * d[k] * dd[2] / (dz * dz);
+                                    let g = dp[k] - (dp[2] * d[k] + p.z * dd[k]) / dz
+                                        + p.z * d[k] * dd[2] / (dz * dz);
                                     j[(rr, c)] = g * si;
                                 }
                             }
@@ -326,7 +328,8 @@ fn evaluate(
                     }
                 }
                 let ip = (ex * ex + ey * ey).sqrt();
-                let white = ((ip / opts.in_plane_sigma_mm).powi(2) + (ez / opts.elevation_sigma_mm).powi(2)).sqrt();
+                let white =
+                    ((ip / opts.in_plane_sigma_mm).powi(2) + (ez / opts.elevation_sigma_mm).powi(2)).sqrt();
                 per_obs.push((ip, ez.abs(), white));
             }
         }
@@ -349,12 +352,18 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for JointProblem<'_> {
     type JacobianStorage = Owned<f64, Dyn, Dyn>;
     type ParameterStorage = Owned<f64, Dyn>;
 
+    // LM sees the parameters in length-equivalents (`x * kind.scale()`, see
+    // [`crate::joint_model::Kind`]), which conditions the problem far better than mm and rad.
     fn set_params(&mut self, x: &DVector<f64>) {
-        self.x.copy_from(x);
+        for (i, p) in self.layout.params.iter().enumerate() {
+            self.x[i] = x[i] / p.kind.scale();
+        }
     }
 
     fn params(&self) -> DVector<f64> {
-        self.x.clone()
+        DVector::from_fn(self.x.len(), |i, _| {
+            self.x[i] * self.layout.params[i].kind.scale()
+        })
     }
 
     fn residuals(&self) -> Option<DVector<f64>> {
@@ -362,7 +371,12 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for JointProblem<'_> {
     }
 
     fn jacobian(&self) -> Option<DMatrix<f64>> {
-        evaluate(self.layout, &self.x, self.obs, self.opts, &self.sqrt_w, true).and_then(|e| e.j)
+        let mut j =
+            evaluate(self.layout, &self.x, self.obs, self.opts, &self.sqrt_w, true).and_then(|e| e.j)?;
+        for (c, p) in self.layout.params.iter().enumerate() {
+            j.column_mut(c).scale_mut(1.0 / p.kind.scale());
+        }
+        Some(j)
     }
 }
 
@@ -377,7 +391,10 @@ fn validate(
     opts: &JointOptions,
 ) -> Result<(), GeometryError> {
     let positive = |v: f64| v.is_finite() && v > 0.0;
-    if !(positive(opts.in_plane_sigma_mm) && positive(opts.elevation_sigma_mm) && positive(opts.pivot_sigma_mm)) {
+    if !(positive(opts.in_plane_sigma_mm)
+        && positive(opts.elevation_sigma_mm)
+        && positive(opts.pivot_sigma_mm))
+    {
         return Err(GeometryError::Degenerate {
             solver: SOLVER,
             why: format!(
@@ -396,14 +413,21 @@ fn validate(
         return Err(GeometryError::NotFinite { what: "pivot point" });
     }
     let j = initial.to_json();
-    let finite_cal = j.needle.tip_mm.iter().chain(&j.needle.direction).all(|v| v.is_finite())
+    let finite_cal = j
+        .needle
+        .tip_mm
+        .iter()
+        .chain(&j.needle.direction)
+        .all(|v| v.is_finite())
         && j.probe
             .translation_direction
             .iter()
             .chain(&j.probe.rotation_axis)
             .chain(&j.probe.rotation_center_mm)
             .all(|v| v.is_finite())
-        && j.planes.values().all(|p| p.image_to_flange.iter().flatten().all(|v| v.is_finite()));
+        && j.planes
+            .values()
+            .all(|p| p.image_to_flange.iter().flatten().all(|v| v.is_finite()));
     if !finite_cal {
         return Err(GeometryError::NotFinite {
             what: "initial calibration",
@@ -429,9 +453,15 @@ fn validate(
                 if !finite_iso(&right.0) || !finite_iso(&left.0) {
                     return Err(GeometryError::NotFinite { what: "arm pose" });
                 }
-                if ![motors.needle_mm, motors.probe_mm, motors.probe_deg, uv_px.0, uv_px.1]
-                    .iter()
-                    .all(|v| v.is_finite())
+                if ![
+                    motors.needle_mm,
+                    motors.probe_mm,
+                    motors.probe_deg,
+                    uv_px.0,
+                    uv_px.1,
+                ]
+                .iter()
+                .all(|v| v.is_finite())
                 {
                     return Err(GeometryError::NotFinite {
                         what: "motor state or pixel",
@@ -505,7 +535,9 @@ pub fn refine_joint(
     opts: &JointOptions,
 ) -> Result<JointReport, GeometryError> {
     validate(initial, &pivot_in_base_mm, obs, opts)?;
-    let has_pivot = obs.iter().any(|(_, o)| matches!(o, JointObservation::Pivot { .. }));
+    let has_pivot = obs
+        .iter()
+        .any(|(_, o)| matches!(o, JointObservation::Pivot { .. }));
     let layout0 = Layout::new(initial, pivot_in_base_mm, has_pivot, opts.refine_spacing);
     let m: usize = obs.iter().map(|(_, o)| rows_of(o)).sum();
     if m <= layout0.len() {
@@ -517,10 +549,11 @@ pub fn refine_joint(
     }
     let ones = vec![1.0; obs.len()];
     let zero = DVector::zeros(layout0.len());
-    let start = evaluate(&layout0, &zero, obs, opts, &ones, false).ok_or_else(|| GeometryError::Degenerate {
-        solver: SOLVER,
-        why: "the model cannot be evaluated at the initial calibration".into(),
-    })?;
+    let start =
+        evaluate(&layout0, &zero, obs, opts, &ones, false).ok_or_else(|| GeometryError::Degenerate {
+            solver: SOLVER,
+            why: "the model cannot be evaluated at the initial calibration".into(),
+        })?;
     // A needle lying (nearly) in the plane of an axis-crossing observation has no crossing.
     let st0 = layout0.state(&zero);
     for (g, o) in obs {
@@ -539,7 +572,10 @@ pub fn refine_joint(
             if d.abs() < 10.0 * MIN_CROSSING_COSINE {
                 return Err(GeometryError::Degenerate {
                     solver: SOLVER,
-                    why: format!("group {g}: the needle lies in plane {plane} (|cos| = {:.2e})", d.abs()),
+                    why: format!(
+                        "group {g}: the needle lies in plane {plane} (|cos| = {:.2e})",
+                        d.abs()
+                    ),
                 });
             }
         }
@@ -595,12 +631,13 @@ pub fn refine_joint(
     // Covariance and observability about the solution (increments zero there).
     let layout = Layout::new(&cal, pivot, has_pivot, opts.refine_spacing);
     let sqrt_w: Vec<f64> = weights.iter().map(|w| w.sqrt()).collect();
-    let fin = evaluate(&layout, &DVector::zeros(layout.len()), obs, opts, &sqrt_w, true).ok_or_else(|| {
-        GeometryError::Degenerate {
-            solver: SOLVER,
-            why: "the model cannot be evaluated at the solution".into(),
-        }
-    })?;
+    let fin =
+        evaluate(&layout, &DVector::zeros(layout.len()), obs, opts, &sqrt_w, true).ok_or_else(|| {
+            GeometryError::Degenerate {
+                solver: SOLVER,
+                why: "the model cannot be evaluated at the solution".into(),
+            }
+        })?;
     let jw = fin.j.unwrap_or_else(|| DMatrix::zeros(m, layout.len()));
     let observability = analyse(&jw, &layout.params, opts.weak_singular_value_rel);
     let kinds: Vec<usize> = obs
@@ -608,7 +645,8 @@ pub fn refine_joint(
         .flat_map(|(_, o)| match o {
             JointObservation::Pivot { .. } => vec![2, 2, 2],
             JointObservation::Image {
-                point: ImagePoint::Tip, ..
+                point: ImagePoint::Tip,
+                ..
             } => vec![0, 0, 1],
             JointObservation::Image { .. } => vec![0, 0],
         })

@@ -125,7 +125,12 @@ fn tangent_basis(v: &Vector3<f64>, hint: Option<Vector3<f64>>) -> [Vector3<f64>;
     [f1, v.cross(&f1)]
 }
 
-fn unit_of(base: &Vector3<f64>, basis: &[Vector3<f64>; 2], a: f64, b: f64) -> (Vector3<f64>, [Vector3<f64>; 2]) {
+fn unit_of(
+    base: &Vector3<f64>,
+    basis: &[Vector3<f64>; 2],
+    a: f64,
+    b: f64,
+) -> (Vector3<f64>, [Vector3<f64>; 2]) {
     let w = base + basis[0] * a + basis[1] * b;
     let s = w.norm();
     let v = w / s;
@@ -172,7 +177,12 @@ pub(crate) struct ImageEval {
 
 impl Layout {
     /// The layout about `base` (all its planes), with a pivot block when `has_pivot`.
-    pub(crate) fn new(base: &Calibration, pivot_base: Point3<f64>, has_pivot: bool, refine_spacing: bool) -> Self {
+    pub(crate) fn new(
+        base: &Calibration,
+        pivot_base: Point3<f64>,
+        has_pivot: bool,
+        refine_spacing: bool,
+    ) -> Self {
         let mut params = Vec::new();
         let mut push = |name: String, description: String, kind: Kind| {
             params.push(ParamInfo {
@@ -185,8 +195,16 @@ impl Layout {
         let tip = push("P_t.x".into(), "needle tip P_t(0) along x_R".into(), Kind::Length);
         push("P_t.y".into(), "needle tip P_t(0) along y_R".into(), Kind::Length);
         push("P_t.z".into(), "needle tip P_t(0) along z_R".into(), Kind::Length);
-        let vn = push("v_n.a".into(), "needle direction v_n tilt (1st tangent)".into(), Kind::Angle);
-        push("v_n.b".into(), "needle direction v_n tilt (2nd tangent)".into(), Kind::Angle);
+        let vn = push(
+            "v_n.a".into(),
+            "needle direction v_n tilt (1st tangent)".into(),
+            Kind::Angle,
+        );
+        push(
+            "v_n.b".into(),
+            "needle direction v_n tilt (2nd tangent)".into(),
+            Kind::Angle,
+        );
         let pivot = has_pivot.then(|| {
             let i = push("pivot.x".into(), "pivot point along x_B".into(), Kind::Length);
             push("pivot.y".into(), "pivot point along y_B".into(), Kind::Length);
@@ -196,11 +214,31 @@ impl Layout {
         let mut planes = Vec::new();
         for (&plane, pc) in &base.planes {
             let p = plane.as_str();
-            let rot = push(format!("{p}.rot_u"), format!("{p} plane tilt about its u axis"), Kind::Angle);
-            push(format!("{p}.rot_v"), format!("{p} plane tilt about its v axis"), Kind::Angle);
-            push(format!("{p}.rot_normal"), format!("{p} plane rotation about its normal"), Kind::Angle);
-            let trans = push(format!("{p}.t_u"), format!("{p} plane shift along its u axis"), Kind::Length);
-            push(format!("{p}.t_v"), format!("{p} plane shift along its v axis"), Kind::Length);
+            let rot = push(
+                format!("{p}.rot_u"),
+                format!("{p} plane tilt about its u axis"),
+                Kind::Angle,
+            );
+            push(
+                format!("{p}.rot_v"),
+                format!("{p} plane tilt about its v axis"),
+                Kind::Angle,
+            );
+            push(
+                format!("{p}.rot_normal"),
+                format!("{p} plane rotation about its normal"),
+                Kind::Angle,
+            );
+            let trans = push(
+                format!("{p}.t_u"),
+                format!("{p} plane shift along its u axis"),
+                Kind::Length,
+            );
+            push(
+                format!("{p}.t_v"),
+                format!("{p} plane shift along its v axis"),
+                Kind::Length,
+            );
             push(
                 format!("{p}.t_normal"),
                 format!("{p} plane shift along its normal (elevation)"),
@@ -235,10 +273,26 @@ impl Layout {
         push("v_p.in_S".into(), vp_b.into(), Kind::Angle);
         let t_u = plane_axis(Plane::T, 0);
         let n_basis = tangent_basis(&base.probe.rotation_axis, t_u);
-        let axis = push("n.a".into(), "rotation axis n tilt towards the T plane's u axis".into(), Kind::Angle);
-        push("n.b".into(), "rotation axis n tilt towards the T plane's v axis".into(), Kind::Angle);
-        let center = push("c0.a".into(), "rotation centre c0 across n (T plane's u axis)".into(), Kind::Length);
-        push("c0.b".into(), "rotation centre c0 across n (T plane's v axis)".into(), Kind::Length);
+        let axis = push(
+            "n.a".into(),
+            "rotation axis n tilt towards the T plane's u axis".into(),
+            Kind::Angle,
+        );
+        push(
+            "n.b".into(),
+            "rotation axis n tilt towards the T plane's v axis".into(),
+            Kind::Angle,
+        );
+        let center = push(
+            "c0.a".into(),
+            "rotation centre c0 across n (T plane's u axis)".into(),
+            Kind::Length,
+        );
+        push(
+            "c0.b".into(),
+            "rotation centre c0 across n (T plane's v axis)".into(),
+            Kind::Length,
+        );
         let vn_basis = tangent_basis(&base.needle.direction, None);
         Self {
             base: base.clone(),
@@ -270,21 +324,37 @@ impl Layout {
     /// The values and derivative helpers at the increments `x` (length [`Self::len`]).
     pub(crate) fn state(&self, x: &DVector<f64>) -> State {
         let v3 = |i: usize| Vector3::new(x[i], x[i + 1], x[i + 2]);
-        let (vn, dvn) = unit_of(&self.base.needle.direction, &self.vn_basis, x[self.vn], x[self.vn + 1]);
+        let (vn, dvn) = unit_of(
+            &self.base.needle.direction,
+            &self.vn_basis,
+            x[self.vn],
+            x[self.vn + 1],
+        );
         let (vp, dvp) = unit_of(
             &self.base.probe.translation_direction,
             &self.vp_basis,
             x[self.vp],
             x[self.vp + 1],
         );
-        let (n, dn) = unit_of(&self.base.probe.rotation_axis, &self.n_basis, x[self.axis], x[self.axis + 1]);
+        let (n, dn) = unit_of(
+            &self.base.probe.rotation_axis,
+            &self.n_basis,
+            x[self.axis],
+            x[self.axis + 1],
+        );
         let c0 = self.base.probe.rotation_center_mm.coords
             + self.n_basis[0] * x[self.center]
             + self.n_basis[1] * x[self.center + 1];
         let mut planes = BTreeMap::new();
         for (k, b) in self.planes.iter().enumerate() {
             let w = v3(b.rot);
-            let rb = b.base.image_to_flange.0.rotation.to_rotation_matrix().into_inner();
+            let rb = b
+                .base
+                .image_to_flange
+                .0
+                .rotation
+                .to_rotation_matrix()
+                .into_inner();
             let r = rb * Rotation3::new(w).into_inner();
             let t = b.base.image_to_flange.0.translation.vector + rb * v3(b.trans);
             let spacing = match b.spacing {
@@ -306,7 +376,9 @@ impl Layout {
                 },
             );
         }
-        let pivot = self.pivot.map_or(self.pivot_base.coords, |i| self.pivot_base.coords + v3(i));
+        let pivot = self
+            .pivot
+            .map_or(self.pivot_base.coords, |i| self.pivot_base.coords + v3(i));
         State {
             tip: self.base.needle.tip_mm.coords + v3(self.tip),
             vn,
@@ -358,18 +430,29 @@ impl Layout {
             let rtqta = rtqt * a_m;
             jp.fixed_view_mut::<3, 3>(0, self.tip).copy_from(&rtqta);
             for k in 0..2 {
-                jp.column_mut(self.vn + k).copy_from(&(rtqta * st.dvn[k] * m.needle_mm));
+                jp.column_mut(self.vn + k)
+                    .copy_from(&(rtqta * st.dvn[k] * m.needle_mm));
                 jd.column_mut(self.vn + k).copy_from(&(rtqta * st.dvn[k]));
-                jp.column_mut(self.vp + k).copy_from(&(-(rtqt * st.dvp[k]) * m.probe_mm));
+                jp.column_mut(self.vp + k)
+                    .copy_from(&(-(rtqt * st.dvp[k]) * m.probe_mm));
                 let (s, c) = (-theta).sin_cos();
-                let dmat = |v: &Vector3<f64>| -v.cross_matrix() * s + (Matrix3::identity() * st.n.dot(v) + st.n * v.transpose()) * (1.0 - c);
-                jp.column_mut(self.axis + k).copy_from(&(rt * dmat(&y) * st.dn[k]));
-                jd.column_mut(self.axis + k).copy_from(&(rt * dmat(&av) * st.dn[k]));
-                jp.column_mut(self.center + k).copy_from(&(rt * (Matrix3::identity() - qt) * self.n_basis[k]));
+                let dmat = |v: &Vector3<f64>| {
+                    -v.cross_matrix() * s
+                        + (Matrix3::identity() * st.n.dot(v) + st.n * v.transpose()) * (1.0 - c)
+                };
+                jp.column_mut(self.axis + k)
+                    .copy_from(&(rt * dmat(&y) * st.dn[k]));
+                jd.column_mut(self.axis + k)
+                    .copy_from(&(rt * dmat(&av) * st.dn[k]));
+                jp.column_mut(self.center + k)
+                    .copy_from(&(rt * (Matrix3::identity() - qt) * self.n_basis[k]));
             }
-            jp.fixed_view_mut::<3, 3>(0, block.rot).copy_from(&(p.cross_matrix() * ps.jr));
-            jd.fixed_view_mut::<3, 3>(0, block.rot).copy_from(&(d.cross_matrix() * ps.jr));
-            jp.fixed_view_mut::<3, 3>(0, block.trans).copy_from(&(-rt * ps.rb));
+            jp.fixed_view_mut::<3, 3>(0, block.rot)
+                .copy_from(&(p.cross_matrix() * ps.jr));
+            jd.fixed_view_mut::<3, 3>(0, block.rot)
+                .copy_from(&(d.cross_matrix() * ps.jr));
+            jp.fixed_view_mut::<3, 3>(0, block.trans)
+                .copy_from(&(-rt * ps.rb));
         }
         Some(ImageEval {
             p,
@@ -382,7 +465,12 @@ impl Layout {
     }
 
     /// The pivot residual `B_T_R P_t(0) - pivot` (mm) and its Jacobian (3 x parameters).
-    pub(crate) fn pivot_eval(&self, st: &State, right: &Isometry3<f64>, jac: bool) -> (Vector3<f64>, Matrix3xX<f64>) {
+    pub(crate) fn pivot_eval(
+        &self,
+        st: &State,
+        right: &Isometry3<f64>,
+        jac: bool,
+    ) -> (Vector3<f64>, Matrix3xX<f64>) {
         let rr = right.rotation.to_rotation_matrix().into_inner();
         let e = rr * st.tip + right.translation.vector - st.pivot;
         let mut j = Matrix3xX::zeros(if jac { self.len() } else { 0 });

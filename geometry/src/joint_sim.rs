@@ -86,12 +86,20 @@ fn small(g: &mut ChaCha8Rng, deg: f64) -> UnitQuaternion<f64> {
 }
 
 fn offset(g: &mut ChaCha8Rng, mm: f64) -> Vector3<f64> {
-    Vector3::new(g.random_range(-mm..mm), g.random_range(-mm..mm), g.random_range(-mm..mm))
+    Vector3::new(
+        g.random_range(-mm..mm),
+        g.random_range(-mm..mm),
+        g.random_range(-mm..mm),
+    )
 }
 
 /// The true parameters, pivot point and nominal `B_T_L` of a seed.
 fn truth(g: &mut ChaCha8Rng, ang: f64) -> (Calibration, Point3<f64>, Isometry3<f64>) {
-    let r_s = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[Vector3::z(), Vector3::y(), -Vector3::x()]));
+    let r_s = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+        Vector3::z(),
+        Vector3::y(),
+        -Vector3::x(),
+    ]));
     let s = Isometry3::from_parts(
         Translation3::from(Vector3::new(0.0, 10.0, 60.0) + offset(g, 1.0)),
         small(g, ang) * UnitQuaternion::from_rotation_matrix(&r_s),
@@ -113,7 +121,11 @@ fn truth(g: &mut ChaCha8Rng, ang: f64) -> (Calibration, Point3<f64>, Isometry3<f
     let z = Vector3::z();
     let cal = Calibration {
         needle: NeedleModel {
-            tip_mm: Point3::new(g.random_range(-4.0..4.0), g.random_range(-4.0..4.0), 150.0 + g.random_range(-2.0..2.0)),
+            tip_mm: Point3::new(
+                g.random_range(-4.0..4.0),
+                g.random_range(-4.0..4.0),
+                150.0 + g.random_range(-2.0..2.0),
+            ),
             direction: Unit::new_normalize(small(g, ang) * z),
         },
         planes,
@@ -123,7 +135,11 @@ fn truth(g: &mut ChaCha8Rng, ang: f64) -> (Calibration, Point3<f64>, Isometry3<f
             rotation_center_mm: Point3::new(g.random_range(-1.0..1.0), g.random_range(-1.0..1.0), 0.0),
         },
     };
-    let r_bl = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[-Vector3::y(), -Vector3::z(), Vector3::x()]));
+    let r_bl = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+        -Vector3::y(),
+        -Vector3::z(),
+        Vector3::x(),
+    ]));
     let left = Isometry3::from_parts(
         Translation3::new(350.0, 250.0, 400.0),
         UnitQuaternion::from_rotation_matrix(&r_bl),
@@ -148,7 +164,8 @@ impl Gen<'_> {
     /// `B_T_R` putting the tip at `d_n` on `target` (B) with the needle along `dir` (B).
     fn place(&mut self, target: &Point3<f64>, dir: &Vector3<f64>, d_n: f64) -> Isometry3<f64> {
         let v_n = self.truth.needle.direction.into_inner();
-        let spin = UnitQuaternion::from_axis_angle(&Unit::new_normalize(*dir), self.g.random_range(-1.0..1.0));
+        let spin =
+            UnitQuaternion::from_axis_angle(&Unit::new_normalize(*dir), self.g.random_range(-1.0..1.0));
         let r = spin * UnitQuaternion::rotation_between(&v_n, dir).unwrap_or_else(UnitQuaternion::identity);
         let tip = self.truth.needle.tip_in_flange(d_n);
         Isometry3::from_parts(Translation3::from(target.coords - r * tip.coords), r)
@@ -159,7 +176,14 @@ impl Gen<'_> {
     }
 
     /// A recorded frame of the true state (right, left, motors), seen in `plane`.
-    fn frame(&mut self, plane: Plane, right: &Isometry3<f64>, left: &Isometry3<f64>, m: MotorState, point: ImagePoint) -> Frame {
+    fn frame(
+        &mut self,
+        plane: Plane,
+        right: &Isometry3<f64>,
+        left: &Isometry3<f64>,
+        m: MotorState,
+        point: ImagePoint,
+    ) -> Frame {
         let pc = self.plane(plane);
         let tip_b = right * self.truth.needle.tip_in_flange(m.needle_mm);
         let ll = LeftFlangeToBase(*left);
@@ -167,16 +191,23 @@ impl Gen<'_> {
         let q = match point {
             ImagePoint::Tip | ImagePoint::TipProjection => q,
             ImagePoint::AxisCrossing => {
-                let img = self.truth.probe.image_to_flange(&pc.image_to_flange, m.probe_mm, m.probe_deg);
-                let d = img.0.inverse_transform_vector(
-                    &left.inverse_transform_vector(&(right.rotation * self.truth.needle.direction.into_inner())),
-                );
+                let img = self
+                    .truth
+                    .probe
+                    .image_to_flange(&pc.image_to_flange, m.probe_mm, m.probe_deg);
+                let d =
+                    img.0.inverse_transform_vector(&left.inverse_transform_vector(
+                        &(right.rotation * self.truth.needle.direction.into_inner()),
+                    ));
                 q - d * (q.z / d.z)
             }
         };
         let uv_true = pc.spacing.plane_mm_to_pixel(&q);
         let s = self.cfg.pixel_sigma_px;
-        let uv = (uv_true.0 + gauss(&mut self.g, s), uv_true.1 + gauss(&mut self.g, s));
+        let uv = (
+            uv_true.0 + gauss(&mut self.g, s),
+            uv_true.1 + gauss(&mut self.g, s),
+        );
         Frame {
             plane,
             right: RightFlangeToBase(self.noisy(right)),
@@ -190,14 +221,37 @@ impl Gen<'_> {
     }
 
     /// The base point of pixel `uv` of `plane` at motors `m` and `B_T_L = left` (truth).
-    fn pixel_point(&self, plane: Plane, left: &Isometry3<f64>, m: &MotorState, uv: (f64, f64)) -> Point3<f64> {
+    fn pixel_point(
+        &self,
+        plane: Plane,
+        left: &Isometry3<f64>,
+        m: &MotorState,
+        uv: (f64, f64),
+    ) -> Point3<f64> {
         let pc = self.plane(plane);
-        pixel_to_base(&LeftFlangeToBase(*left), &self.truth.probe, &pc.image_to_flange, &pc.spacing, m, uv.0, uv.1)
+        pixel_to_base(
+            &LeftFlangeToBase(*left),
+            &self.truth.probe,
+            &pc.image_to_flange,
+            &pc.spacing,
+            m,
+            uv.0,
+            uv.1,
+        )
     }
 
     /// `p` (B) moved off `plane` (at motors `m`, `B_T_L = left`) by N(0, elevation sigma).
-    fn off_plane(&mut self, plane: Plane, left: &Isometry3<f64>, m: &MotorState, p: Point3<f64>) -> Point3<f64> {
-        let img = self.truth.probe.image_to_flange(&self.plane(plane).image_to_flange, m.probe_mm, m.probe_deg);
+    fn off_plane(
+        &mut self,
+        plane: Plane,
+        left: &Isometry3<f64>,
+        m: &MotorState,
+        p: Point3<f64>,
+    ) -> Point3<f64> {
+        let img =
+            self.truth
+                .probe
+                .image_to_flange(&self.plane(plane).image_to_flange, m.probe_mm, m.probe_deg);
         let normal = left.rotation * (img.0.rotation * Vector3::z());
         p + normal * gauss(&mut self.g, self.cfg.elevation_sigma_mm)
     }
@@ -219,7 +273,11 @@ impl Gen<'_> {
 pub fn generate(cfg: &SimConfig) -> Dataset {
     let mut g = rng(cfg.seed);
     let (truth, pivot_true, left0) = truth(&mut g, cfg.perturb_deg);
-    let mut gen = Gen { g, cfg: *cfg, truth: &truth };
+    let mut gen = Gen {
+        g,
+        cfg: *cfg,
+        truth: &truth,
+    };
     let zero = MotorState::default();
     // 1. pivot: 30 poses within +-30 deg of a common attitude.
     let base_att = UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1);
@@ -237,7 +295,10 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
     let mut init = Vec::new();
     for (plane, count) in [(Plane::S, 40), (Plane::T, 30)] {
         for _ in 0..count {
-            let left = Isometry3::from_parts(Translation3::from(offset(&mut gen.g, 10.0)), small(&mut gen.g, 5.0)) * left0;
+            let left = Isometry3::from_parts(
+                Translation3::from(offset(&mut gen.g, 10.0)),
+                small(&mut gen.g, 5.0),
+            ) * left0;
             let uv = gen.random_pixel(plane);
             let target = gen.pixel_point(plane, &left, &zero, uv);
             let target = gen.off_plane(plane, &left, &zero, target);
@@ -258,7 +319,10 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
     let right = gen.place(&target, &dir, 0.0);
     let needle = (0..=20)
         .map(|i| {
-            let m = MotorState { needle_mm: 2.0 * i as f64, ..zero };
+            let m = MotorState {
+                needle_mm: 2.0 * i as f64,
+                ..zero
+            };
             gen.frame(Plane::S, &right, &left0, m, ImagePoint::Tip)
         })
         .collect();
@@ -267,7 +331,11 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
     let right = gen.place(&target, &dir, 20.0);
     let (mut probe, mut probe_t) = (Vec::new(), Vec::new());
     for i in -10..=10 {
-        let m = MotorState { needle_mm: 20.0, probe_mm: 2.0 * i as f64, probe_deg: 0.0 };
+        let m = MotorState {
+            needle_mm: 20.0,
+            probe_mm: 2.0 * i as f64,
+            probe_deg: 0.0,
+        };
         probe.push(gen.frame(Plane::S, &right, &left0, m, ImagePoint::TipProjection));
         probe_t.push(gen.frame(Plane::T, &right, &left0, m, ImagePoint::AxisCrossing));
     }
@@ -280,7 +348,11 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
     let sweep = |gen: &mut Gen<'_>, right: &Isometry3<f64>| -> Vec<Frame> {
         (-10..=10)
             .map(|i| {
-                let m = MotorState { needle_mm: 10.0, probe_mm: 0.0, probe_deg: 4.0 * i as f64 };
+                let m = MotorState {
+                    needle_mm: 10.0,
+                    probe_mm: 0.0,
+                    probe_deg: 4.0 * i as f64,
+                };
                 gen.frame(Plane::T, right, &left0, m, ImagePoint::AxisCrossing)
             })
             .collect()
@@ -288,7 +360,11 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
     let rotation = sweep(&mut gen, &right);
     // The second sweep: the needle tilted 20 deg (towards -x_L), through (5, 20, 150) in L.
     let dir2 = Vector3::new(-(20f64.to_radians().sin()), 0.0, 20f64.to_radians().cos());
-    let right2 = gen.place(&(left0 * Point3::new(5.0, 20.0, 150.0)), &(left0.rotation * dir2), 10.0);
+    let right2 = gen.place(
+        &(left0 * Point3::new(5.0, 20.0, 150.0)),
+        &(left0.rotation * dir2),
+        10.0,
+    );
     let rotation2 = sweep(&mut gen, &right2);
     // Validation: 40 combined states at another probe pose, tips at random pixels of S and T.
     let left_v = Isometry3::from_parts(
@@ -339,29 +415,57 @@ pub fn sequential(ds: &Dataset) -> (Calibration, Point3<f64>) {
     for plane in Plane::ALL {
         let fr: Vec<&Frame> = ds.init.iter().filter(|f| f.plane == plane).collect();
         let px: Vec<(f64, f64)> = fr.iter().map(|f| f.uv).collect();
-        let pts: Vec<Point3<f64>> = fr.iter().map(|f| f.left.0.inverse_transform_point(&(f.right.0 * tip))).collect();
+        let pts: Vec<Point3<f64>> = fr
+            .iter()
+            .map(|f| f.left.0.inverse_transform_point(&(f.right.0 * tip)))
+            .collect();
         let sp = ds.truth.planes[&plane].spacing;
-        let rep = register_known_spacing(&px, &pts, sp, &RegistrationOptions::default()).expect("registration");
-        planes.insert(plane, PlaneCalibration { image_to_flange: rep.image_to_flange, spacing: sp });
+        let rep =
+            register_known_spacing(&px, &pts, sp, &RegistrationOptions::default()).expect("registration");
+        planes.insert(
+            plane,
+            PlaneCalibration {
+                image_to_flange: rep.image_to_flange,
+                spacing: sp,
+            },
+        );
     }
     let mut cal = Calibration {
-        needle: NeedleModel { tip_mm: tip, direction: Vector3::z_axis() },
+        needle: NeedleModel {
+            tip_mm: tip,
+            direction: Vector3::z_axis(),
+        },
         planes,
         probe: ds.truth.probe,
     };
-    let pts: Vec<Point3<f64>> = ds.needle.iter().map(|f| f.right.0.inverse_transform_point(&(f.left.0 * plane_point(&cal, f)))).collect();
+    let pts: Vec<Point3<f64>> = ds
+        .needle
+        .iter()
+        .map(|f| {
+            f.right
+                .0
+                .inverse_transform_point(&(f.left.0 * plane_point(&cal, f)))
+        })
+        .collect();
     let cmds: Vec<f64> = ds.needle.iter().map(|f| f.motors.needle_mm).collect();
-    cal.needle.direction = fit_line(&pts, &cmds, &LineFitOptions::default()).expect("v_n").direction;
+    cal.needle.direction = fit_line(&pts, &cmds, &LineFitOptions::default())
+        .expect("v_n")
+        .direction;
     let disp: Vec<Point3<f64>> = ds
         .probe
         .iter()
         .map(|f| {
-            let tip_l = f.left.0.inverse_transform_point(&cal.needle.tip_in_base(&f.right, f.motors.needle_mm));
+            let tip_l = f
+                .left
+                .0
+                .inverse_transform_point(&cal.needle.tip_in_base(&f.right, f.motors.needle_mm));
             Point3::from(tip_l - plane_point(&cal, f))
         })
         .collect();
     let cmds: Vec<f64> = ds.probe.iter().map(|f| f.motors.probe_mm).collect();
-    cal.probe.translation_direction = fit_line(&disp, &cmds, &LineFitOptions::default()).expect("v_p").direction;
+    cal.probe.translation_direction = fit_line(&disp, &cmds, &LineFitOptions::default())
+        .expect("v_p")
+        .direction;
     let pts: Vec<Point3<f64>> = ds.rotation.iter().map(|f| plane_point(&cal, f)).collect();
     let angles: Vec<f64> = ds.rotation.iter().map(|f| -f.motors.probe_deg).collect();
     let c = fit_circle(&pts, &angles, &CircleFitOptions::default()).expect("circle");
@@ -394,7 +498,11 @@ pub struct Extras {
 pub fn joint_obs_with(ds: &Dataset, extras: Extras) -> Vec<(String, JointObservation)> {
     let mut out = joint_obs(ds, extras.probe_t);
     if extras.rotation2 {
-        out.extend(ds.rotation2.iter().map(|f| ("probe-rotation".to_string(), image_obs(f))));
+        out.extend(
+            ds.rotation2
+                .iter()
+                .map(|f| ("probe-rotation".to_string(), image_obs(f))),
+        );
     }
     out
 }
@@ -402,8 +510,11 @@ pub fn joint_obs_with(ds: &Dataset, extras: Extras) -> Vec<(String, JointObserva
 /// The joint observations of the calibration stages (T crossings of the probe translation
 /// only with `with_probe_t`), grouped by stage.
 pub fn joint_obs(ds: &Dataset, with_probe_t: bool) -> Vec<(String, JointObservation)> {
-    let mut out: Vec<(String, JointObservation)> =
-        ds.pivot_poses.iter().map(|&right| ("pivot".to_string(), JointObservation::Pivot { right })).collect();
+    let mut out: Vec<(String, JointObservation)> = ds
+        .pivot_poses
+        .iter()
+        .map(|&right| ("pivot".to_string(), JointObservation::Pivot { right }))
+        .collect();
     let stages: [(&str, &[Frame]); 4] = [
         ("probe-init", &ds.init),
         ("needle-translation", &ds.needle),
@@ -414,7 +525,11 @@ pub fn joint_obs(ds: &Dataset, with_probe_t: bool) -> Vec<(String, JointObservat
         out.extend(frames.iter().map(|f| (name.to_string(), image_obs(f))));
     }
     if with_probe_t {
-        out.extend(ds.probe_t.iter().map(|f| ("probe-translation".to_string(), image_obs(f))));
+        out.extend(
+            ds.probe_t
+                .iter()
+                .map(|f| ("probe-translation".to_string(), image_obs(f))),
+        );
     }
     out
 }
@@ -427,7 +542,15 @@ pub fn system_errors(cal: &Calibration, frames: &[Frame]) -> Vec<f64> {
         .map(|f| {
             let pc = cal.planes[&f.plane];
             let kin = cal.needle.tip_in_base(&f.right, f.motors.needle_mm);
-            let seen = pixel_to_base(&f.left, &cal.probe, &pc.image_to_flange, &pc.spacing, &f.motors, f.uv.0, f.uv.1);
+            let seen = pixel_to_base(
+                &f.left,
+                &cal.probe,
+                &pc.image_to_flange,
+                &pc.spacing,
+                &f.motors,
+                f.uv.0,
+                f.uv.1,
+            );
             (kin - seen).norm()
         })
         .collect()
@@ -438,7 +561,15 @@ pub fn system_errors(cal: &Calibration, frames: &[Frame]) -> Vec<f64> {
 pub fn mapping_error(cal: &Calibration, truth: &Calibration, f: &Frame) -> Vector3<f64> {
     let map = |c: &Calibration| {
         let pc = c.planes[&f.plane];
-        pixel_to_base(&f.left_true, &c.probe, &pc.image_to_flange, &pc.spacing, &f.motors, f.uv_true.0, f.uv_true.1)
+        pixel_to_base(
+            &f.left_true,
+            &c.probe,
+            &pc.image_to_flange,
+            &pc.spacing,
+            &f.motors,
+            f.uv_true.0,
+            f.uv_true.1,
+        )
     };
     map(cal) - map(truth)
 }

@@ -23,6 +23,8 @@ pub mod error;
 pub mod frames;
 pub mod joint;
 pub(crate) mod joint_model;
+#[cfg(test)]
+mod joint_sim;
 pub mod kinematics;
 pub mod line_fit;
 pub mod metrics;
@@ -32,8 +34,6 @@ pub mod registration;
 pub mod robust;
 pub mod solver;
 #[cfg(test)]
-mod joint_sim;
-#[cfg(test)]
 mod testutil;
 pub mod uncertainty;
 
@@ -41,8 +41,8 @@ pub use circle_fit::{fit_circle, CircleFit, CircleFitOptions, CircleMethod};
 pub use error::GeometryError;
 pub use frames::{ImageToFlange, LeftFlangeToBase, PixelSpacing, Plane, RightFlangeToBase};
 pub use joint::{
-    refine_joint, GroupResiduals, ImagePoint, JointObservation, JointOptions, JointReport, ObservationResidual,
-    RobustLoss,
+    refine_joint, GroupResiduals, ImagePoint, JointObservation, JointOptions, JointReport,
+    ObservationResidual, RobustLoss,
 };
 pub use kinematics::{MotorState, NeedleModel, ProbeModel};
 pub use line_fit::{fit_line, LineFit, LineFitOptions};
@@ -54,6 +54,6 @@ pub use registration::{
 };
 pub use solver::SolverReport;
 pub use uncertainty::{
-    pixel_to_base_covariance_mm2, pixel_to_base_sigma_mm, system_error_covariance_mm2, tip_in_base_covariance_mm2,
-    ParameterCovariance,
+    pixel_to_base_covariance_mm2, pixel_to_base_sigma_mm, system_error_covariance_mm2,
+    tip_in_base_covariance_mm2, ParameterCovariance,
 };

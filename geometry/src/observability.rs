@@ -76,7 +76,11 @@ pub(crate) fn analyse(jw: &DMatrix<f64>, params: &[ParamInfo], threshold: f64) -
         .collect();
     pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
     let s_max = pairs.first().map_or(0.0, |p| p.0);
-    let s_min = if sv.len() < np { 0.0 } else { pairs.last().map_or(0.0, |p| p.0) };
+    let s_min = if sv.len() < np {
+        0.0
+    } else {
+        pairs.last().map_or(0.0, |p| p.0)
+    };
     let rel = |s: f64| if s_max > 0.0 { s / s_max } else { 0.0 };
     let mut weak: Vec<WeakDirection> = pairs
         .iter()

@@ -61,7 +61,9 @@ impl Serialize for ParameterCovariance {
             names: &self.names,
             variance_factors: self.variance_factors,
             sigma: (0..n).map(|i| self.matrix[(i, i)].max(0.0).sqrt()).collect(),
-            matrix: (0..n).map(|i| (0..n).map(|j| self.matrix[(i, j)]).collect()).collect(),
+            matrix: (0..n)
+                .map(|i| (0..n).map(|j| self.matrix[(i, j)]).collect())
+                .collect(),
         }
         .serialize(s)
     }
@@ -202,7 +204,15 @@ pub fn tip_in_base_covariance_mm2(
     needle_mm: f64,
 ) -> Option<Matrix3<f64>> {
     let cov = report.covariance.as_ref()?;
-    cov.propagate(|x| Some(cov.layout.state(x).calibration().needle.tip_in_base(right, needle_mm)))
+    cov.propagate(|x| {
+        Some(
+            cov.layout
+                .state(x)
+                .calibration()
+                .needle
+                .tip_in_base(right, needle_mm),
+        )
+    })
 }
 
 /// Covariance (mm^2, axes of `B`) of the predicted system error of a validation state, the

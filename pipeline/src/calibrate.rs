@@ -27,6 +27,7 @@ use truscal_geometry::calibration::{
 };
 use truscal_geometry::circle_fit::{fit_circle, CircleFitOptions};
 use truscal_geometry::kinematics::pixel_to_base;
+use truscal_geometry::joint::JointOptions;
 use truscal_geometry::line_fit::{fit_line, LineFitOptions};
 use truscal_geometry::metrics::{error_stats, ErrorStats};
 use truscal_geometry::pivot::{pivot_calibrate, PivotOptions};
@@ -34,6 +35,7 @@ use truscal_geometry::registration::{register_known_spacing, register_unknown_sp
 use truscal_geometry::{GeometryError, LeftFlangeToBase, NeedleModel, Plane, ProbeModel, RightFlangeToBase};
 
 use crate::error::Warning;
+use crate::refine::{run_joint, JointOutcome};
 use crate::session::{PoseRow, Session, Stage, StageKind};
 use crate::tracks::Tracks;
 
@@ -43,7 +45,7 @@ use crate::tracks::Tracks;
 pub const MOTOR_ZERO_TOLERANCE: f64 = 0.1;
 
 /// Options of the calibration run; each solver's own options inside.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct CalibrateOptions {
     /// Pivot calibration (procedure 1).
     pub pivot: PivotOptions,
@@ -59,6 +61,27 @@ pub struct CalibrateOptions {
     pub limits: SanityLimits,
     /// Write the calibration even when a stage exceeds its limit (with a warning).
     pub accept_poor: bool,
+    /// Refine all parameters at once after the sequential procedures (`None`: the paper's
+    /// sequential method only).
+    pub joint: Option<JointOptions>,
+}
+
+impl Default for CalibrateOptions {
+    /// Every solver's defaults, the default sanity limits, the paper's sequential method
+    /// (joint refinement off: with biased detections it trades parameter accuracy for
+    /// consistency; see the README).
+    fn default() -> Self {
+        Self {
+            pivot: PivotOptions::default(),
+            registration: RegistrationOptions::default(),
+            line: LineFitOptions::default(),
+            circle: CircleFitOptions::default(),
+            estimate_spacing: false,
+            limits: SanityLimits::default(),
+            accept_poor: false,
+            joint: None,
+        }
+    }
 }
 
 /// Largest acceptable RMS residual per procedure, mm: a calibration whose stage exceeds its
@@ -224,8 +247,15 @@ pub struct CalibrationRun {
     pub calibration: Calibration,
     /// Per-stage solver results, in procedure order.
     pub stages: Vec<StageResult>,
-    /// Per-state system error.
+    /// Per-state system error of `calibration`.
     pub validation: Vec<ValidationResult>,
+    /// The paper's sequential solution (equal to `calibration` when the joint refinement
+    /// is off or was not adopted).
+    pub sequential: Calibration,
+    /// Per-state system error of the sequential solution.
+    pub sequential_validation: Vec<ValidationResult>,
+    /// The joint refinement, when it ran.
+    pub joint: Option<JointOutcome>,
     /// Non-fatal problems (states left out, and why).
     pub warnings: Vec<Warning>,
 }
@@ -288,6 +318,35 @@ impl CalibrationRun {
         }
         let overall = self.overall_validation();
         j.extra.insert("system_error".into(), json!(overall));
+        let seq: Vec<f64> =
+            self.sequential_validation.iter().flat_map(|v| v.points.iter().map(|p| p.error_mm)).collect();
+        let mut seq_json = serde_json::to_value(self.sequential.to_json()).unwrap_or(Value::Null);
+        if let Value::Object(m) = &mut seq_json {
+            m.insert("system_error".into(), json!(error_stats(&seq)));
+            m.insert(
+                "validation".into(),
+                json!(self.sequential_validation.iter().map(|v| (v.stage.clone(), v.stats)).collect::<BTreeMap<_, _>>()),
+            );
+        }
+        j.extra.insert("sequential".into(), seq_json);
+        if let Some(jo) = &self.joint {
+            let r = &jo.report;
+            j.extra.insert(
+                "joint".into(),
+                json!({
+                    "adopted": jo.adopted,
+                    "note": jo.note,
+                    "before": r.before,
+                    "after": r.after,
+                    "solver": r.solver,
+                    "observability": r.observability,
+                    "pivot_in_base_mm": [r.pivot_in_base_mm.x, r.pivot_in_base_mm.y, r.pivot_in_base_mm.z],
+                    "predicted_mapping_error": jo.uncertainty,
+                    "parameter_sigma": r.covariance.as_ref().map(|c| c.names.iter().enumerate()
+                        .map(|(i, n)| (n.clone(), c.matrix[(i, i)].max(0.0).sqrt())).collect::<BTreeMap<_, _>>()),
+                }),
+            );
+        }
         j
     }
 }
@@ -447,11 +506,11 @@ fn v3(v: &Vector3<f64>) -> [f64; 3] {
     [v.x, v.y, v.z]
 }
 
-/// Procedure 1: the needle tip `P_t(0)` in `R`.
+/// Procedure 1: the needle tip `P_t(0)` in `R` and the pivot point in `B`.
 fn run_pivot(
     session: &Session,
     opts: &CalibrateOptions,
-) -> Result<(Point3<f64>, StageResult), CalibrateError> {
+) -> Result<(Point3<f64>, Point3<f64>, StageResult), CalibrateError> {
     let stage = required(session, StageKind::Pivot, "needle tip P_t(0)")?;
     let poses: Vec<RightFlangeToBase> = stage.rows.iter().filter_map(|r| r.right).collect();
     let rep = pivot_calibrate(&poses, &opts.pivot).map_err(solver(&stage.name))?;
@@ -486,7 +545,7 @@ fn run_pivot(
             "pivot_in_base_mm": p3(&rep.pivot_in_base_mm),
         }),
     };
-    Ok((rep.tip_in_flange_mm, result))
+    Ok((rep.tip_in_flange_mm, rep.pivot_in_base_mm, result))
 }
 
 /// Procedure 2 for one plane: `L_T_img(0, 0)` and the spacing.
@@ -731,7 +790,7 @@ pub fn calibrate(
     let mut warnings = Vec::new();
     let mut stages = Vec::new();
 
-    let (tip_mm, pivot) = run_pivot(session, opts)?;
+    let (tip_mm, pivot_in_base_mm, pivot) = run_pivot(session, opts)?;
     stages.push(pivot);
 
     let mut planes = BTreeMap::new();
@@ -774,11 +833,36 @@ pub fn calibrate(
             warnings.push(Warning::new(session.root.join(&st.name), None, format!("{err} (accepted)")));
         }
     }
-    let validation = run_validation(session, tracks, &calibration, &mut warnings);
+    let sequential_validation = run_validation(session, tracks, &calibration, &mut Vec::new());
+    let mut joint = None;
+    let mut final_calibration = calibration.clone();
+    if let Some(jopts) = &opts.joint {
+        let sizes: Vec<(Plane, (u32, u32))> = crate::run::plane_sizes(session).into_iter().collect();
+        match run_joint(session, tracks, &stages, &calibration, pivot_in_base_mm, jopts, &sizes) {
+            Ok(outcome) => {
+                if let Some(note) = &outcome.note {
+                    warnings.push(Warning::new(&session.root, None, note.clone()));
+                }
+                if outcome.adopted {
+                    final_calibration = outcome.report.calibration.clone();
+                }
+                joint = Some(outcome);
+            }
+            Err(why) => warnings.push(Warning::new(
+                &session.root,
+                None,
+                format!("joint refinement could not run ({why}): kept the sequential calibration"),
+            )),
+        }
+    }
+    let validation = run_validation(session, tracks, &final_calibration, &mut warnings);
     Ok(CalibrationRun {
-        calibration,
+        calibration: final_calibration,
         stages,
         validation,
+        sequential: calibration,
+        sequential_validation,
+        joint,
         warnings,
     })
 }

@@ -9,6 +9,7 @@ pub mod error;
 pub mod evaluate;
 pub mod mha;
 pub mod overlay;
+pub mod refine;
 pub mod report;
 pub mod run;
 pub mod session;

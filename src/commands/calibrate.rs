@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
+use truscal_geometry::joint::JointOptions;
 use truscal_pipeline::calibrate::{CalibrateOptions, SanityLimits};
 use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
 
@@ -38,6 +39,11 @@ pub struct Args {
     /// Largest acceptable registration RMS residual, mm.
     #[arg(long, default_value_t = 2.0)]
     pub max_registration_rms_mm: f64,
+    /// After the paper's sequential procedures, refine all parameters at once (robust loss,
+    /// in-plane/elevation weighting) and report covariance, predicted mapping error and weakly
+    /// determined parameters; the refined calibration is written.
+    #[arg(long)]
+    pub joint: bool,
     /// Write into an existing non-empty output folder.
     #[arg(long)]
     pub force: bool,
@@ -89,6 +95,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         calibrate: CalibrateOptions {
             estimate_spacing: args.estimate_spacing,
             accept_poor: args.accept_poor,
+            joint: args.joint.then(JointOptions::default),
             limits: SanityLimits {
                 pivot_rms_mm: args.max_pivot_rms_mm,
                 registration_rms_mm: args.max_registration_rms_mm,

@@ -42,6 +42,36 @@ pub fn render(out: &RunOutput) -> String {
         "{:<28} {:>4} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
         "all states", all.n, all.mae_mm, all.rmse_mm, all.sd_mm, all.max_mm
     );
+    if let Some(j) = &out.run.joint {
+        let seq: Vec<f64> =
+            out.run.sequential_validation.iter().flat_map(|v| v.points.iter().map(|p| p.error_mm)).collect();
+        let seq = truscal_geometry::metrics::error_stats(&seq);
+        let _ = writeln!(
+            s,
+            "\njoint refinement ({}): system error MAE {:.3} mm sequential -> {:.3} mm joint ({})",
+            j.report.solver.termination,
+            seq.mae_mm,
+            all.mae_mm,
+            if j.adopted { "adopted" } else { "not adopted" }
+        );
+        for (b, a) in j.report.before.iter().zip(&j.report.after) {
+            let _ = writeln!(
+                s,
+                "  {:<24} {:>4} obs  in-plane RMS {:.3} -> {:.3} mm",
+                b.group, b.count, b.rms_in_plane_mm, a.rms_in_plane_mm
+            );
+        }
+        for w in &j.report.observability.weak {
+            let _ = writeln!(s, "  weakly determined: {} (relative singular value {:.1e})", w.description, w.singular_value_rel);
+        }
+        for u in j.uncertainty.iter().filter(|u| u.place == "centre" || u.place == "bottom-right") {
+            let _ = writeln!(
+                s,
+                "  predicted mapping error, {} plane {:<12} 95% radius {:.3} mm",
+                u.plane, u.place, u.radius95_mm
+            );
+        }
+    }
     if let Some(t) = &out.truth {
         let _ = writeln!(s, "\nagainst the simulator's truth");
         let _ = writeln!(s, "  needle tip P_t(0)           {:>8.3} mm", t.tip_mm);
