@@ -148,7 +148,11 @@ pub fn gray_mat(frame: &GrayImage) -> Result<BoxedRef<'_, Mat>, CvRefError> {
     };
     let rows = i32::try_from(frame.height()).map_err(|_| too_large())?;
     let cols = i32::try_from(frame.width()).map_err(|_| too_large())?;
-    Ok(Mat::new_rows_cols_with_data(rows, cols, frame.as_raw().as_slice())?)
+    Ok(Mat::new_rows_cols_with_data(
+        rows,
+        cols,
+        frame.as_raw().as_slice(),
+    )?)
 }
 
 /// Needle tip (axis point, pixels) in an S frame by the OpenCV reference pipeline; `Ok(None)` if
@@ -178,7 +182,11 @@ fn check_gray8(src: &impl MatTraitConst) -> Result<(), CvRefError> {
 }
 
 /// The blurred frame in `scratch.blurred` (8-bit, continuous).
-fn blur(src: &(impl ToInputArray + MatTraitConst), sigma: f64, scratch: &mut CvScratch) -> Result<(), CvRefError> {
+fn blur(
+    src: &(impl ToInputArray + MatTraitConst),
+    sigma: f64,
+    scratch: &mut CvScratch,
+) -> Result<(), CvRefError> {
     check_gray8(src)?;
     if sigma > 0.0 {
         imgproc::gaussian_blur(
@@ -260,14 +268,21 @@ pub fn cv_s_tip_mat(
         .lines
         .iter()
         .filter_map(|l| {
-            let (mut p, mut q) = ((f64::from(l[0]), f64::from(l[1])), (f64::from(l[2]), f64::from(l[3])));
+            let (mut p, mut q) = (
+                (f64::from(l[0]), f64::from(l[1])),
+                (f64::from(l[2]), f64::from(l[3])),
+            );
             if (q.0 - p.0) * sign < 0.0 {
                 std::mem::swap(&mut p, &mut q);
             }
             let (du, dv) = (q.0 - p.0, q.1 - p.1);
             let len = du.hypot(dv);
             // angle of the line, in (-90, 90]
-            let ang = if du == 0.0 { 90.0 } else { (dv / du).atan().to_degrees() };
+            let ang = if du == 0.0 {
+                90.0
+            } else {
+                (dv / du).atan().to_degrees()
+            };
             (len >= opts.min_length_px && ang >= a0 && ang <= a1).then_some(Segment { p, q, ang, len })
         })
         .collect();
@@ -289,7 +304,9 @@ pub fn cv_s_tip_mat(
     // The tip: the furthest end (toward the tip side) of the segments collinear with the chosen one.
     let mut tip = chosen.q;
     for s in &segs {
-        if (s.ang - chosen.ang).abs() < 2.0 && (s.q.1 - chosen.v_at(s.q.0)).abs() <= 3.0 && (s.q.0 - tip.0) * sign > 0.0
+        if (s.ang - chosen.ang).abs() < 2.0
+            && (s.q.1 - chosen.v_at(s.q.0)).abs() <= 3.0
+            && (s.q.0 - tip.0) * sign > 0.0
         {
             tip = s.q;
         }
@@ -423,14 +440,24 @@ mod tests {
     fn bright_bar_and_spot_on_dark_frames() {
         // S: a bright horizontal bar from u = 100 to 300 at rows 200..=203.
         let s = GrayImage::from_fn(400, 300, |u, v| {
-            image::Luma([if (100..=300).contains(&u) && (200..=203).contains(&v) { 250 } else { 10 }])
+            image::Luma([if (100..=300).contains(&u) && (200..=203).contains(&v) {
+                250
+            } else {
+                10
+            }])
         });
         let mut sc = CvScratch::default();
-        let d = cv_s_tip(&s, &CvSTipOptions::default(), &mut sc).expect("opencv").expect("found");
+        let d = cv_s_tip(&s, &CvSTipOptions::default(), &mut sc)
+            .expect("opencv")
+            .expect("found");
         assert!((d.u - 300.0).abs() <= 3.0 && (d.v - 201.5).abs() <= 2.5, "{d:?}");
         // T: a bright 5x5 spot centred at (60, 40).
         let t = GrayImage::from_fn(120, 100, |u, v| {
-            image::Luma([if u.abs_diff(60) <= 2 && v.abs_diff(40) <= 2 { 240 } else { 5 }])
+            image::Luma([if u.abs_diff(60) <= 2 && v.abs_diff(40) <= 2 {
+                240
+            } else {
+                5
+            }])
         });
         let opts = CvTSpotOptions {
             axis_offset_px: 2.0,
@@ -438,9 +465,14 @@ mod tests {
         };
         let spots = cv_t_spots(&t, &opts, &mut sc).expect("opencv");
         assert_eq!(spots.len(), 1);
-        assert!((spots[0].u - 60.0).abs() < 0.5 && (spots[0].v - 42.0).abs() < 0.5, "{spots:?}");
+        assert!(
+            (spots[0].u - 60.0).abs() < 0.5 && (spots[0].v - 42.0).abs() < 0.5,
+            "{spots:?}"
+        );
         let flat = GrayImage::from_pixel(50, 50, image::Luma([30]));
         assert!(cv_t_spots(&flat, &opts, &mut sc).expect("opencv").is_empty());
-        assert!(cv_s_tip(&flat, &CvSTipOptions::default(), &mut sc).expect("opencv").is_none());
+        assert!(cv_s_tip(&flat, &CvSTipOptions::default(), &mut sc)
+            .expect("opencv")
+            .is_none());
     }
 }

@@ -45,9 +45,10 @@ pub struct TSpotOptions {
     pub max_elongation: f64,
     /// Local maxima examined per frame, strongest first (default 64).
     pub max_candidates: usize,
-    /// Echoes are blurred by the point-spread function, screen graphics are crisp: spots whose raw
-    /// 3x3 mean (over background) around the raw maximum is below this fraction of the maximum
-    /// are penalised (linearly down to 0 at 0.15 below; default 0.6).
+    /// Echoes are blurred by the point-spread function, screen graphics are crisp: spots whose
+    /// peak over background after the spot-scale blur is below this fraction of the raw peak's are
+    /// penalised (linearly down to 0 at 0.15 below; default 0.65). Log-compressed echoes are at
+    /// least ~2 px thick; set lower for linear displays of very fine point-spread functions.
     pub min_blur_ratio: f64,
     /// The centre is the intensity-weighted centroid of the pixels above this fraction of the
     /// peak's height over the local background (default 0.8: close to the peak, which stays on
@@ -74,7 +75,7 @@ impl Default for TSpotOptions {
             max_candidates: 64,
             core_half_depth_px: 4.0,
             core_level: 0.8,
-            min_blur_ratio: 0.6,
+            min_blur_ratio: 0.65,
         }
     }
 }
@@ -250,7 +251,12 @@ fn flood(
         if u == ulo || u == uhi || v == vlo || v == vhi {
             touches = true;
         }
-        for (nu, nv) in [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)] {
+        for (nu, nv) in [
+            (u.wrapping_sub(1), v),
+            (u + 1, v),
+            (u, v.wrapping_sub(1)),
+            (u, v + 1),
+        ] {
             if nu < ulo || nu > uhi || nv < vlo || nv > vhi {
                 continue;
             }
@@ -276,7 +282,11 @@ fn flood(
     let cuv = suv / sw - mu * mv;
     let half_tr = 0.5 * (cuu + cvv);
     let disc = (0.25 * (cuu - cvv).powi(2) + cuv * cuv).sqrt();
-    Some(Region { mean: (mu, mv), eig: ((half_tr + disc).max(0.05), (half_tr - disc).max(0.05)), touches })
+    Some(Region {
+        mean: (mu, mv),
+        eig: ((half_tr + disc).max(0.05), (half_tr - disc).max(0.05)),
+        touches,
+    })
 }
 
 fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScratch) -> Option<Detection> {
@@ -305,7 +315,15 @@ fn evaluate_in(
     let lo = (base + (0.2 * (peak - base)).max(3.0 * noise)).min(base + 0.5 * (peak - base));
     // (within a slab across the beam: the comet tail may be long, lateral extent may not)
     let (du, dv) = radial(opts, u0 as f64, v0 as f64);
-    let outer = flood(g, u0, v0, lo as f32, r, Some(((du, dv), opts.core_half_depth_px + 2.0)), s)?;
+    let outer = flood(
+        g,
+        u0,
+        v0,
+        lo as f32,
+        r,
+        Some(((du, dv), opts.core_half_depth_px + 2.0)),
+        s,
+    )?;
     if outer.touches {
         return None;
     }
@@ -316,7 +334,15 @@ fn evaluate_in(
     // centre: intensity-weighted centroid of the region above half height, within a slab across
     // the beam around the peak (reverberations a diameter further out may merge with the spot)
     let slab = Some(((du, dv), opts.core_half_depth_px));
-    let core = flood(g, u0, v0, (base + opts.core_level * (peak - base)) as f32, r, slab, s)?;
+    let core = flood(
+        g,
+        u0,
+        v0,
+        (base + opts.core_level * (peak - base)) as f32,
+        r,
+        slab,
+        s,
+    )?;
     let (cu, cv) = (u0 as f64 + core.mean.0, v0 as f64 + core.mean.1);
     // ring just outside the low-level region and an annulus further out, leaving out the tail
     // sector (within 35 deg of the radial direction away from the apex)
@@ -386,29 +412,18 @@ fn evaluate_in(
         }
         above as f64 / n.max(1) as f64
     };
-    // echoes are blurred by the point-spread function; screen graphics are crisp (1-2 px
-    // strokes): compare the raw 3x3 mean around the raw maximum with that maximum
-    let smooth_ratio = {
-        let img = &s.img;
-        let (w, h) = (img.width(), img.height());
-        let (mut m, mut mu, mut mv) = (f32::NEG_INFINITY, u0, v0);
-        for v in v0.saturating_sub(1)..=(v0 + 1).min(h - 1) {
-            for u in u0.saturating_sub(1)..=(u0 + 1).min(w - 1) {
-                let x = img.row(v)[u];
-                if x > m {
-                    (m, mu, mv) = (x, u, v);
-                }
+    // echoes are blurred by the point-spread function (and widened by log compression); screen
+    // graphics are crisp: compare the peak after the spot-scale blur with the raw peak
+    let raw_peak = {
+        let mut m = 0.0f32;
+        for v in v0.saturating_sub(1)..=(v0 + 1).min(s.img.height() - 1) {
+            for &x in &s.img.row(v)[u0.saturating_sub(1)..=(u0 + 1).min(s.img.width() - 1)] {
+                m = m.max(x);
             }
         }
-        let (mut acc, mut n) = (0.0f64, 0usize);
-        for v in mv.saturating_sub(1)..=(mv + 1).min(h - 1) {
-            for &x in &img.row(v)[mu.saturating_sub(1)..=(mu + 1).min(w - 1)] {
-                acc += f64::from(x);
-                n += 1;
-            }
-        }
-        (acc / n.max(1) as f64 - base) / (f64::from(m) - base).max(1e-6)
+        f64::from(m)
     };
+    let smooth_ratio = (peak - base) / (raw_peak - base).max(1e-6);
     let peak_above = {
         let mut m = f64::NEG_INFINITY;
         let mut t = t0;
@@ -422,7 +437,11 @@ fn evaluate_in(
         }
         m
     };
-    let reverb = if peak_above > base + 0.6 * (peak - base) { 0.5 } else { 1.0 };
+    let reverb = if peak_above > base + 0.6 * (peak - base) {
+        0.5
+    } else {
+        1.0
+    };
     let shape = if elong < 0.6 * opts.max_elongation {
         1.0
     } else {
@@ -454,7 +473,11 @@ fn evaluate_in(
     };
     let crisp = ((smooth_ratio - opts.min_blur_ratio) / 0.15 + 1.0).clamp(0.0, 1.0);
     let score = sat(z, 4.5) * shape * clear * reverb * tail * crisp;
-    Some(Detection { u: cu + opts.axis_offset_px * du, v: cv + opts.axis_offset_px * dv, score: score.clamp(0.0, 1.0) })
+    Some(Detection {
+        u: cu + opts.axis_offset_px * du,
+        v: cv + opts.axis_offset_px * dv,
+        score: score.clamp(0.0, 1.0),
+    })
 }
 
 #[cfg(test)]
@@ -471,14 +494,15 @@ mod tests {
         }
     }
 
-    /// Gaussian spots (lateral sigma 2.5, axial 1.2) with a comet tail along +v, over noise.
+    /// Gaussian spots (lateral sigma 2.5, axial 2.0: a log-compressed echo) with a comet tail
+    /// along +v, over noise.
     fn render(spots: &[(f64, f64)], noise: f64, seed: u64) -> GrayImage {
         let mut rng = Rng(seed | 1);
         GrayImage::from_fn(320, 240, |x, y| {
             let mut val = 30.0 + noise * (rng.next() - 0.5);
             for &(su, sv) in spots {
                 let (du, dv) = (x as f64 - su, y as f64 - sv);
-                val += 180.0 * (-du * du / (2.0 * 2.5 * 2.5) - dv * dv / (2.0 * 1.2 * 1.2)).exp();
+                val += 180.0 * (-du * du / (2.0 * 2.5 * 2.5) - dv * dv / (2.0 * 2.0 * 2.0)).exp();
                 if dv > 3.0 && dv < 25.0 {
                     val += 40.0 * (-du * du / (2.0 * 2.0 * 2.0)).exp() * (-(dv - 3.0) / 10.0).exp();
                 }
@@ -499,16 +523,16 @@ mod tests {
             "{d:?}"
         );
         assert!(d[0].score > 0.7);
-        // apex straight above: shift along +v; apex to the upper left: shift down-right
+        // apex straight above: the axis lies one radius further along +v (the tail is radial)
         let opts = TSpotOptions {
             axis_offset_px: 5.0,
-            apex_px: Some((150.4 - 100.0, 90.7 - 100.0)),
+            apex_px: Some((150.4, -200.0)),
             ..Default::default()
         };
         let d = detect_t_spots(&f, &opts, &mut sc);
-        let k = 5.0 / 2f64.sqrt();
+        assert_eq!(d.len(), 1);
         assert!(
-            (d[0].u - tip.0 - k).abs() < 0.3 && (d[0].v - tip.1 - k).abs() < 0.3,
+            (d[0].u - tip.0).abs() < 0.3 && (d[0].v - tip.1 - 5.0).abs() < 0.3,
             "{d:?}"
         );
     }

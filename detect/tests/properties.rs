@@ -5,7 +5,8 @@ use image::GrayImage;
 use proptest::prelude::*;
 use truscal_detect::subpixel::erf;
 use truscal_detect::{
-    detect_batch_s, detect_batch_t, detect_s_tip, detect_t_spots, SScratch, STipOptions, TScratch, TSpotOptions,
+    detect_batch_s, detect_batch_t, detect_s_tip, detect_t_spots, SScratch, STipOptions, TScratch,
+    TSpotOptions,
 };
 
 /// Deterministic hash noise in [0, 1) for pixel (x, y) and a seed (fixed pattern, not shifted
@@ -26,7 +27,9 @@ fn s_line(end: (f64, f64), ang_deg: f64, noise_amp: f64, seed: u64) -> GrayImage
         let along = du * c + dv * s;
         let across = -du * s + dv * c;
         let shaft = 0.5 * (1.0 - erf(along / (std::f64::consts::SQRT_2 * 3.0)));
-        let g = 60.0 + 150.0 * shaft * (-across * across / (2.0 * 1.5 * 1.5)).exp() + noise_amp * (noise(x, y, seed) - 0.5);
+        let g = 60.0
+            + 150.0 * shaft * (-across * across / (2.0 * 1.5 * 1.5)).exp()
+            + noise_amp * (noise(x, y, seed) - 0.5);
         image::Luma([g.clamp(0.0, 255.0) as u8])
     })
 }
@@ -44,7 +47,10 @@ fn t_spot(c: (f64, f64), noise_amp: f64, seed: u64) -> GrayImage {
 
 fn s_opts() -> STipOptions {
     // the test frames are linear in gray level (no log compression)
-    STipOptions { display_range_db: 0.0, ..STipOptions::default() }
+    STipOptions {
+        display_range_db: 0.0,
+        ..STipOptions::default()
+    }
 }
 
 proptest! {

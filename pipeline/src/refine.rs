@@ -71,9 +71,12 @@ pub fn joint_observations(
                     left,
                     motors: row.motors.state(),
                     uv_px,
-                    // In probe-rotation the tip leaves the T plane slightly as the probe turns
-                    // (n is not exactly the plane's normal): what is seen is the axis crossing.
-                    point: ImagePoint::Tip,
+                    // During probe-translation the tip leaves the S plane when v_p is not in
+                    // it: only the in-plane projection is seen. In probe-rotation the tip
+                    // also drifts off the T plane (n is not exactly its normal) but by less
+                    // than the beam's elevation sigma; keeping its elevation term avoids the
+                    // mirror minimum of the n tilt that the axis crossings alone allow.
+                    point: if kind == StageKind::ProbeTranslation { ImagePoint::TipProjection } else { ImagePoint::Tip },
                 },
                 _ => continue,
             };

@@ -45,7 +45,12 @@ struct Field {
 
 impl Field {
     fn new(w: usize, h: usize) -> Field {
-        Field { w, h, re: vec![0.0; w * h], im: vec![0.0; w * h] }
+        Field {
+            w,
+            h,
+            re: vec![0.0; w * h],
+            im: vec![0.0; w * h],
+        }
     }
 
     /// Adds a real (phase 0) point echo at a fractional position, bilinearly.
@@ -65,7 +70,9 @@ impl Field {
 
 fn kernel(sigma: f64) -> Vec<f32> {
     let r = (3.0 * sigma).ceil() as i64;
-    (-r..=r).map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32).collect()
+    (-r..=r)
+        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+        .collect()
 }
 
 fn convolve(data: &mut [f32], w: usize, h: usize, kx: &[f32], ky: &[f32]) {
@@ -114,13 +121,20 @@ fn psf(lat_sigma: f64, ax_sigma: f64) -> Psf {
     let sx2: f64 = kx.iter().map(|&k| f64::from(k * k)).sum();
     let sy2: f64 = ky.iter().map(|&k| f64::from(k * k)).sum();
     let sx: f64 = kx.iter().map(|&k| f64::from(k)).sum();
-    Psf { reference: (2.0 * sx2 * sy2).sqrt(), point_peak: 1.0, line_peak: sx, kx, ky }
+    Psf {
+        reference: (2.0 * sx2 * sy2).sqrt(),
+        point_peak: 1.0,
+        line_peak: sx,
+        kx,
+        ky,
+    }
 }
 
 fn gray(field: &Field, p: &Psf, rng: &mut ChaCha8Rng) -> GrayImage {
     let mut img = GrayImage::new(field.w as u32, field.h as u32);
     for (i, px) in img.pixels_mut().enumerate() {
-        let e = f64::from(field.re[i]).hypot(f64::from(field.im[i])) + 1e-3 * p.reference * rng.random::<f64>();
+        let e =
+            f64::from(field.re[i]).hypot(f64::from(field.im[i])) + 1e-3 * p.reference * rng.random::<f64>();
         let g = TISSUE_GRAY + 255.0 / RANGE_DB * 20.0 * (e / p.reference).log10();
         px[0] = g.clamp(0.0, 255.0) as u8;
     }
@@ -148,7 +162,11 @@ fn text(img: &mut GrayImage, x0: u32, y0: u32, rng: &mut ChaCha8Rng) {
                 let (a, b) = (rng.random_range(0..6u32), rng.random_range(0..9u32));
                 let horiz = rng.random::<bool>();
                 for k in 0..4 {
-                    let (x, y) = if horiz { (gx + (a + k).min(5), gy + b) } else { (gx + a, gy + (b + k).min(9)) };
+                    let (x, y) = if horiz {
+                        (gx + (a + k).min(5), gy + b)
+                    } else {
+                        (gx + a, gy + (b + k).min(9))
+                    };
                     if x < img.width() && y < img.height() {
                         img.put_pixel(x, y, image::Luma([250]));
                     }
@@ -180,7 +198,8 @@ pub fn s_frame(scene: &Scene, seed: u64) -> (GrayImage, Option<(f64, f64)>) {
         let r = S_RADIUS_PX;
         // wall nearest the transducer: one radius from the axis, perpendicular to the needle
         let (eu, ev) = (tu + r * s, tv - r * c);
-        let density = 10f64.powf(scene.needle_db / 20.0) * p.reference / (p.line_peak * p.ky[p.ky.len() / 2] as f64);
+        let density =
+            10f64.powf(scene.needle_db / 20.0) * p.reference / (p.line_peak * p.ky[p.ky.len() / 2] as f64);
         let step = 0.25;
         let mut t = 0.0;
         loop {
@@ -195,7 +214,7 @@ pub fn s_frame(scene: &Scene, seed: u64) -> (GrayImage, Option<(f64, f64)>) {
                 ra *= 10f64.powf(-5.0 / 20.0);
                 spec.splat(u, v + 2.0 * r * k as f64, ra);
             }
-            if (t / step).round() as usize % 4 == 0 {
+            if ((t / step).round() as usize).is_multiple_of(4) {
                 shadow(&mut tr, u.round(), v + 2.0 * r, 0.8);
             }
             t += step;
@@ -208,7 +227,8 @@ pub fn s_frame(scene: &Scene, seed: u64) -> (GrayImage, Option<(f64, f64)>) {
         let (cx, cy) = (rng.random_range(200.0..600.0), rng.random_range(150.0..500.0));
         let len = rng.random_range(120.0..320.0);
         let a: f64 = rng.random_range(-15.0f64..15.0).to_radians();
-        let dens = 10f64.powf(rng.random_range(20.0..28.0) / 20.0) * p.reference / (p.line_peak * p.ky[p.ky.len() / 2] as f64);
+        let dens = 10f64.powf(rng.random_range(20.0..28.0) / 20.0) * p.reference
+            / (p.line_peak * p.ky[p.ky.len() / 2] as f64);
         let mut t = -0.5 * len;
         while t < 0.5 * len {
             let (u, v) = (cx + t * a.cos(), cy + t * a.sin());
@@ -232,7 +252,10 @@ pub fn s_frame(scene: &Scene, seed: u64) -> (GrayImage, Option<(f64, f64)>) {
             }
         }
         // bright curved boundary (an arc of a large circle)
-        let (ac, ar) = ((rng.random_range(100.0..700.0), rng.random_range(700.0..900.0)), rng.random_range(350.0..500.0));
+        let (ac, ar) = (
+            (rng.random_range(100.0..700.0), rng.random_range(700.0..900.0)),
+            rng.random_range(350.0..500.0),
+        );
         let dens = 10f64.powf(22.0 / 20.0) * p.reference / (p.line_peak * p.ky[p.ky.len() / 2] as f64);
         let mut phi: f64 = -0.9;
         while phi < 0.9 {
@@ -241,7 +264,13 @@ pub fn s_frame(scene: &Scene, seed: u64) -> (GrayImage, Option<(f64, f64)>) {
             phi += 0.25 / ar;
         }
         // anechoic region
-        ech_regions.push((rng.random_range(150.0..650.0), rng.random_range(150.0..450.0), 80.0, 50.0, 0.03));
+        ech_regions.push((
+            rng.random_range(150.0..650.0),
+            rng.random_range(150.0..450.0),
+            80.0,
+            50.0,
+            0.03,
+        ));
     }
     let ech = |u: f64, v: f64| {
         for &(cu, cv, au, av, e) in &ech_regions {
@@ -341,7 +370,12 @@ pub fn t_frame(scene: &Scene, seed: u64) -> (GrayImage, Option<(f64, f64)>) {
             spec.splat(APEX.0 + rr * phi.sin(), APEX.1 + rr * phi.cos(), amp * 0.25);
             phi += 0.25 / rr;
         }
-        regions.push((rng.random_range(200.0..440.0), rng.random_range(150.0..400.0), 50.0, 0.03));
+        regions.push((
+            rng.random_range(200.0..440.0),
+            rng.random_range(150.0..400.0),
+            50.0,
+            0.03,
+        ));
     }
     let ech = |u: f64, v: f64| {
         if !in_fan(u, v) {
@@ -378,7 +412,11 @@ pub fn t_frame(scene: &Scene, seed: u64) -> (GrayImage, Option<(f64, f64)>) {
 pub fn random_s_scene(rng: &mut ChaCha8Rng, needle: bool, decoys: bool) -> Scene {
     let tip = (rng.random_range(250.0..700.0), rng.random_range(120.0..480.0));
     let ang = rng.random_range(-15.0..15.0);
-    Scene { needle: needle.then_some((tip, ang)), needle_db: 30.0, decoys }
+    Scene {
+        needle: needle.then_some((tip, ang)),
+        needle_db: 30.0,
+        decoys,
+    }
 }
 
 /// Random T scene: crossing inside the fan.
@@ -389,12 +427,20 @@ pub fn random_t_scene(rng: &mut ChaCha8Rng, needle: bool, decoys: bool) -> Scene
             break c;
         }
     };
-    Scene { needle: needle.then_some((c, 0.0)), needle_db: 30.0, decoys }
+    Scene {
+        needle: needle.then_some((c, 0.0)),
+        needle_db: 30.0,
+        decoys,
+    }
 }
 
 /// Errors summary: (median, p95) of `errs` (px).
 pub fn median_p95(errs: &mut [f64]) -> (f64, f64) {
     errs.sort_by(f64::total_cmp);
-    let q = |p: f64| errs.get(((errs.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(f64::INFINITY);
+    let q = |p: f64| {
+        errs.get(((errs.len() as f64 - 1.0) * p).round() as usize)
+            .copied()
+            .unwrap_or(f64::INFINITY)
+    };
     (q(0.5), q(0.95))
 }
