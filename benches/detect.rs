@@ -44,13 +44,20 @@ struct Frames {
 fn frames() -> &'static Frames {
     static F: std::sync::OnceLock<Frames> = std::sync::OnceLock::new();
     F.get_or_init(|| {
-        let (sp, tp, ro) = (LinearPlane::default(), ConvexPlane::default(), RenderOptions::default());
+        let (sp, tp, ro) = (
+            LinearPlane::default(),
+            ConvexPlane::default(),
+            RenderOptions::default(),
+        );
         let s = (0..SIM_FRAMES)
             .into_par_iter()
             .map(|i| {
                 let x = i as f64 / SIM_FRAMES as f64;
                 let a = (-8.0 + 16.0 * x).to_radians();
-                let tip = [300.0 + 400.0 * x, 200.0 + 250.0 * ((3 * i) % SIM_FRAMES) as f64 / SIM_FRAMES as f64];
+                let tip = [
+                    300.0 + 400.0 * x,
+                    200.0 + 250.0 * ((3 * i) % SIM_FRAMES) as f64 / SIM_FRAMES as f64,
+                ];
                 let n = PlaneNeedle::from_pixel(
                     tip,
                     0.0,
@@ -65,13 +72,17 @@ fn frames() -> &'static Frames {
             .into_par_iter()
             .map(|i| {
                 let x = i as f64 / SIM_FRAMES as f64;
-                let tip = [200.0 + 240.0 * x, 120.0 + 260.0 * ((5 * i) % SIM_FRAMES) as f64 / SIM_FRAMES as f64];
+                let tip = [
+                    200.0 + 240.0 * x,
+                    120.0 + 260.0 * ((5 * i) % SIM_FRAMES) as f64 / SIM_FRAMES as f64,
+                ];
                 let d = Vector3::new(0.2 * (x - 0.5), 0.1, 1.0);
                 let n = PlaneNeedle::from_pixel(tip, 0.0, d, tp.spacing_mm, NEEDLE_DIAMETER_MM);
                 render_t_frame(&tp, &ro, &FrameSpec::with_needle(Some(n)), 200 + i as u64).image
             })
             .collect();
-        let mha = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/plus/USTC_FrameGrabber_ProbeRotationData.igs.mha");
+        let mha = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("fixtures/plus/USTC_FrameGrabber_ProbeRotationData.igs.mha");
         let seq = truscal_pipeline::mha::read_sequence(&mha).expect("read the PLUS fixture");
         let real = seq.frames.into_iter().step_by(REAL_STRIDE).collect();
         Frames {
@@ -182,7 +193,12 @@ fn stages(c: &mut Criterion) {
     let (mut tmp, mut smooth, mut ridge) = (Plane::default(), Plane::default(), Plane::default());
     gaussian_blur(&sp, f.s_opts.smooth_sigma_px, &mut tmp, &mut smooth);
     // as detect_s_tip: ridge normals within (max |angle| + 10) deg of the v axis
-    let max_abs = f.s_opts.angle_range_deg.0.abs().max(f.s_opts.angle_range_deg.1.abs());
+    let max_abs = f
+        .s_opts
+        .angle_range_deg
+        .0
+        .abs()
+        .max(f.s_opts.angle_range_deg.1.abs());
     let cos2 = ((max_abs + 10.0).min(80.0).to_radians().cos().powi(2)) as f32;
     ridge_strength(&smooth, cos2, &mut ridge);
     let hopts = HoughOptions {
@@ -321,16 +337,30 @@ mod cv {
         single_threaded();
         let src = gray_mat(img).expect("wrap frame");
         let mut blurred = Mat::default();
-        imgproc::gaussian_blur(&src, &mut blurred, Size::new(0, 0), 1.5, 1.5, opencv::core::BORDER_DEFAULT)
-            .expect("blur");
+        imgproc::gaussian_blur(
+            &src,
+            &mut blurred,
+            Size::new(0, 0),
+            1.5,
+            1.5,
+            opencv::core::BORDER_DEFAULT,
+        )
+        .expect("blur");
         let mut binary = Mat::default();
         let thr = percentile_gray(blurred.data_bytes().expect("continuous"), 99.5);
         imgproc::threshold(&blurred, &mut binary, thr, 255.0, imgproc::THRESH_BINARY).expect("threshold");
         g.bench_function("opencv_gaussian_blur_u8_sigma1.5", |b| {
             let mut dst = Mat::default();
             b.iter(|| {
-                imgproc::gaussian_blur(&src, &mut dst, Size::new(0, 0), 1.5, 1.5, opencv::core::BORDER_DEFAULT)
-                    .expect("blur")
+                imgproc::gaussian_blur(
+                    &src,
+                    &mut dst,
+                    Size::new(0, 0),
+                    1.5,
+                    1.5,
+                    opencv::core::BORDER_DEFAULT,
+                )
+                .expect("blur")
             })
         });
         g.bench_function("opencv_hough_lines_p", |b| {

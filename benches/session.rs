@@ -48,7 +48,10 @@ fn fixture() -> Fixture {
     let session = load_session(dir.path()).expect("load the session");
     let jobs = session_jobs(&session, None);
     let opts = DetectOptions::for_session(&session.config);
-    let n_s = jobs.iter().filter(|j| j.plane == truscal_geometry::Plane::S).count();
+    let n_s = jobs
+        .iter()
+        .filter(|j| j.plane == truscal_geometry::Plane::S)
+        .count();
     eprintln!(
         "session: {} PNG frames written, {} detection jobs ({} S, {} T) in {}",
         report.images_written,
@@ -66,11 +69,18 @@ fn fixture() -> Fixture {
         st.found,
         st.frames
     );
-    Fixture { _dir: dir, jobs, opts }
+    Fixture {
+        _dir: dir,
+        jobs,
+        opts,
+    }
 }
 
 fn pool(n: usize) -> rayon::ThreadPool {
-    rayon::ThreadPoolBuilder::new().num_threads(n).build().expect("rayon pool")
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .expect("rayon pool")
 }
 
 fn session(c: &mut Criterion) {
@@ -105,14 +115,20 @@ fn session(c: &mut Criterion) {
 mod cv {
     use super::*;
     use opencv::imgcodecs;
-    use truscal_detect::opencv_ref::{cv_s_tip_mat, cv_t_spots_mat, CvSTipOptions, CvScratch, CvTSpotOptions};
+    use truscal_detect::opencv_ref::{
+        cv_s_tip_mat, cv_t_spots_mat, CvSTipOptions, CvScratch, CvTSpotOptions,
+    };
     use truscal_geometry::Plane;
 
     type Group<'a> = criterion::BenchmarkGroup<'a, criterion::measurement::WallTime>;
 
     fn imread(path: &std::path::Path) -> opencv::core::Mat {
         let mat = imgcodecs::imread(path, imgcodecs::IMREAD_GRAYSCALE).expect("imread");
-        assert!(opencv::prelude::MatTraitConst::rows(&mat) > 0, "imread {}", path.display());
+        assert!(
+            opencv::prelude::MatTraitConst::rows(&mat) > 0,
+            "imread {}",
+            path.display()
+        );
         mat
     }
 
@@ -139,7 +155,9 @@ mod cv {
                         .map_init(CvScratch::default, |sc, j| {
                             let mat = imread(&j.path);
                             match j.plane {
-                                Plane::S => usize::from(cv_s_tip_mat(&mat, &s, sc).expect("opencv").is_some()),
+                                Plane::S => {
+                                    usize::from(cv_s_tip_mat(&mat, &s, sc).expect("opencv").is_some())
+                                }
                                 Plane::T => cv_t_spots_mat(&mat, &t, sc).expect("opencv").len(),
                             }
                         })

@@ -7,7 +7,7 @@
 #![cfg(feature = "opencv")]
 
 use nalgebra::Vector3;
-use truscal_detect::opencv_ref::{cv_s_tip, cv_t_spots, CvScratch, CvSTipOptions, CvTSpotOptions};
+use truscal_detect::opencv_ref::{cv_s_tip, cv_t_spots, CvSTipOptions, CvScratch, CvTSpotOptions};
 use truscal_detect::{detect_s_tip, detect_t_spots, SScratch, STipOptions, TScratch, TSpotOptions};
 use truscal_sim::{
     render_s_frame, render_t_frame, ConvexPlane, FrameSpec, LinearPlane, PlaneNeedle, RenderOptions,
@@ -112,9 +112,14 @@ fn s_reference_finds_the_tip_and_ours_is_at_least_as_accurate() {
         our_err.push(error_px(ours.map(|d| (d.u, d.v)), label, 1e3));
     }
     let (cv_med, our_med) = (median(cv_err.clone()), median(our_err.clone()));
-    eprintln!("S errors px: opencv {cv_err:.2?} (median {cv_med:.2}), ours {our_err:.2?} (median {our_med:.2})");
+    eprintln!(
+        "S errors px: opencv {cv_err:.2?} (median {cv_med:.2}), ours {our_err:.2?} (median {our_med:.2})"
+    );
     // Loose: the reference has integer-pixel segment ends and a threshold-dependent end point.
-    assert!(cv_med < 10.0, "OpenCV reference median S tip error {cv_med:.2} px");
+    assert!(
+        cv_med < 10.0,
+        "OpenCV reference median S tip error {cv_med:.2} px"
+    );
     assert!(
         cv_err.iter().filter(|&&e| e < 20.0).count() >= frames.len() - 1,
         "OpenCV reference misses: {cv_err:.2?}"
@@ -151,8 +156,13 @@ fn t_reference_finds_the_spot_and_ours_is_at_least_as_accurate() {
         our_err.push(error_px(ours.first().map(|d| (d.u, d.v)), label, 1e3));
     }
     let (cv_med, our_med) = (median(cv_err.clone()), median(our_err.clone()));
-    eprintln!("T errors px: opencv {cv_err:.2?} (median {cv_med:.2}), ours {our_err:.2?} (median {our_med:.2})");
-    assert!(cv_med < 6.0, "OpenCV reference median T spot error {cv_med:.2} px");
+    eprintln!(
+        "T errors px: opencv {cv_err:.2?} (median {cv_med:.2}), ours {our_err:.2?} (median {our_med:.2})"
+    );
+    assert!(
+        cv_med < 6.0,
+        "OpenCV reference median T spot error {cv_med:.2} px"
+    );
     assert!(
         cv_err.iter().filter(|&&e| e < 12.0).count() >= frames.len() - 1,
         "OpenCV reference misses: {cv_err:.2?}"

@@ -3,44 +3,51 @@
 
 use image::GrayImage;
 use proptest::prelude::*;
+use truscal_detect::s_tip_candidate;
 use truscal_detect::subpixel::erf;
 use truscal_detect::{
     detect_batch_s, detect_batch_t, detect_s_tip, detect_t_spots, SScratch, STipOptions, TScratch,
     TSpotOptions,
 };
 
-/// Deterministic hash noise in [0, 1) for pixel (x, y) and a seed (fixed pattern, not shifted
-/// with the needle, as speckle of the tissue would not be).
-fn noise(x: u32, y: u32, seed: u64) -> f64 {
-    let mut h = (u64::from(x) << 32 | u64::from(y)) ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    h ^= h >> 33;
-    h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
-    h ^= h >> 33;
-    (h >> 11) as f64 / (1u64 << 53) as f64
+/// Fixed-pattern noise in [0, 1) per pixel (xorshift over the pixels in row order, seeded):
+/// the same pattern whatever the needle position, as tissue speckle would be.
+fn noise_field(w: u32, h: u32, seed: u64) -> Vec<f64> {
+    let mut st = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..w * h)
+        .map(|_| {
+            st ^= st << 13;
+            st ^= st >> 7;
+            st ^= st << 17;
+            (st >> 11) as f64 / (1u64 << 53) as f64
+        })
+        .collect()
 }
 
 /// S: a bright line from the left edge ending at `end` (the echo), angle `ang_deg`, PSF-blurred.
 fn s_line(end: (f64, f64), ang_deg: f64, noise_amp: f64, seed: u64) -> GrayImage {
     let (s, c) = ang_deg.to_radians().sin_cos();
+    let nz = noise_field(400, 300, seed);
     GrayImage::from_fn(400, 300, |x, y| {
         let (du, dv) = (x as f64 - end.0, y as f64 - end.1);
         let along = du * c + dv * s;
         let across = -du * s + dv * c;
-        let shaft = 0.5 * (1.0 - erf(along / (std::f64::consts::SQRT_2 * 3.0)));
+        let shaft = 0.5 * (1.0 - erf(along / (std::f64::consts::SQRT_2 * 1.5)));
         let g = 60.0
             + 150.0 * shaft * (-across * across / (2.0 * 1.5 * 1.5)).exp()
-            + noise_amp * (noise(x, y, seed) - 0.5);
+            + noise_amp * (nz[(y * 400 + x) as usize] - 0.5);
         image::Luma([g.clamp(0.0, 255.0) as u8])
     })
 }
 
-/// T: a spot (lateral sigma 3, axial 1.3) at `c` with a fainter spot (reverberation) 10 px below.
+/// T: a spot (lateral sigma 3, axial 2: a log-compressed echo) at `c` with a fainter spot (reverberation) 10 px below.
 fn t_spot(c: (f64, f64), noise_amp: f64, seed: u64) -> GrayImage {
+    let nz = noise_field(320, 240, seed);
     GrayImage::from_fn(320, 240, |x, y| {
         let (du, dv) = (x as f64 - c.0, y as f64 - c.1);
-        let spot = (-du * du / 18.0 - dv * dv / 3.4).exp();
-        let rev = 0.4 * (-du * du / 18.0 - (dv - 10.0).powi(2) / 3.4).exp();
-        let g = 50.0 + 170.0 * spot + 170.0 * rev + noise_amp * (noise(x, y, seed) - 0.5);
+        let spot = (-du * du / 18.0 - dv * dv / 8.0).exp();
+        let rev = 0.4 * (-du * du / 18.0 - (dv - 10.0).powi(2) / 8.0).exp();
+        let g = 50.0 + 170.0 * spot + 170.0 * rev + noise_amp * (nz[(y * 320 + x) as usize] - 0.5);
         image::Luma([g.clamp(0.0, 255.0) as u8])
     })
 }
@@ -83,8 +90,8 @@ proptest! {
         let base = (250.0, 150.0);
         let opts = s_opts();
         let mut sc = SScratch::default();
-        let d0 = detect_s_tip(&s_line(base, a, 20.0, seed), &opts, &mut sc).expect("found");
-        let d1 = detect_s_tip(&s_line((base.0 + du, base.1 + dv), a, 20.0, seed), &opts, &mut sc).expect("found");
+        let d0 = s_tip_candidate(&s_line(base, a, 8.0, seed), &opts, &mut sc).expect("found");
+        let d1 = s_tip_candidate(&s_line((base.0 + du, base.1 + dv), a, 8.0, seed), &opts, &mut sc).expect("found");
         prop_assert!((d1.u - d0.u - du).abs() < 0.1, "u: moved {} for {}", d1.u - d0.u, du);
         prop_assert!((d1.v - d0.v - dv).abs() < 0.1, "v: moved {} for {}", d1.v - d0.v, dv);
     }

@@ -26,7 +26,7 @@ use truscal_geometry::calibration::{
     Calibration, CalibrationJson, PlaneCalibration, StageJson, ValidationJson,
 };
 use truscal_geometry::circle_fit::{fit_circle, CircleFitOptions};
-use truscal_geometry::kinematics::pixel_to_base;
+use truscal_geometry::kinematics::{base_to_plane, pixel_to_base};
 use truscal_geometry::joint::JointOptions;
 use truscal_geometry::line_fit::{fit_line, LineFitOptions};
 use truscal_geometry::metrics::{error_stats, ErrorStats};
@@ -43,6 +43,11 @@ use crate::tracks::Tracks;
 /// (recorded motor values carry encoder noise of about 0.01 mm / 0.01 deg); a stage that
 /// assumes a motor at zero leaves out, with a warning, the states further off.
 pub const MOTOR_ZERO_TOLERANCE: f64 = 0.1;
+
+/// Validation frames whose kinematic tip lies further than this off the imaged plane (mm) show
+/// the needle's axis crossing, not its tip (the elevation beam is about 1 mm wide), and are
+/// left out of the tip error.
+pub const MAX_TIP_ELEVATION_MM: f64 = 3.0;
 
 /// Options of the calibration run; each solver's own options inside.
 #[derive(Debug, Clone)]
@@ -238,6 +243,9 @@ pub struct ValidationResult {
     pub stats: ErrorStats,
     /// Per-frame errors.
     pub points: Vec<ValidationPoint>,
+    /// Frames left out because the kinematic tip lies more than [`MAX_TIP_ELEVATION_MM`] off
+    /// the imaged plane (the needle's axis crossing is seen there, not its tip).
+    pub axis_crossing_views: usize,
 }
 
 /// Everything a calibration run produced.
@@ -297,6 +305,7 @@ impl CalibrationRun {
             let mut extra = BTreeMap::new();
             extra.insert("max_mm".into(), json!(v.stats.max_mm));
             extra.insert("median_mm".into(), json!(v.stats.median_mm));
+            extra.insert("axis_crossing_views".into(), json!(v.axis_crossing_views));
             extra.insert(
                 "errors_mm".into(),
                 json!(v
@@ -740,6 +749,7 @@ fn run_validation(
     let mut out = Vec::new();
     for stage in session.stages_of(StageKind::Validation) {
         let mut points = Vec::new();
+        let mut skipped = 0;
         for plane in Plane::ALL {
             let Some(pc) = cal.planes.get(&plane) else {
                 continue;
@@ -748,6 +758,13 @@ fn run_validation(
             for o in obs {
                 let motors = o.row.motors.state();
                 let kin = cal.needle.tip_in_base(&o.right, motors.needle_mm);
+                // A needle passing through the plane with its tip well beyond it shows its
+                // axis crossing, not its tip: no tip to compare.
+                let elevation = base_to_plane(&o.left, &cal.probe, &pc.image_to_flange, &motors, &kin).z;
+                if elevation.abs() > MAX_TIP_ELEVATION_MM {
+                    skipped += 1;
+                    continue;
+                }
                 let seen = pixel_to_base(
                     &o.left,
                     &cal.probe,
@@ -772,6 +789,7 @@ fn run_validation(
             stage: stage.name.clone(),
             stats: error_stats(&errors),
             points,
+            axis_crossing_views: skipped,
         });
     }
     out
