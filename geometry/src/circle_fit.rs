@@ -68,6 +68,10 @@ pub struct CircleFitOptions {
     pub outlier_sigma: f64,
     /// Most rejection rounds (each refits). Default 3; 0 disables rejection.
     pub max_rejection_rounds: usize,
+    /// Start the rejection from the least-median-of-squares fit of minimal subsets (4 points)
+    /// instead of the least-squares fit of all (see [`crate::robust`]): survives gross
+    /// outliers such as decoy detections. Default true; only used while rejection is enabled.
+    pub robust_start: bool,
 }
 
 impl Default for CircleFitOptions {
@@ -77,6 +81,7 @@ impl Default for CircleFitOptions {
             geometric_refine: true,
             outlier_sigma: 3.0,
             max_rejection_rounds: 3,
+            robust_start: true,
         }
     }
 }
@@ -457,6 +462,7 @@ pub fn fit_circle(
         4,
         opts.outlier_sigma,
         opts.max_rejection_rounds,
+        opts.robust_start.then_some(4),
         |mask: &[bool]| {
             let c = fit_inliers(points_mm, angles_deg, mask, opts)?;
             let res = points_mm.iter().map(|p| distance(&c, p)).collect();

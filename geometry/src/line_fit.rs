@@ -32,6 +32,10 @@ pub struct LineFitOptions {
     pub outlier_sigma: f64,
     /// Most rejection rounds (each refits). Default 3; 0 disables rejection.
     pub max_rejection_rounds: usize,
+    /// Start the rejection from the least-median-of-squares fit of minimal subsets (3 points)
+    /// instead of the least-squares fit of all (see [`crate::robust`]): survives gross
+    /// outliers such as decoy detections. Default true; only used while rejection is enabled.
+    pub robust_start: bool,
 }
 
 impl Default for LineFitOptions {
@@ -39,6 +43,7 @@ impl Default for LineFitOptions {
         Self {
             outlier_sigma: 3.0,
             max_rejection_rounds: 3,
+            robust_start: true,
         }
     }
 }
@@ -187,6 +192,7 @@ pub fn fit_line(
         3,
         opts.outlier_sigma,
         opts.max_rejection_rounds,
+        opts.robust_start.then_some(3),
         |mask: &[bool]| {
             let line = fit_inliers(points_mm, commands, mask)?;
             let res = points_mm.iter().map(|p| perpendicular(&line, p)).collect();

@@ -44,6 +44,10 @@ pub struct PivotOptions {
     /// Smallest accepted rotation spread (largest pairwise rotation angle between poses),
     /// degrees. Default 10.0.
     pub min_rotation_spread_deg: f64,
+    /// Start the rejection from the least-median-of-squares fit of minimal subsets (4 poses)
+    /// instead of the least-squares fit of all (see [`crate::robust`]): survives gross
+    /// outliers such as decoy detections. Default true; only used while rejection is enabled.
+    pub robust_start: bool,
 }
 
 impl Default for PivotOptions {
@@ -52,6 +56,7 @@ impl Default for PivotOptions {
             outlier_sigma: 3.0,
             max_rejection_rounds: 5,
             min_rotation_spread_deg: 10.0,
+            robust_start: true,
         }
     }
 }
@@ -190,6 +195,7 @@ pub fn pivot_calibrate(
         4,
         opts.outlier_sigma,
         opts.max_rejection_rounds,
+        opts.robust_start.then_some(4),
         |mask: &[bool]| {
             let (tip, pivot, ratio, spread) = solve(poses, mask, opts)?;
             let res = poses.iter().map(|p| (p.0 * tip - pivot).norm()).collect();

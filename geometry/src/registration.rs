@@ -63,6 +63,10 @@ pub struct RegistrationOptions {
     /// Fewest pairs accepted (and fewest inliers rejection may leave). Default 6; values
     /// below 3 are treated as 3.
     pub min_points: usize,
+    /// Start the rejection from the least-median-of-squares fit of minimal subsets (3 pairs with known spacing, 4 with unknown)
+    /// instead of the least-squares fit of all (see [`crate::robust`]): survives gross
+    /// outliers such as decoy detections. Default true; only used while rejection is enabled.
+    pub robust_start: bool,
 }
 
 impl Default for RegistrationOptions {
@@ -71,6 +75,7 @@ impl Default for RegistrationOptions {
             outlier_sigma: 3.0,
             max_rejection_rounds: 3,
             min_points: 6,
+            robust_start: true,
         }
     }
 }
@@ -247,6 +252,7 @@ pub fn register_known_spacing(
         need,
         opts.outlier_sigma,
         opts.max_rejection_rounds,
+        opts.robust_start.then_some(3),
         |mask: &[bool]| {
             let idx = selected(mask);
             let ratio = pixel_spread(KNOWN, pixels, &idx)?;
@@ -421,6 +427,7 @@ pub fn register_unknown_spacing(
         need,
         opts.outlier_sigma,
         opts.max_rejection_rounds,
+        opts.robust_start.then_some(4),
         |mask: &[bool]| {
             let idx = selected(mask);
             let ratio = pixel_spread(UNKNOWN, pixels, &idx)?;

@@ -1,7 +1,24 @@
-//! Iterative k-sigma outlier rejection shared by every solver (the scheme of PLUS's pivot
+//! Outlier rejection shared by every solver: a robust start (least median of squares over
+//! minimal subsets) followed by iterative k-sigma rejection (the scheme of PLUS's pivot
 //! calibration).
 //!
-//! Round 0 fits all observations. In each following round the residual magnitudes `e_i`
+//! **Start.** Without a minimal subset size, round 0 fits all observations (PLUS). A
+//! least-squares fit of all points is pulled by gross outliers (a decoy detection 3-30 mm
+//! off), so the residuals of the good points grow, the outliers' shrink, and k-sigma
+//! rejection may not recover (with 12 points one outlier's z-score cannot even exceed
+//! `(n - 1) / sqrt(n) = 3.2`). With a minimal subset size `p` (the solver's smallest
+//! well-posed fit) and at least `2 p + 2` observations, the start is instead the LMedS fit
+//! (Rousseeuw 1984): up to [`LMEDS_SUBSETS`] subsets of `p` distinct observations, drawn by a
+//! fixed-seed generator (same input, same output), are fitted with the solver itself, and
+//! the subset whose model has the smallest **median** residual over all observations wins
+//! (subsets whose fit fails, e.g. degenerate ones, are skipped). Its robust scale is
+//! `s = 1.4826 (1 + 5 / (n - p)) median`; the observations with residual `<= 2.5 s` (and
+//! every one at or below [`REJECTION_FLOOR`]) are refitted, the inliers re-selected once with
+//! the scale of that refit (so good points the noisy minimal fit misjudged come back), and
+//! refitted again. The start falls back to all observations when no subset could be fitted,
+//! when the robust inliers are fewer than `min_inliers`, or when their refit fails.
+//!
+//! **k-sigma rounds.** In each following round the residual magnitudes `e_i`
 //! (non-negative, e.g. distances in mm) of the current inliers give a mean `m` and a sample
 //! standard deviation `s`; every inlier with `e_i > m + k * s` (and above
 //! [`REJECTION_FLOOR`], so exact data never loses points to rounding) is marked an outlier,
@@ -10,7 +27,8 @@
 //! rounds, when a round would leave fewer than `min_inliers`, or when the refit on the
 //! reduced set fails (e.g. it became degenerate); in the last two cases the previous fit
 //! and inlier set are kept. `k` not finite or not positive, or `max_rounds == 0`, disables
-//! rejection.
+//! rejection, the robust start included: every observation is then an inlier of the
+//! least-squares fit.
 
 use crate::GeometryError;
 
@@ -75,24 +93,173 @@ pub(crate) fn masked_rms_max(values: &[f64], mask: &[bool]) -> (f64, f64) {
     (rms, max)
 }
 
-/// Fits with `fit(inlier_mask)` and iteratively rejects outliers (see the module docs).
+/// Most minimal subsets the LMedS start draws (fewer when there are fewer distinct subsets).
+/// With 10 % outliers a subset of 4 is clean with probability 0.66, so the chance that none
+/// of 200 is clean is far below 1e-50; even at 40 % outliers it is below 1e-11.
+pub const LMEDS_SUBSETS: usize = 200;
+
+/// Inlier cut of the LMedS start, in robust standard deviations (Rousseeuw's 2.5).
+pub const LMEDS_CUTOFF: f64 = 2.5;
+
+/// Seed of the subset generator (any constant: the draw only has to be reproducible).
+const LMEDS_SEED: u64 = 0x7275_7363_616c_2d31;
+
+/// SplitMix64 (Steele, Lea and Flood 2014): a tiny, fixed-seed, platform-independent
+/// generator for drawing subsets (not for anything statistical beyond that).
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `0..n` (`n > 0`; the modulo bias is below `n / 2^64`).
+    fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n as u64) as usize
+    }
+}
+
+/// `C(n, k)`, saturating at `cap`.
+fn binomial_capped(n: usize, k: usize, cap: usize) -> usize {
+    if k > n {
+        return 0;
+    }
+    let k = k.min(n.saturating_sub(k));
+    let mut c: u128 = 1;
+    for i in 0..k {
+        c = c * (n - i) as u128 / (i + 1) as u128;
+        if c >= cap as u128 {
+            return cap;
+        }
+    }
+    c as usize
+}
+
+/// Median of `values`, NaN counted as +infinity (`NaN` for an empty slice).
+pub(crate) fn median(values: &[f64]) -> f64 {
+    let mut v: Vec<f64> = values
+        .iter()
+        .map(|&x| if x.is_nan() { f64::INFINITY } else { x })
+        .collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
+}
+
+/// Inliers under the LMedS scale of `residuals`: `e <= max(2.5 s, floor)`,
+/// `s = 1.4826 (1 + 5 / (n - p)) median(e)`.
+fn lmeds_inliers(residuals: &[f64], minimal: usize) -> Vec<bool> {
+    let n = residuals.len();
+    let scale = 1.4826 * (1.0 + 5.0 / n.saturating_sub(minimal).max(1) as f64) * median(residuals);
+    let threshold = (LMEDS_CUTOFF * scale).max(REJECTION_FLOOR);
+    // `e <= t` is false for a NaN residual (or a NaN threshold: then the start falls back).
+    residuals.iter().map(|&e| e <= threshold).collect()
+}
+
+/// The LMedS start (see the module docs): model, residuals and inliers, or `None` to start
+/// from all observations.
+fn lmeds_start<M, F>(n: usize, minimal: usize, min_inliers: usize, fit: &mut F) -> Option<Robust<M>>
+where
+    F: FnMut(&[bool]) -> Result<(M, Vec<f64>), GeometryError>,
+{
+    if minimal == 0 || n < 2 * minimal + 2 {
+        return None;
+    }
+    let subsets = binomial_capped(n, minimal, LMEDS_SUBSETS);
+    let mut rng = SplitMix64(LMEDS_SEED ^ (n as u64).wrapping_mul(0x2545_f491_4f6c_dd1d));
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    let mut mask = vec![false; n];
+    let mut chosen = Vec::with_capacity(minimal);
+    for _ in 0..subsets {
+        mask.iter_mut().for_each(|m| *m = false);
+        chosen.clear();
+        while chosen.len() < minimal {
+            let i = rng.below(n);
+            if !mask[i] {
+                mask[i] = true;
+                chosen.push(i);
+            }
+        }
+        let Ok((_, residuals)) = fit(&mask) else {
+            continue;
+        };
+        if residuals.len() != n {
+            continue;
+        }
+        let med = median(&residuals);
+        if med.is_finite() && best.as_ref().is_none_or(|(b, _)| med < *b) {
+            best = Some((med, residuals));
+        }
+    }
+    let (_, residuals) = best?;
+    let need = min_inliers.max(minimal);
+    let mut inliers = lmeds_inliers(&residuals, minimal);
+    if inliers.iter().filter(|&&b| b).count() < need {
+        return None;
+    }
+    let (mut model, mut residuals) = fit(&inliers).ok()?;
+    // Re-select once with the scale of the refit on all inliers.
+    let again = lmeds_inliers(&residuals, minimal);
+    if again != inliers && again.iter().filter(|&&b| b).count() >= need {
+        if let Ok((m, r)) = fit(&again) {
+            model = m;
+            residuals = r;
+            inliers = again;
+        }
+    }
+    Some(Robust {
+        model,
+        residuals,
+        inliers,
+    })
+}
+
+/// Fits with `fit(inlier_mask)` and rejects outliers: a robust LMedS start over subsets of
+/// `minimal` observations (`None`: the least-squares fit of all, PLUS), then k-sigma rounds
+/// (see the module docs).
 ///
 /// `fit` receives the current inlier mask over all `n` observations and returns the model
 /// fitted on the masked observations together with the residual magnitude of **every**
-/// observation. An error of the initial fit (all observations) is returned as is.
+/// observation. The fit of all observations always runs first; its error is returned as is.
 pub(crate) fn fit_with_rejection<M, F>(
     n: usize,
     min_inliers: usize,
     sigma: f64,
     max_rounds: usize,
+    minimal: Option<usize>,
     mut fit: F,
 ) -> Result<Robust<M>, GeometryError>
 where
     F: FnMut(&[bool]) -> Result<(M, Vec<f64>), GeometryError>,
 {
-    let mut inliers = vec![true; n];
-    let (mut model, mut residuals) = fit(&inliers)?;
-    let enabled = sigma.is_finite() && sigma > 0.0;
+    let all = vec![true; n];
+    let (model, residuals) = fit(&all)?;
+    let enabled = sigma.is_finite() && sigma > 0.0 && max_rounds > 0;
+    let start = if enabled {
+        minimal.and_then(|p| lmeds_start(n, p, min_inliers, &mut fit))
+    } else {
+        None
+    };
+    let Robust {
+        mut model,
+        mut residuals,
+        mut inliers,
+    } = start.unwrap_or(Robust {
+        model,
+        residuals,
+        inliers: all,
+    });
     let rounds = if enabled { max_rounds } else { 0 };
     for _ in 0..rounds {
         let (mean, sd) = masked_mean_sd(&residuals, &inliers);
@@ -142,7 +309,7 @@ mod tests {
             .collect();
         values[3] = 25.0;
         values[17] = -4.0;
-        let r = fit_with_rejection(values.len(), 3, 3.0, 5, mean_fit(&values)).expect("fit");
+        let r = fit_with_rejection(values.len(), 3, 3.0, 5, None, mean_fit(&values)).expect("fit");
         assert!(!r.inliers[3] && !r.inliers[17]);
         assert_eq!(r.inliers.iter().filter(|&&b| b).count(), 38);
         assert!((r.model - 10.0).abs() < 0.01, "{}", r.model);
@@ -152,23 +319,23 @@ mod tests {
     #[test]
     fn exact_data_keeps_every_point_and_disabled_rejection_keeps_outliers() {
         let values = vec![2.0; 10];
-        let r = fit_with_rejection(10, 3, 3.0, 5, mean_fit(&values)).expect("fit");
+        let r = fit_with_rejection(10, 3, 3.0, 5, Some(1), mean_fit(&values)).expect("fit");
         assert!(r.inliers.iter().all(|&b| b));
         let mut values: Vec<f64> = (0..20).map(|i| i as f64 * 0.001).collect();
         values[0] = 100.0;
-        let r = fit_with_rejection(20, 3, 3.0, 0, mean_fit(&values)).expect("fit");
+        let r = fit_with_rejection(20, 3, 3.0, 0, Some(1), mean_fit(&values)).expect("fit");
         assert!(r.inliers.iter().all(|&b| b));
-        let r = fit_with_rejection(20, 3, f64::NAN, 5, mean_fit(&values)).expect("fit");
+        let r = fit_with_rejection(20, 3, f64::NAN, 5, Some(1), mean_fit(&values)).expect("fit");
         assert!(r.inliers.iter().all(|&b| b));
     }
 
     #[test]
     fn never_drops_below_min_inliers_and_keeps_fit_when_refit_fails() {
         let values = vec![0.0, 0.0, 0.0, 100.0];
-        let r = fit_with_rejection(4, 4, 1.0, 5, mean_fit(&values)).expect("fit");
+        let r = fit_with_rejection(4, 4, 1.0, 5, None, mean_fit(&values)).expect("fit");
         assert!(r.inliers.iter().all(|&b| b));
         let mut calls = 0;
-        let r = fit_with_rejection(4, 1, 1.0, 5, |mask: &[bool]| {
+        let r = fit_with_rejection(4, 1, 1.0, 5, None, |mask: &[bool]| {
             calls += 1;
             if mask.iter().all(|&b| b) {
                 let (m, _) = masked_mean_sd(&values, mask);
@@ -188,7 +355,7 @@ mod tests {
 
     #[test]
     fn initial_fit_error_is_returned() {
-        let r: Result<Robust<f64>, _> = fit_with_rejection(3, 1, 3.0, 3, |_: &[bool]| {
+        let r: Result<Robust<f64>, _> = fit_with_rejection(3, 1, 3.0, 3, Some(1), |_: &[bool]| {
             Err(GeometryError::TooFew {
                 solver: "test",
                 got: 3,
@@ -196,5 +363,82 @@ mod tests {
             })
         });
         assert!(matches!(r, Err(GeometryError::TooFew { .. })));
+    }
+
+    /// Two equal outliers in 20 (10 %) mask each other from k-sigma rejection started at the
+    /// mean of all (their residual 81 stays below mean + 3 sd = 83); the LMedS start drops
+    /// them and the model is the inlier mean.
+    #[test]
+    fn lmeds_start_recovers_where_least_squares_start_does_not() {
+        let mut values: Vec<f64> = (0..20)
+            .map(|i| 10.0 + 0.01 * ((i * 7 % 11) as f64 - 5.0))
+            .collect();
+        values[5] = 100.0;
+        values[12] = 100.0;
+        let plain = fit_with_rejection(20, 3, 3.0, 5, None, mean_fit(&values)).expect("fit");
+        assert!(plain.inliers.iter().all(|&b| b), "k-sigma alone keeps both");
+        assert!((plain.model - 10.0).abs() > 5.0, "{}", plain.model);
+        let robust = fit_with_rejection(20, 3, 3.0, 5, Some(1), mean_fit(&values)).expect("fit");
+        assert!(!robust.inliers[5] && !robust.inliers[12]);
+        assert_eq!(robust.inliers.iter().filter(|&&b| b).count(), 18);
+        let clean_mean = values.iter().filter(|&&v| v < 50.0).sum::<f64>() / 18.0;
+        assert!((robust.model - clean_mean).abs() < 1e-12, "{}", robust.model);
+        // Deterministic: the same input gives the same result.
+        let again = fit_with_rejection(20, 3, 3.0, 5, Some(1), mean_fit(&values)).expect("fit");
+        assert_eq!(again.inliers, robust.inliers);
+        assert_eq!(again.model.to_bits(), robust.model.to_bits());
+        // Disabled rejection also disables the robust start.
+        let off = fit_with_rejection(20, 3, f64::INFINITY, 5, Some(1), mean_fit(&values)).expect("fit");
+        assert!(off.inliers.iter().all(|&b| b));
+    }
+
+    /// Too few observations for subsets to matter (n < 2 p + 2): the plain start is used.
+    #[test]
+    fn lmeds_start_skipped_for_few_observations() {
+        let values = vec![1.0, 1.0, 1.0, 50.0, 50.0];
+        let mut calls = 0;
+        let r = fit_with_rejection(5, 1, 3.0, 5, Some(2), |mask: &[bool]| {
+            calls += 1;
+            mean_fit(&values)(mask)
+        })
+        .expect("fit");
+        assert_eq!(calls, 1, "no subset fits, no k-sigma refit (nothing rejected)");
+        assert!(r.inliers.iter().all(|&b| b));
+    }
+
+    /// Subsets whose fit fails are skipped; if every one fails the plain start is used.
+    #[test]
+    fn failing_subset_fits_fall_back_to_all_points() {
+        let values: Vec<f64> = (0..12).map(|i| i as f64).collect();
+        let r = fit_with_rejection(12, 3, 3.0, 5, Some(2), |mask: &[bool]| {
+            if mask.iter().filter(|&&b| b).count() < 3 {
+                return Err(GeometryError::TooFew {
+                    solver: "test",
+                    got: 2,
+                    need: 3,
+                });
+            }
+            mean_fit(&values)(mask)
+        })
+        .expect("fit");
+        assert!(r.inliers.iter().all(|&b| b));
+        assert!((r.model - 5.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn median_and_binomial_helpers() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert_eq!(median(&[f64::NAN, 1.0, 2.0]), 2.0);
+        assert!(median(&[]).is_nan());
+        assert_eq!(binomial_capped(10, 4, 1000), 210);
+        assert_eq!(binomial_capped(100, 4, LMEDS_SUBSETS), LMEDS_SUBSETS);
+        assert_eq!(binomial_capped(3, 4, 10), 0);
+        let mut g = SplitMix64(1);
+        let a: Vec<usize> = (0..5).map(|_| g.below(7)).collect();
+        let mut g = SplitMix64(1);
+        let b: Vec<usize> = (0..5).map(|_| g.below(7)).collect();
+        assert_eq!(a, b);
+        assert!(a.iter().all(|&i| i < 7));
     }
 }

@@ -122,8 +122,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     std::fs::write(out.join("labels.csv"), labels)?;
     // Spacing, fan apex and needle diameter, so detectors can shift echoes to the axis.
     let session = truscal_sim::SimOptions {
-        s_plane: s_plane.clone(),
-        t_plane: t_plane.clone(),
+        s_plane,
+        t_plane,
         needle_diameter_mm: diameter,
         ..truscal_sim::SimOptions::default()
     };
