@@ -102,7 +102,9 @@ fn targets() -> Vec<Target> {
 }
 
 fn used(json: &serde_json::Value, stage: &str) -> u64 {
-    json["stages"][stage]["used"].as_u64().expect("stages.<stage>.used")
+    json["stages"][stage]["used"]
+        .as_u64()
+        .expect("stages.<stage>.used")
 }
 
 /// What a bad frame must produce.
@@ -130,7 +132,8 @@ fn bad_frame_case(name: &str, corrupt: fn(&Target, &Path), expect: Expect) {
     assert!(!stderr.contains("panicked"), "{name}: {stderr}");
 
     // The final line counts every warning: those printed, those summarised, calibration.json's.
-    let n = summary_warnings(&stderr).unwrap_or_else(|| panic!("{name}: no final N warning(s) line: {stderr}"));
+    let n =
+        summary_warnings(&stderr).unwrap_or_else(|| panic!("{name}: no final N warning(s) line: {stderr}"));
     let (lines, more) = printed_warnings(&stderr);
     assert_eq!(n, lines.len() + more, "{name}: {stderr}");
     let json = read_json(&out);
@@ -163,7 +166,11 @@ fn bad_frame_case(name: &str, corrupt: fn(&Target, &Path), expect: Expect) {
                 );
             }
         }
-        assert_eq!(tracks.get(&t.key()), Some(&None), "{name}: {file} was not left out");
+        assert_eq!(
+            tracks.get(&t.key()),
+            Some(&None),
+            "{name}: {file} was not left out"
+        );
         assert_eq!(
             used(&json, &t.stage_key()),
             used(&base_json, &t.stage_key()) - 1,
@@ -211,7 +218,8 @@ fn text_instead_of_image_is_left_out_with_a_warning() {
 fn frame_of_the_wrong_size_is_left_out_with_a_warning() {
     fn half(t: &Target, p: &Path) {
         let img = decoded(p);
-        let small = image::imageops::resize(&img, img.width() / 2, img.height() / 2, image::imageops::Triangle);
+        let small =
+            image::imageops::resize(&img, img.width() / 2, img.height() / 2, image::imageops::Triangle);
         assert_eq!(small.width() * 2, img.width(), "{t:?}");
         small.save(p).expect("save");
     }
@@ -219,7 +227,13 @@ fn frame_of_the_wrong_size_is_left_out_with_a_warning() {
         "wrong size",
         half,
         // S frames are 800x600, T frames 640x480.
-        Expect::FileWarning(|t| if t.plane == "S" { "400x300".into() } else { "320x240".into() }),
+        Expect::FileWarning(|t| {
+            if t.plane == "S" {
+                "400x300".into()
+            } else {
+                "320x240".into()
+            }
+        }),
     );
 }
 
@@ -257,9 +271,14 @@ fn sixteen_bit_frame_is_read_like_the_8_bit_one() {
         let p = t.path(&session);
         let img = decoded(&p);
         let wide: ImageBuffer<Luma<u16>, Vec<u16>> =
-            ImageBuffer::from_fn(img.width(), img.height(), |x, y| Luma([257 * u16::from(img.get_pixel(x, y)[0])]));
+            ImageBuffer::from_fn(img.width(), img.height(), |x, y| {
+                Luma([257 * u16::from(img.get_pixel(x, y)[0])])
+            });
         wide.save(&p).expect("save 16-bit");
-        assert!(matches!(image::open(&p).expect("reopen"), image::DynamicImage::ImageLuma16(_)));
+        assert!(matches!(
+            image::open(&p).expect("reopen"),
+            image::DynamicImage::ImageLuma16(_)
+        ));
     }
     let out = tmp.path().join("out");
     let o = calibrate(&session, &out, &[], &[]);
@@ -336,7 +355,11 @@ fn plane_size_is_the_most_common_or_first_readable() {
         let (tracks, warnings, stats) = detect_jobs(&jobs, &DetectOptions::default(), &NoProgress);
         let flagged: Vec<i64> = jobs
             .iter()
-            .filter(|j| warnings.iter().any(|w| w.to_string().contains(&format!("frame {} ", j.frame))))
+            .filter(|j| {
+                warnings
+                    .iter()
+                    .any(|w| w.to_string().contains(&format!("frame {} ", j.frame)))
+            })
             .map(|j| j.frame)
             .collect();
         assert_eq!(flagged, bad, "case {i}: {warnings:?}");
@@ -344,12 +367,20 @@ fn plane_size_is_the_most_common_or_first_readable() {
         let unreadable = usize::from(jobs.iter().any(|j| j.path == missing));
         assert_eq!(stats.unreadable, unreadable, "case {i}");
         assert_eq!(stats.wrong_size, bad.len() - unreadable, "case {i}");
-        for w in warnings.iter().map(ToString::to_string).filter(|w| w.contains("pixels")) {
+        for w in warnings
+            .iter()
+            .map(ToString::to_string)
+            .filter(|w| w.contains("pixels"))
+        {
             assert!(
-                w.contains("32x32 pixels, the plane's frames are 64x48") || w.contains("64x48 pixels, the plane's frames are 32x32"),
+                w.contains("32x32 pixels, the plane's frames are 64x48")
+                    || w.contains("64x48 pixels, the plane's frames are 32x32"),
                 "case {i}: {w}"
             );
-            assert!(w.contains(tmp.path().to_string_lossy().as_ref()), "case {i}: names the file: {w}");
+            assert!(
+                w.contains(tmp.path().to_string_lossy().as_ref()),
+                "case {i}: names the file: {w}"
+            );
         }
     }
 }

@@ -176,7 +176,10 @@ fn poor_pivot_is_refused_unless_accepted() {
     std::fs::write(&p, lines.join("\n") + "\n").expect("write");
     let (ok, stderr, wrote) = calibrate(&s, &tmp.path().join("out"));
     assert!(!ok && !wrote, "poor pivot accepted: {stderr}");
-    assert!(stderr.contains("stage pivot") && stderr.contains("exceeds the limit"), "{stderr}");
+    assert!(
+        stderr.contains("stage pivot") && stderr.contains("exceeds the limit"),
+        "{stderr}"
+    );
     let o = Command::new(env!("CARGO_BIN_EXE_truscal"))
         .args(["calibrate", "--labels", "--accept-poor", "--out"])
         .arg(tmp.path().join("out2"))

@@ -33,7 +33,8 @@ fn labels_calibration_recovers_truth() {
         let tmp = tempfile::tempdir().expect("tempdir");
         let session = tmp.path().join("session");
         simulate(seed, &session);
-        let out = run_calibration(&session, &tmp.path().join("out"), &label_opts(), &NoProgress).expect("calibrate");
+        let out = run_calibration(&session, &tmp.path().join("out"), &label_opts(), &NoProgress)
+            .expect("calibrate");
         let t = out.truth.as_ref().expect("truth.json is compared");
         assert!(
             t.tip_mm < 0.1,

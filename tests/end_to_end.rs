@@ -13,20 +13,48 @@ fn detector_calibration_meets_tolerances_on_unseen_seeds() {
     for seed in [101, 202] {
         let tmp = tempfile::tempdir().expect("tempdir");
         let session = tmp.path().join("session");
-        truscal_sim::simulate_session(&SimOptions { seed, ..SimOptions::default() }, &session).expect("simulate");
-        let opts = RunOptions { tracks: TrackSource::Detect, calibrate: Default::default(), force: false };
+        truscal_sim::simulate_session(
+            &SimOptions {
+                seed,
+                ..SimOptions::default()
+            },
+            &session,
+        )
+        .expect("simulate");
+        let opts = RunOptions {
+            tracks: TrackSource::Detect,
+            calibrate: Default::default(),
+            force: false,
+        };
         let out = run_calibration(&session, &tmp.path().join("out"), &opts, &NoProgress).expect("calibrate");
         let stats = out.detect_stats.as_ref().expect("detection ran");
-        assert!(stats.found as f64 >= 0.98 * stats.frames as f64, "seed {seed}: found {}/{}", stats.found, stats.frames);
+        assert!(
+            stats.found as f64 >= 0.98 * stats.frames as f64,
+            "seed {seed}: found {}/{}",
+            stats.found,
+            stats.frames
+        );
         let t = out.truth.as_ref().expect("truth");
         assert!(t.tip_mm <= 0.2, "seed {seed}: tip {:.3} mm", t.tip_mm);
         for (plane, p) in &t.planes {
-            assert!(p.fov_max_mm <= 0.25, "seed {seed}: {plane} FOV error {:.3} mm", p.fov_max_mm);
+            assert!(
+                p.fov_max_mm <= 0.25,
+                "seed {seed}: {plane} FOV error {:.3} mm",
+                p.fov_max_mm
+            );
         }
-        assert!(t.needle_at_55_mm <= 0.4, "seed {seed}: needle at 55 mm {:.3} mm", t.needle_at_55_mm);
+        assert!(
+            t.needle_at_55_mm <= 0.4,
+            "seed {seed}: needle at 55 mm {:.3} mm",
+            t.needle_at_55_mm
+        );
         let sys = out.run.overall_validation();
         assert!(sys.n >= 60, "seed {seed}: {} validation tips", sys.n);
-        assert!(sys.mae_mm <= 0.3, "seed {seed}: system error MAE {:.3} mm", sys.mae_mm);
+        assert!(
+            sys.mae_mm <= 0.3,
+            "seed {seed}: system error MAE {:.3} mm",
+            sys.mae_mm
+        );
         eprintln!(
             "seed {seed}: tip {:.3} mm, FOV S/T {:.3}/{:.3} mm, needle@55 {:.3} mm, system MAE {:.3} RMSE {:.3} mm",
             t.tip_mm,

@@ -14,11 +14,10 @@
 //!
 //! Each test prints its executions and time (`cargo test --test fuzz_readers -- --nocapture`).
 
-use std::cell::RefCell;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::OnceLock;
+use std::sync::{Mutex, OnceLock};
 use std::time::Instant;
 
 use image::{GrayImage, ImageBuffer, Luma};
@@ -84,7 +83,8 @@ enum Edit {
 }
 
 const TOKENS: [&str; 16] = [
-    "NaN", "inf", "-inf", "1e309", "-0", "\"", ",", "\n", "\r\n", "\u{feff}", "=", "[", "]", "..", "/", "\u{0}",
+    "NaN", "inf", "-inf", "1e309", "-0", "\"", ",", "\n", "\r\n", "\u{feff}", "=", "[", "]", "..", "/",
+    "\u{0}",
 ];
 
 fn edits() -> impl Strategy<Value = Vec<Edit>> {
@@ -115,7 +115,10 @@ fn mutate(base: &[u8], edits: &[Edit]) -> Vec<u8> {
             Edit::DupLine(p) if !b.is_empty() => {
                 let p = p % n;
                 let start = b[..p].iter().rposition(|&c| c == b'\n').map_or(0, |i| i + 1);
-                let end = b[p..].iter().position(|&c| c == b'\n').map_or(b.len(), |i| p + i + 1);
+                let end = b[p..]
+                    .iter()
+                    .position(|&c| c == b'\n')
+                    .map_or(b.len(), |i| p + i + 1);
                 let line = b[start..end].to_vec();
                 b.splice(end..end, line);
             }
@@ -189,10 +192,16 @@ fn csv_and_toml_readers_never_panic() {
         Tally::new("tracks.csv", &TRACKS),
         Tally::new("session.toml", &TOML),
     );
-    let poses: Vec<Vec<u8>> = ["pivot", "probe-init", "needle-translation", "probe-rotation", "validation/combined"]
-        .iter()
-        .map(|s| session_file(&format!("{s}/poses.csv")))
-        .collect();
+    let poses: Vec<Vec<u8>> = [
+        "pivot",
+        "probe-init",
+        "needle-translation",
+        "probe-rotation",
+        "validation/combined",
+    ]
+    .iter()
+    .map(|s| session_file(&format!("{s}/poses.csv")))
+    .collect();
     let labels = session_file("probe-init/labels.csv");
     let (tracks, _) = Tracks::from_session_labels(sim_session());
     let tracks = tracks.to_csv().into_bytes();
@@ -231,20 +240,26 @@ right_qw,left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,s_image,t_image\n"
 
     let mut runner = proptest::test_runner::TestRunner::new(config(250, 0x5eed_0004));
     runner
-        .run(&(any::<bool>(), edits(), prop::collection::vec(any::<u8>(), 0..200)), |(random, e, raw)| {
-            LABELS.fetch_add(1, Ordering::Relaxed);
-            let b = if random { raw } else { mutate(&labels, &e) };
-            let _ = parse_labels(&b, Path::new("labels.csv"));
-            Ok(())
-        })
+        .run(
+            &(any::<bool>(), edits(), prop::collection::vec(any::<u8>(), 0..200)),
+            |(random, e, raw)| {
+                LABELS.fetch_add(1, Ordering::Relaxed);
+                let b = if random { raw } else { mutate(&labels, &e) };
+                let _ = parse_labels(&b, Path::new("labels.csv"));
+                Ok(())
+            },
+        )
         .expect("labels.csv");
 
     let mut runner = proptest::test_runner::TestRunner::new(config(250, 0x5eed_0005));
     runner
-        .run(&(any::<bool>(), edits(), prop::collection::vec(any::<u8>(), 0..200)), |(random, e, raw)| {
-            tracks_case(&if random { raw } else { mutate(&tracks, &e) });
-            Ok(())
-        })
+        .run(
+            &(any::<bool>(), edits(), prop::collection::vec(any::<u8>(), 0..200)),
+            |(random, e, raw)| {
+                tracks_case(&if random { raw } else { mutate(&tracks, &e) });
+                Ok(())
+            },
+        )
         .expect("tracks.csv");
 
     let mut runner = proptest::test_runner::TestRunner::new(config(400, 0x5eed_0006));
@@ -276,16 +291,26 @@ fn fixture_prefix() -> &'static (Vec<u8>, usize) {
     P.get_or_init(|| {
         let bytes = std::fs::read(fixture()).expect("fixture");
         let key = b"ElementDataFile = LOCAL";
-        let at = bytes.windows(key.len()).position(|w| w == key).expect("data line");
+        let at = bytes
+            .windows(key.len())
+            .position(|w| w == key)
+            .expect("data line");
         let header_end = at + bytes[at..].iter().position(|&b| b == b'\n').expect("eol") + 1;
-        (bytes[..(header_end + (64 << 10)).min(bytes.len())].to_vec(), header_end)
+        (
+            bytes[..(header_end + (64 << 10)).min(bytes.len())].to_vec(),
+            header_end,
+        )
     })
 }
 
 /// A zlib stream of stored (uncompressed) deflate blocks.
 fn zlib_stored(data: &[u8]) -> Vec<u8> {
     let mut out = vec![0x78, 0x01];
-    let chunks: Vec<&[u8]> = if data.is_empty() { vec![&[]] } else { data.chunks(65535).collect() };
+    let chunks: Vec<&[u8]> = if data.is_empty() {
+        vec![&[]]
+    } else {
+        data.chunks(65535).collect()
+    };
     for (i, c) in chunks.iter().enumerate() {
         out.push(u8::from(i + 1 == chunks.len()));
         let len = c.len() as u16;
@@ -327,11 +352,18 @@ fn read_mha(dir: &Path, bytes: &[u8]) -> bool {
         Err(e) => {
             // Names the file (or, for an external data file, that one, also in `dir`).
             let msg = e.to_string();
-            assert!(msg.contains(dir.to_string_lossy().as_ref()), "error names the file: {msg}");
+            assert!(
+                msg.contains(dir.to_string_lossy().as_ref()),
+                "error names the file: {msg}"
+            );
             false
         }
     };
-    assert_eq!(read_sequence(&p).is_ok(), streamed, "read_sequence agrees with the streaming reader");
+    assert_eq!(
+        read_sequence(&p).is_ok(),
+        streamed,
+        "read_sequence agrees with the streaming reader"
+    );
     streamed
 }
 
@@ -352,7 +384,13 @@ struct Synthetic {
 }
 
 fn synthetic() -> impl Strategy<Value = Synthetic> {
-    let dim = prop_oneof![Just(0u64), Just(1), 1u64..40, Just(u64::from(u32::MAX) + 1), Just(100_000)];
+    let dim = prop_oneof![
+        Just(0u64),
+        Just(1),
+        1u64..40,
+        Just(u64::from(u32::MAX) + 1),
+        Just(100_000)
+    ];
     let value = prop_oneof![
         Just("0".to_string()),
         Just("-1".to_string()),
@@ -374,17 +412,19 @@ fn synthetic() -> impl Strategy<Value = Synthetic> {
         prop_oneof![Just(1000u32), 0u32..1000, 1000u32..1500],
         prop::option::of(edits()).prop_map(Option::unwrap_or_default),
     )
-        .prop_map(|((w, h, n), compressed, orientation, odd_values, drop_line, data_permille, edits)| Synthetic {
-            w,
-            h,
-            n,
-            compressed,
-            orientation,
-            odd_values,
-            drop_line,
-            data_permille,
-            edits,
-        })
+        .prop_map(
+            |((w, h, n), compressed, orientation, odd_values, drop_line, data_permille, edits)| Synthetic {
+                w,
+                h,
+                n,
+                compressed,
+                orientation,
+                odd_values,
+                drop_line,
+                data_permille,
+                edits,
+            },
+        )
 }
 
 fn synthetic_bytes(s: &Synthetic) -> Vec<u8> {
@@ -398,20 +438,34 @@ fn synthetic_bytes(s: &Synthetic) -> Vec<u8> {
     let keep = (pixels.len() as u64 * u64::from(s.data_permille) / 1000) as usize;
     let mut pixels = pixels;
     pixels.resize(keep, 1);
-    let data = if s.compressed { zlib_stored(&pixels) } else { pixels };
+    let data = if s.compressed {
+        zlib_stored(&pixels)
+    } else {
+        pixels
+    };
     let mut lines: Vec<(String, String)> = vec![
         ("ObjectType".into(), "Image".into()),
         ("NDims".into(), if s.n == 0 { "2".into() } else { "3".into() }),
         (
             "DimSize".into(),
-            if s.n == 0 { format!("{} {}", s.w, s.h) } else { format!("{} {} {}", s.w, s.h, s.n) },
+            if s.n == 0 {
+                format!("{} {}", s.w, s.h)
+            } else {
+                format!("{} {} {}", s.w, s.h, s.n)
+            },
         ),
         ("ElementType".into(), "MET_UCHAR".into()),
         ("ElementNumberOfChannels".into(), "1".into()),
-        ("CompressedData".into(), if s.compressed { "True" } else { "False" }.into()),
+        (
+            "CompressedData".into(),
+            if s.compressed { "True" } else { "False" }.into(),
+        ),
         ("CompressedDataSize".into(), data.len().to_string()),
         ("UltrasoundImageOrientation".into(), s.orientation.into()),
-        ("Seq_Frame0000_ProbeToReferenceTransform".into(), "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1".into()),
+        (
+            "Seq_Frame0000_ProbeToReferenceTransform".into(),
+            "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1".into(),
+        ),
         ("Seq_Frame0000_Timestamp".into(), "0.5".into()),
         ("Seq_Frame0002_ProbeRotation".into(), "3".into()),
         ("ElementDataFile".into(), "LOCAL".into()),
@@ -422,7 +476,10 @@ fn synthetic_bytes(s: &Synthetic) -> Vec<u8> {
     if let Some(i) = s.drop_line {
         lines.remove(i);
     }
-    let mut bytes: Vec<u8> = lines.iter().flat_map(|(k, v)| format!("{k} = {v}\n").into_bytes()).collect();
+    let mut bytes: Vec<u8> = lines
+        .iter()
+        .flat_map(|(k, v)| format!("{k} = {v}\n").into_bytes())
+        .collect();
     let header_len = bytes.len();
     bytes.extend(data);
     // Edits hit the header (its first bytes) more often than the pixels.
@@ -450,23 +507,32 @@ fn mha_reader_never_panics() {
         edits: Vec::new(),
     };
     assert!(read_mha(tmp.path(), &synthetic_bytes(&valid)));
-    assert!(read_mha(tmp.path(), &synthetic_bytes(&Synthetic { compressed: false, ..valid.clone() })));
+    assert!(read_mha(
+        tmp.path(),
+        &synthetic_bytes(&Synthetic {
+            compressed: false,
+            ..valid.clone()
+        })
+    ));
 
     let mut runner = proptest::test_runner::TestRunner::new(config(300, 0x5eed_0011));
     runner
-        .run(&(any::<bool>(), edits(), any::<usize>()), |(in_header, e, cut)| {
-            // Mutate the header (or the pixels), sometimes cut the file anywhere.
-            let mut b = if in_header {
-                [mutate(&prefix[..*header_len], &e), prefix[*header_len..].to_vec()].concat()
-            } else {
-                [prefix[..*header_len].to_vec(), mutate(&prefix[*header_len..], &e)].concat()
-            };
-            if cut % 3 == 0 {
-                b.truncate(cut % (b.len() + 1));
-            }
-            read_mha(tmp.path(), &b);
-            Ok(())
-        })
+        .run(
+            &(any::<bool>(), edits(), any::<usize>()),
+            |(in_header, e, cut)| {
+                // Mutate the header (or the pixels), sometimes cut the file anywhere.
+                let mut b = if in_header {
+                    [mutate(&prefix[..*header_len], &e), prefix[*header_len..].to_vec()].concat()
+                } else {
+                    [prefix[..*header_len].to_vec(), mutate(&prefix[*header_len..], &e)].concat()
+                };
+                if cut % 3 == 0 {
+                    b.truncate(cut % (b.len() + 1));
+                }
+                read_mha(tmp.path(), &b);
+                Ok(())
+            },
+        )
         .expect("mutated fixture");
 
     let mut runner = proptest::test_runner::TestRunner::new(config(400, 0x5eed_0012));
@@ -517,7 +583,10 @@ fn mha_claiming_huge_frames_fails_cleanly_with_little_memory() {
             .expect("run");
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "compressed {compressed}: {stderr}");
-        assert!(stderr.contains("huge.mha") && stderr.contains("truncated"), "compressed {compressed}: {stderr}");
+        assert!(
+            stderr.contains("huge.mha") && stderr.contains("truncated"),
+            "compressed {compressed}: {stderr}"
+        );
         assert!(!stderr.contains("memory allocation"), "{stderr}");
     }
 }
@@ -531,11 +600,15 @@ fn frame_reader_never_panics() {
     let _t = Tally::new("PNG frames", &PNG);
     let tmp = tempfile::tempdir().expect("tempdir");
     let g8 = GrayImage::from_fn(40, 30, |x, y| Luma([((x * 7 + y * 13) % 256) as u8]));
-    let g16: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_fn(40, 30, |x, y| Luma([(x * 1000 + y * 77) as u16]));
+    let g16: ImageBuffer<Luma<u16>, Vec<u16>> =
+        ImageBuffer::from_fn(40, 30, |x, y| Luma([(x * 1000 + y * 77) as u16]));
     let (p8, p16) = (tmp.path().join("a.png"), tmp.path().join("b.png"));
     g8.save(&p8).expect("save");
     g16.save(&p16).expect("save");
-    let bases = [std::fs::read(&p8).expect("read"), std::fs::read(&p16).expect("read")];
+    let bases = [
+        std::fs::read(&p8).expect("read"),
+        std::fs::read(&p16).expect("read"),
+    ];
     let case = tmp.path().join("case.png");
     let mut runner = proptest::test_runner::TestRunner::new(config(300, 0x5eed_0021));
     runner
@@ -577,7 +650,13 @@ fn tuning_f64(lim: f64) -> impl Strategy<Value = f64> {
 
 /// A sigma of a tuning option: NaN, 0, negative, tiny, or up to 10 pixels.
 fn tuning_sigma() -> impl Strategy<Value = f32> {
-    prop_oneof![Just(f32::NAN), Just(0.0f32), Just(-1.0f32), Just(1e-30f32), 0.1..10.0f32]
+    prop_oneof![
+        Just(f32::NAN),
+        Just(0.0f32),
+        Just(-1.0f32),
+        Just(1e-30f32),
+        0.1..10.0f32
+    ]
 }
 
 /// Any `f32`, with NaN, infinity and extremes often.
@@ -587,7 +666,14 @@ fn any_f32() -> impl Strategy<Value = f32> {
 
 /// Any count, with 0, 1 and huge values often.
 fn any_count() -> impl Strategy<Value = usize> {
-    prop_oneof![Just(0usize), Just(1), Just(usize::MAX), Just(usize::MAX / 2), Just(1 << 40), 0usize..100]
+    prop_oneof![
+        Just(0usize),
+        Just(1),
+        Just(usize::MAX),
+        Just(usize::MAX / 2),
+        Just(1 << 40),
+        0usize..100
+    ]
 }
 
 /// A random image: size (including empty and one-pixel-wide), then noise, a constant, or a
@@ -599,7 +685,9 @@ fn any_image() -> impl Strategy<Value = GrayImage> {
     ];
     (side.clone(), side, 0u8..3, any::<u64>()).prop_map(|(w, h, kind, seed)| {
         GrayImage::from_fn(w, h, |x, y| {
-            let r = (u64::from(x) * 0x9e37_79b9 + u64::from(y) * 0x85eb_ca6b + seed).wrapping_mul(0x2545_f491_4f6c_dd1d) >> 56;
+            let r = (u64::from(x) * 0x9e37_79b9 + u64::from(y) * 0x85eb_ca6b + seed)
+                .wrapping_mul(0x2545_f491_4f6c_dd1d)
+                >> 56;
             Luma([match kind {
                 0 => r as u8,
                 1 => (seed % 256) as u8,
@@ -622,7 +710,10 @@ fn fixture_frame(plane: &str) -> GrayImage {
     load_frame(&p).expect("fixture frame")
 }
 
-fn image_or_frame(frame: &'static OnceLock<GrayImage>, plane: &'static str) -> impl Strategy<Value = GrayImage> {
+fn image_or_frame(
+    frame: &'static OnceLock<GrayImage>,
+    plane: &'static str,
+) -> impl Strategy<Value = GrayImage> {
     prop_oneof![
         3 => any_image(),
         1 => Just(()).prop_map(move |()| frame.get_or_init(|| fixture_frame(plane)).clone()),
@@ -632,65 +723,173 @@ fn image_or_frame(frame: &'static OnceLock<GrayImage>, plane: &'static str) -> i
 static S_FRAME: OnceLock<GrayImage> = OnceLock::new();
 static T_FRAME: OnceLock<GrayImage> = OnceLock::new();
 
-fn check_detection(d: &truscal_detect::Detection) -> Result<(), TestCaseError> {
-    prop_assert!(d.u.is_finite() && d.v.is_finite(), "non-finite detection {d:?}");
+fn check_detection(d: &truscal_detect::Detection, what: &str) -> Result<(), TestCaseError> {
+    prop_assert!(
+        d.u.is_finite() && d.v.is_finite(),
+        "{what}: non-finite detection {d:?}"
+    );
     Ok(())
 }
 
-thread_local! {
-    static SCRATCH: RefCell<(SScratch, TScratch)> = RefCell::new((SScratch::default(), TScratch::default()));
+/// Scratch buffers reused across cases (of every size), as a detection worker reuses them.
+fn scratch() -> std::sync::MutexGuard<'static, (SScratch, TScratch)> {
+    static S: OnceLock<Mutex<(SScratch, TScratch)>> = OnceLock::new();
+    S.get_or_init(|| Mutex::new((SScratch::default(), TScratch::default())))
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// Options of the S detector: `user` fields (reachable from the command line or
 /// session.toml) take any value; the tuning fields are drawn by `tuning`.
 fn s_options(extreme: bool) -> impl Strategy<Value = STipOptions> {
-    let t = |lim| if extreme { any_f64().boxed() } else { tuning_f64(lim).boxed() };
-    let sigma = || if extreme { any_f32().boxed() } else { tuning_sigma().boxed() };
+    let t = |lim| {
+        if extreme {
+            any_f64().boxed()
+        } else {
+            tuning_f64(lim).boxed()
+        }
+    };
+    let sigma = || {
+        if extreme {
+            any_f32().boxed()
+        } else {
+            tuning_sigma().boxed()
+        }
+    };
     (
         (any_f64(), (t(90.0), t(90.0)), t(2.0), sigma(), sigma()),
         (t(1000.0), any::<bool>(), any_count(), t(100.0)),
     )
         .prop_map(|(a, b)| {
             let mut o = STipOptions::default();
-            (o.axis_offset_px, o.angle_range_deg, o.min_score, o.smooth_sigma_px, o.ridge_sigma_px) = a;
-            (o.min_length_px, o.tip_toward_positive_u, o.max_candidates, o.display_range_db) = b;
+            (
+                o.axis_offset_px,
+                o.angle_range_deg,
+                o.min_score,
+                o.smooth_sigma_px,
+                o.ridge_sigma_px,
+            ) = a;
+            (
+                o.min_length_px,
+                o.tip_toward_positive_u,
+                o.max_candidates,
+                o.display_range_db,
+            ) = b;
             o
         })
 }
 
 /// Options of the T detector (see [`s_options`]).
 fn t_options(extreme: bool) -> impl Strategy<Value = TSpotOptions> {
-    let t = |lim| if extreme { any_f64().boxed() } else { tuning_f64(lim).boxed() };
-    let sigma = if extreme { any_f32().boxed() } else { tuning_sigma().boxed() };
-    let radius = || if extreme { any_count().boxed() } else { (0usize..64).boxed() };
+    let t = |lim| {
+        if extreme {
+            any_f64().boxed()
+        } else {
+            tuning_f64(lim).boxed()
+        }
+    };
+    let sigma = if extreme {
+        any_f32().boxed()
+    } else {
+        tuning_sigma().boxed()
+    };
+    let radius = || {
+        if extreme {
+            any_count().boxed()
+        } else {
+            (0usize..64).boxed()
+        }
+    };
     (
-        (any_f64(), prop::option::of((any_f64(), any_f64())), any_count(), t(100.0), t(2.0)),
+        (
+            any_f64(),
+            prop::option::of((any_f64(), any_f64())),
+            any_count(),
+            t(100.0),
+            t(2.0),
+        ),
         (sigma, radius(), radius(), t(20.0), any_count()),
     )
         .prop_map(|(a, b)| {
             let mut o = TSpotOptions::default();
-            (o.axis_offset_px, o.apex_px, o.max_spots, o.min_separation_px, o.min_score) = a;
-            (o.spot_sigma_px, o.background_radius_px, o.max_spot_radius_px, o.max_elongation, o.max_candidates) = b;
+            (
+                o.axis_offset_px,
+                o.apex_px,
+                o.max_spots,
+                o.min_separation_px,
+                o.min_score,
+            ) = a;
+            (
+                o.spot_sigma_px,
+                o.background_radius_px,
+                o.max_spot_radius_px,
+                o.max_elongation,
+                o.max_candidates,
+            ) = b;
             o
         })
 }
 
+/// Runs `detect` on another thread: a case that takes longer than 20 s is a hang and fails.
+fn within_time_limit<T: Send + 'static>(what: String, detect: impl FnOnce() -> T + Send + 'static) -> T {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(std::panic::catch_unwind(std::panic::AssertUnwindSafe(detect)));
+    });
+    match rx.recv_timeout(std::time::Duration::from_secs(20)) {
+        Ok(Ok(v)) => v,
+        Ok(Err(panic)) => std::panic::resume_unwind(panic),
+        Err(_) => panic!("{what}: still running after 20 s"),
+    }
+}
+
 fn s_case(img: &GrayImage, o: &STipOptions) -> Result<(), TestCaseError> {
     S_DET.fetch_add(1, Ordering::Relaxed);
-    if let Some(d) = SCRATCH.with(|s| detect_s_tip(img, o, &mut s.borrow_mut().0)) {
-        check_detection(&d)?;
+    let what = format!("detect_s_tip on {}x{} with {o:?}", img.width(), img.height());
+    let (img, opts) = (img.clone(), o.clone());
+    let found = within_time_limit(what.clone(), move || detect_s_tip(&img, &opts, &mut scratch().0));
+    if let Some(d) = found {
+        check_detection(&d, &what)?;
     }
     Ok(())
 }
 
 fn t_case(img: &GrayImage, o: &TSpotOptions) -> Result<(), TestCaseError> {
     T_DET.fetch_add(1, Ordering::Relaxed);
-    let found = SCRATCH.with(|s| detect_t_spots(img, o, &mut s.borrow_mut().1));
-    prop_assert!(found.len() <= o.max_spots, "{} spots, max_spots {}", found.len(), o.max_spots);
+    let what = format!("detect_t_spots on {}x{} with {o:?}", img.width(), img.height());
+    let (img, opts) = (img.clone(), o.clone());
+    let found = within_time_limit(what.clone(), move || {
+        detect_t_spots(&img, &opts, &mut scratch().1)
+    });
+    prop_assert!(found.len() <= o.max_spots, "{what}: {} spots", found.len());
     for d in &found {
-        check_detection(d)?;
+        check_detection(d, &what)?;
     }
     Ok(())
+}
+
+/// Runs a detector property; a failure reports the options and image size, not the pixels.
+fn run_detector<O: std::fmt::Debug + Clone + 'static>(
+    seed: u64,
+    cases: u32,
+    strategy: impl Strategy<Value = (GrayImage, O)>,
+    case: fn(&GrayImage, &O) -> Result<(), TestCaseError>,
+) {
+    let mut runner = proptest::test_runner::TestRunner::new(Config {
+        max_shrink_iters: 200,
+        ..config(cases, seed)
+    });
+    match runner.run(&strategy, |(img, o)| case(&img, &o)) {
+        Ok(()) => {}
+        Err(proptest::test_runner::TestError::Fail(reason, (img, o))) => {
+            panic!(
+                "{reason}\n(minimal case: {}x{} image, {o:?})",
+                img.width(),
+                img.height()
+            )
+        }
+        Err(e) => panic!("{e:?}"),
+    }
 }
 
 /// Random images with the default options and with options whose user-reachable fields
@@ -699,8 +898,7 @@ fn t_case(img: &GrayImage, o: &TSpotOptions) -> Result<(), TestCaseError> {
 fn s_detector_never_panics() {
     let _t = Tally::new("detect_s_tip", &S_DET);
     let opts = prop_oneof![Just(STipOptions::default()), s_options(false)];
-    let mut runner = proptest::test_runner::TestRunner::new(config(400, 0x5eed_0031));
-    runner.run(&(image_or_frame(&S_FRAME, "S"), opts), |(img, o)| s_case(&img, &o)).expect("detect_s_tip");
+    run_detector(0x5eed_0031, 400, (image_or_frame(&S_FRAME, "S"), opts), s_case);
 }
 
 /// See [`s_detector_never_panics`].
@@ -708,8 +906,7 @@ fn s_detector_never_panics() {
 fn t_detector_never_panics() {
     let _t = Tally::new("detect_t_spots", &T_DET);
     let opts = prop_oneof![Just(TSpotOptions::default()), t_options(false)];
-    let mut runner = proptest::test_runner::TestRunner::new(config(400, 0x5eed_0032));
-    runner.run(&(image_or_frame(&T_FRAME, "T"), opts), |(img, o)| t_case(&img, &o)).expect("detect_t_spots");
+    run_detector(0x5eed_0032, 400, (image_or_frame(&T_FRAME, "T"), opts), t_case);
 }
 
 /// Extreme tuning options too (infinite or 1e30 sigmas, +-1e300 angle ranges, radii of
@@ -718,8 +915,6 @@ fn t_detector_never_panics() {
 #[test]
 #[ignore = "truscal-detect overflows on extreme tuning options (filters.rs, hough.rs): reported"]
 fn detectors_never_panic_on_extreme_options() {
-    let mut runner = proptest::test_runner::TestRunner::new(config(300, 0x5eed_0033));
-    runner.run(&(any_image(), s_options(true)), |(img, o)| s_case(&img, &o)).expect("detect_s_tip");
-    let mut runner = proptest::test_runner::TestRunner::new(config(300, 0x5eed_0034));
-    runner.run(&(any_image(), t_options(true)), |(img, o)| t_case(&img, &o)).expect("detect_t_spots");
+    run_detector(0x5eed_0033, 300, (any_image(), s_options(true)), s_case);
+    run_detector(0x5eed_0034, 300, (any_image(), t_options(true)), t_case);
 }

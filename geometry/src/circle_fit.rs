@@ -681,6 +681,74 @@ mod tests {
         }
     }
 
+    /// 10 % decoys: 10 of 97 points (random ones) pushed 1-30 mm off the circle (no tangential
+    /// component), 10 seeds. With the default (LMedS start, then 3-sigma) every seed meets
+    /// the clean tolerances of `noisy_96_degree_arc_within_tolerance` (centre 0.2 mm, axis
+    /// 0.5 deg, radius 0.15 mm) and rejects every decoy; without rejection
+    /// (`outlier_sigma = inf`) no seed does, nor does 3-sigma rejection started from the
+    /// least-squares fit (`robust_start = false`) on every seed.
+    #[test]
+    fn decoy_outliers_within_clean_tolerance_only_with_rejection() {
+        let (mut worst, mut worst_ls, mut best_off) = (0.0_f64, 0.0_f64, f64::INFINITY);
+        for seed in 0..10 {
+            let mut g = rng(300 + seed);
+            let ax = unit_vector(&mut g).into_inner();
+            let (mut pts, cmds) = arc(&mut g, &ax, 97, 30.0, -48.0, 96.0, 0.05);
+            let bad = crate::robust::tests::distinct_indices(&mut g, 97, 10);
+            for &i in &bad {
+                let tangent = ax.cross(&(pts[i] - center())).normalize();
+                let v = unit_vector(&mut g).into_inner();
+                let off = (v - tangent * v.dot(&tangent)).normalize();
+                pts[i] += off * g.random_range(1.0..30.0);
+            }
+            let run = |o: &CircleFitOptions| fit_circle(&pts, &cmds, o).expect("ok");
+            // Centre error in mm, the worst figure relative to its tolerance.
+            let score = |f: &CircleFit| {
+                let ec = (f.center_mm - center()).norm();
+                let ea = angle_deg(&f.axis, &ax);
+                let er = (f.radius_mm - 30.0).abs();
+                (ec, (ec / 0.2).max(ea / 0.5).max(er / 0.15))
+            };
+            let f = run(&CircleFitOptions::default());
+            let (ec, rel) = score(&f);
+            assert!(
+                rel < 1.0,
+                "seed {seed}: centre {ec:.4} mm, worst/tolerance {rel:.3} with rejection"
+            );
+            for &i in &bad {
+                assert!(
+                    !f.inliers[i],
+                    "seed {seed}: decoy {i} kept ({})",
+                    f.residuals_mm[i]
+                );
+            }
+            let (ec_ls, _) = score(&run(&CircleFitOptions {
+                robust_start: false,
+                ..CircleFitOptions::default()
+            }));
+            let (ec_off, rel_off) = score(&run(&CircleFitOptions {
+                outlier_sigma: f64::INFINITY,
+                ..CircleFitOptions::default()
+            }));
+            assert!(
+                rel_off >= 1.0,
+                "seed {seed}: centre {ec_off:.4} mm without rejection"
+            );
+            worst = worst.max(ec);
+            worst_ls = worst_ls.max(ec_ls);
+            best_off = best_off.min(ec_off);
+        }
+        // The least-squares start alone is not enough: some seed misses the tolerance.
+        assert!(
+            worst_ls > 0.2,
+            "3-sigma from least squares: centre {worst_ls:.4} mm"
+        );
+        eprintln!(
+            "circle, 10 of 97 points 1-30 mm off: worst centre error {worst:.4} mm (LMedS + 3-sigma), \
+             {worst_ls:.4} mm (3-sigma from least squares), best {best_off:.4} mm without rejection"
+        );
+    }
+
     #[test]
     fn degenerate_inputs() {
         let o = CircleFitOptions::default();

@@ -333,6 +333,69 @@ mod tests {
         }
     }
 
+    /// 10 % decoys: 1 of 12 points (the needle sweep's 0-55 mm in 5 mm steps) or 2 of 20,
+    /// random ones, knocked 1-30 mm off the line, 10 seeds each. With the default (LMedS
+    /// start, then 3-sigma) every seed meets the clean tolerances of
+    /// `noisy_12_points_direction_within_0_2_deg` (direction 0.2 deg, mm_per_unit 1 %) and
+    /// rejects every decoy; without rejection (`outlier_sigma = inf`) no seed does, nor
+    /// does 3-sigma rejection started from the least-squares fit (`robust_start = false`) on
+    /// every seed.
+    #[test]
+    fn decoy_outliers_within_clean_tolerance_only_with_rejection() {
+        for (n, step, n_bad) in [(12usize, 5.0, 1usize), (20, 3.0, 2)] {
+            let (mut worst, mut worst_ls, mut best_off) = (0.0_f64, 0.0_f64, f64::INFINITY);
+            for seed in 0..10 {
+                let mut g = rng(300 + seed);
+                let d = unit_vector(&mut g).into_inner();
+                let (mut pts, cmds) = track(&mut g, n, step, 1.0, &d, 0.05);
+                let bad = crate::robust::tests::distinct_indices(&mut g, n, n_bad);
+                for &i in &bad {
+                    let off = unit_vector(&mut g).into_inner();
+                    let perp = (off - d * off.dot(&d)).normalize();
+                    pts[i] += perp * g.random_range(1.0..30.0);
+                }
+                let run = |o: &LineFitOptions| fit_line(&pts, &cmds, o).expect("ok");
+                let within =
+                    |f: &LineFit| angle_deg(&f.direction, &d) < 0.2 && (f.mm_per_unit - 1.0).abs() < 0.01;
+                let f = run(&LineFitOptions::default());
+                let e = angle_deg(&f.direction, &d);
+                assert!(
+                    within(&f),
+                    "n {n} seed {seed}: {e:.4} deg, {} mm/unit",
+                    f.mm_per_unit
+                );
+                for &i in &bad {
+                    assert!(!f.inliers[i], "n {n} seed {seed}: decoy {i} kept");
+                }
+                let f_ls = run(&LineFitOptions {
+                    robust_start: false,
+                    ..LineFitOptions::default()
+                });
+                let f_off = run(&LineFitOptions {
+                    outlier_sigma: f64::INFINITY,
+                    ..LineFitOptions::default()
+                });
+                let e_off = angle_deg(&f_off.direction, &d);
+                assert!(
+                    !within(&f_off),
+                    "n {n} seed {seed}: {e_off:.4} deg without rejection"
+                );
+                worst = worst.max(e);
+                worst_ls = worst_ls.max(angle_deg(&f_ls.direction, &d));
+                best_off = best_off.min(e_off);
+            }
+            // The least-squares start alone is not enough: some seed misses the tolerance.
+            assert!(
+                worst_ls > 0.2,
+                "n {n}: 3-sigma from least squares {worst_ls:.4} deg"
+            );
+            eprintln!(
+                "line, {n_bad} of {n} points 1-30 mm off: worst direction error {worst:.4} deg (LMedS + \
+                 3-sigma), {worst_ls:.4} deg (3-sigma from least squares), best {best_off:.4} deg without rejection"
+            );
+        }
+    }
+
     #[test]
     fn degenerate_inputs() {
         let o = LineFitOptions::default();

@@ -326,6 +326,52 @@ mod tests {
         }
     }
 
+    /// 10 % decoys: 3 of 30 poses (random ones) with the tip slipped 2-30 mm, 10 seeds. With
+    /// the default (LMedS start, then 3-sigma) every seed meets the clean tolerances of
+    /// `noisy_30_poses_tip_within_0_15_mm_rms_0_07_mm` (tip and pivot within 0.15 mm) and
+    /// rejects every slipped pose; without rejection (`outlier_sigma = inf`) no seed does.
+    #[test]
+    fn decoy_outliers_within_clean_tolerance_only_with_rejection() {
+        let (mut worst, mut worst_ls, mut best_off) = (0.0_f64, 0.0_f64, f64::INFINITY);
+        for seed in 0..10 {
+            let mut g = rng(300 + seed);
+            let mut ps = poses(&mut g, 30, 30.0, 0.05, 0.01);
+            let bad = crate::robust::tests::distinct_indices(&mut g, 30, 3);
+            for &i in &bad {
+                let slip = unit_vector(&mut g).into_inner() * g.random_range(2.0..30.0);
+                ps[i].0.translation.vector += slip;
+            }
+            let err = |o: &PivotOptions| {
+                let r = pivot_calibrate(&ps, o).expect("solvable");
+                let e = (r.tip_in_flange_mm - TIP)
+                    .norm()
+                    .max((r.pivot_in_base_mm - PIVOT).norm());
+                (e, r)
+            };
+            let (e, r) = err(&PivotOptions::default());
+            assert!(e < 0.15, "seed {seed}: tip/pivot error {e:.4} mm with rejection");
+            for &i in &bad {
+                assert!(!r.inliers[i], "seed {seed}: slipped pose {i} kept");
+            }
+            let (e_ls, _) = err(&PivotOptions {
+                robust_start: false,
+                ..PivotOptions::default()
+            });
+            let (e_off, _) = err(&PivotOptions {
+                outlier_sigma: f64::INFINITY,
+                ..PivotOptions::default()
+            });
+            assert!(e_off > 0.15, "seed {seed}: {e_off:.4} mm without rejection");
+            worst = worst.max(e);
+            worst_ls = worst_ls.max(e_ls);
+            best_off = best_off.min(e_off);
+        }
+        eprintln!(
+            "pivot, 10% slipped 2-30 mm: worst error {worst:.4} mm (LMedS + 3-sigma), {worst_ls:.4} mm \
+             (3-sigma from least squares), best {best_off:.4} mm without rejection"
+        );
+    }
+
     #[test]
     fn fewer_than_four_poses_is_too_few() {
         let ps = poses(&mut rng(3), 3, 30.0, 0.0, 0.0);

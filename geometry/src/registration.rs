@@ -624,6 +624,80 @@ mod tests {
         }
     }
 
+    /// 10 % decoys: 3 of 30 pairs (random ones) with the pixel 20-300 px (2-30 mm) off in a
+    /// random direction, 10 seeds, known and unknown spacing. With the default (LMedS start,
+    /// then 3-sigma) every seed meets the clean tolerances of the `*_noisy_within_tolerance`
+    /// tests (rotation 0.2 deg, translation 0.2 mm, spacing 0.5 %) and rejects every decoy;
+    /// without rejection (`outlier_sigma = inf`) no seed does.
+    #[test]
+    fn decoy_outliers_within_clean_tolerance_only_with_rejection() {
+        // (rotation deg, translation mm, spacing relative) of a report.
+        let errs = |rep: &RegistrationReport| {
+            let est = rep.image_to_flange.0;
+            (
+                rot_err_deg(&est, &truth()),
+                (est.translation.vector - truth().translation.vector).norm(),
+                (rep.spacing.sx_mm / SX - 1.0)
+                    .abs()
+                    .max((rep.spacing.sy_mm / SY - 1.0).abs()),
+            )
+        };
+        let within = |e: (f64, f64, f64)| e.0 < 0.2 && e.1 < 0.2 && e.2 < 0.005;
+        for known in [true, false] {
+            let (mut worst, mut worst_ls, mut best_off) =
+                ((0.0_f64, 0.0_f64), (0.0_f64, 0.0_f64), f64::INFINITY);
+            for seed in 0..10 {
+                let mut g = rng(4000 + seed);
+                let (mut px, pts) = pairs(&mut g, 30, 0.3, 0.05);
+                let bad = crate::robust::tests::distinct_indices(&mut g, 30, 3);
+                for &i in &bad {
+                    let a = g.random_range(0.0..std::f64::consts::TAU);
+                    let d = g.random_range(20.0..300.0);
+                    px[i].0 += d * a.cos();
+                    px[i].1 += d * a.sin();
+                }
+                let run = |o: &RegistrationOptions| {
+                    if known {
+                        register_known_spacing(&px, &pts, spacing(), o)
+                    } else {
+                        register_unknown_spacing(&px, &pts, o)
+                    }
+                    .expect("ok")
+                };
+                let rep = run(&RegistrationOptions::default());
+                let e = errs(&rep);
+                assert!(
+                    within(e),
+                    "seed {seed} known {known}: errors {e:?} with rejection"
+                );
+                for &i in &bad {
+                    assert!(!rep.inliers[i], "seed {seed} known {known}: decoy {i} kept");
+                }
+                let e_ls = errs(&run(&RegistrationOptions {
+                    robust_start: false,
+                    ..RegistrationOptions::default()
+                }));
+                let e_off = errs(&run(&RegistrationOptions {
+                    outlier_sigma: f64::INFINITY,
+                    ..RegistrationOptions::default()
+                }));
+                assert!(
+                    !within(e_off),
+                    "seed {seed} known {known}: {e_off:?} without rejection"
+                );
+                worst = (worst.0.max(e.0), worst.1.max(e.1));
+                worst_ls = (worst_ls.0.max(e_ls.0), worst_ls.1.max(e_ls.1));
+                best_off = best_off.min(e_off.1);
+            }
+            eprintln!(
+                "registration (known spacing {known}), 10% decoys 20-300 px: worst {:.4} deg / {:.4} mm \
+                 (LMedS + 3-sigma), {:.4} deg / {:.4} mm (3-sigma from least squares), best translation \
+                 error {best_off:.4} mm without rejection",
+                worst.0, worst.1, worst_ls.0, worst_ls.1
+            );
+        }
+    }
+
     #[test]
     fn too_few_mismatch_and_non_finite() {
         let (px, pts) = pairs(&mut rng(8), 5, 0.0, 0.0);

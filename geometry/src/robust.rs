@@ -291,8 +291,21 @@ where
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+
+    /// `k` distinct indices in `0..n`, drawn from `g` (for placing outliers in the tests).
+    pub(crate) fn distinct_indices(g: &mut rand_chacha::ChaCha8Rng, n: usize, k: usize) -> Vec<usize> {
+        use rand::Rng;
+        let mut out: Vec<usize> = Vec::with_capacity(k);
+        while out.len() < k.min(n) {
+            let i = g.random_range(0..n);
+            if !out.contains(&i) {
+                out.push(i);
+            }
+        }
+        out
+    }
 
     /// "Model" = mean of the inlier values; residual = |value - mean|.
     fn mean_fit(values: &[f64]) -> impl FnMut(&[bool]) -> Result<(f64, Vec<f64>), GeometryError> + '_ {

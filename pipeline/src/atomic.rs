@@ -86,7 +86,9 @@ fn process_ended(pid: u32) -> bool {
     if pid == std::process::id() {
         return false;
     }
-    cfg!(target_os = "linux") && Path::new("/proc/self").exists() && !Path::new(&format!("/proc/{pid}")).exists()
+    cfg!(target_os = "linux")
+        && Path::new("/proc/self").exists()
+        && !Path::new(&format!("/proc/{pid}")).exists()
 }
 
 /// Removes the temporary files (see [`create_temp`]) left directly in `dir` by writers that
@@ -95,10 +97,7 @@ fn remove_stale_temps(dir: &Path) {
     let Ok(entries) = fs::read_dir(dir) else { return };
     for entry in entries.flatten() {
         let name = entry.file_name();
-        let stale = name
-            .to_str()
-            .and_then(temp_owner)
-            .is_some_and(process_ended);
+        let stale = name.to_str().and_then(temp_owner).is_some_and(process_ended);
         if stale && entry.file_type().is_ok_and(|t| t.is_file()) {
             let _ = fs::remove_file(entry.path());
         }
@@ -245,7 +244,13 @@ mod tests {
     fn stale_temp_files_of_ended_writers_are_removed() {
         assert_eq!(temp_owner(".calibration.json.123.4.tmp"), Some(123));
         assert_eq!(temp_owner(".a.b.csv.9.0.tmp"), Some(9));
-        for other in ["calibration.json", ".x.tmp", ".calibration.json.12.tmp", "..1.2.tmp", ".a.b1.2.tmp"] {
+        for other in [
+            "calibration.json",
+            ".x.tmp",
+            ".calibration.json.12.tmp",
+            "..1.2.tmp",
+            ".a.b1.2.tmp",
+        ] {
             assert_eq!(temp_owner(other), None, "{other}");
         }
         let tmp = tempfile::tempdir().expect("tempdir");

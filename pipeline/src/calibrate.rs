@@ -26,8 +26,8 @@ use truscal_geometry::calibration::{
     Calibration, CalibrationJson, PlaneCalibration, StageJson, ValidationJson,
 };
 use truscal_geometry::circle_fit::{fit_circle, CircleFitOptions};
-use truscal_geometry::kinematics::{base_to_plane, pixel_to_base};
 use truscal_geometry::joint::JointOptions;
+use truscal_geometry::kinematics::{base_to_plane, pixel_to_base};
 use truscal_geometry::line_fit::{fit_line, LineFitOptions};
 use truscal_geometry::metrics::{error_stats, ErrorStats};
 use truscal_geometry::pivot::{pivot_calibrate, PivotOptions};
@@ -105,7 +105,12 @@ pub struct SanityLimits {
 
 impl Default for SanityLimits {
     fn default() -> Self {
-        Self { pivot_rms_mm: 1.0, registration_rms_mm: 2.0, line_rms_mm: 1.0, circle_rms_mm: 1.0 }
+        Self {
+            pivot_rms_mm: 1.0,
+            registration_rms_mm: 2.0,
+            line_rms_mm: 1.0,
+            circle_rms_mm: 1.0,
+        }
     }
 }
 
@@ -215,7 +220,11 @@ pub struct StageResult {
 impl StageResult {
     /// Frame ids of the states rejected as outliers.
     pub fn outliers(&self) -> Vec<i64> {
-        self.observations.iter().filter(|o| !o.inlier).map(|o| o.frame).collect()
+        self.observations
+            .iter()
+            .filter(|o| !o.inlier)
+            .map(|o| o.frame)
+            .collect()
     }
 }
 
@@ -288,7 +297,11 @@ impl CalibrationRun {
             extra.insert("outliers".into(), json!(s.outliers()));
             extra.insert(
                 "residuals_mm".into(),
-                json!(s.observations.iter().map(|o| json!([o.frame, o.residual_mm])).collect::<Vec<_>>()),
+                json!(s
+                    .observations
+                    .iter()
+                    .map(|o| json!([o.frame, o.residual_mm]))
+                    .collect::<Vec<_>>()),
             );
             extra.insert("detail".into(), s.detail.clone());
             j.stages.insert(
@@ -327,14 +340,21 @@ impl CalibrationRun {
         }
         let overall = self.overall_validation();
         j.extra.insert("system_error".into(), json!(overall));
-        let seq: Vec<f64> =
-            self.sequential_validation.iter().flat_map(|v| v.points.iter().map(|p| p.error_mm)).collect();
+        let seq: Vec<f64> = self
+            .sequential_validation
+            .iter()
+            .flat_map(|v| v.points.iter().map(|p| p.error_mm))
+            .collect();
         let mut seq_json = serde_json::to_value(self.sequential.to_json()).unwrap_or(Value::Null);
         if let Value::Object(m) = &mut seq_json {
             m.insert("system_error".into(), json!(error_stats(&seq)));
             m.insert(
                 "validation".into(),
-                json!(self.sequential_validation.iter().map(|v| (v.stage.clone(), v.stats)).collect::<BTreeMap<_, _>>()),
+                json!(self
+                    .sequential_validation
+                    .iter()
+                    .map(|v| (v.stage.clone(), v.stats))
+                    .collect::<BTreeMap<_, _>>()),
             );
         }
         j.extra.insert("sequential".into(), seq_json);
@@ -645,7 +665,16 @@ fn run_needle_translation(
         rms_mm: fit.rms_mm,
         max_mm: fit.max_mm,
     };
-    let result = stage_result(&stage.name, frames, &obs, Plane::S, &points, &commands, outcome, detail);
+    let result = stage_result(
+        &stage.name,
+        frames,
+        &obs,
+        Plane::S,
+        &points,
+        &commands,
+        outcome,
+        detail,
+    );
     Ok((fit.direction, result))
 }
 
@@ -697,8 +726,16 @@ fn run_probe_translation(
         rms_mm: fit.rms_mm,
         max_mm: fit.max_mm,
     };
-    let result =
-        stage_result(&stage.name, frames, &obs, Plane::S, &displacements, &commands, outcome, detail);
+    let result = stage_result(
+        &stage.name,
+        frames,
+        &obs,
+        Plane::S,
+        &displacements,
+        &commands,
+        outcome,
+        detail,
+    );
     Ok((fit.direction, result))
 }
 
@@ -718,8 +755,10 @@ fn run_probe_rotation(
     // The still tip q = d_p v_p + Rot(n, c0, theta) w with w = L_T_T(0,0) p, so
     // w = Rot(n, c0, -theta) (q - d_p v_p): at a constant d_p the points w turn by -theta
     // about the axis through c0.
-    let points: Vec<Point3<f64>> =
-        obs.iter().map(|o| t.image_to_flange.0 * t.spacing.pixel_to_plane_mm(o.uv.0, o.uv.1)).collect();
+    let points: Vec<Point3<f64>> = obs
+        .iter()
+        .map(|o| t.image_to_flange.0 * t.spacing.pixel_to_plane_mm(o.uv.0, o.uv.1))
+        .collect();
     let angles: Vec<f64> = obs.iter().map(|o| -Motor::ProbeRotation.value(o.row)).collect();
     let fit = fit_circle(&points, &angles, &opts.circle).map_err(solver(&stage.name))?;
     let detail = json!({
@@ -735,7 +774,16 @@ fn run_probe_rotation(
         max_mm: fit.max_mm,
     };
     let commands: Vec<f64> = obs.iter().map(|o| Motor::ProbeRotation.value(o.row)).collect();
-    let result = stage_result(&stage.name, frames, &obs, Plane::T, &points, &commands, outcome, detail);
+    let result = stage_result(
+        &stage.name,
+        frames,
+        &obs,
+        Plane::T,
+        &points,
+        &commands,
+        outcome,
+        detail,
+    );
     Ok(((fit.axis, fit.center_mm), result))
 }
 
@@ -844,11 +892,19 @@ pub fn calibrate(
     for st in &stages {
         let limit_mm = opts.limits.for_stage(&st.name);
         if st.rms_mm.is_nan() || st.rms_mm > limit_mm {
-            let err = CalibrateError::Poor { stage: st.name.clone(), rms_mm: st.rms_mm, limit_mm };
+            let err = CalibrateError::Poor {
+                stage: st.name.clone(),
+                rms_mm: st.rms_mm,
+                limit_mm,
+            };
             if !opts.accept_poor {
                 return Err(err);
             }
-            warnings.push(Warning::new(session.root.join(&st.name), None, format!("{err} (accepted)")));
+            warnings.push(Warning::new(
+                session.root.join(&st.name),
+                None,
+                format!("{err} (accepted)"),
+            ));
         }
     }
     let sequential_validation = run_validation(session, tracks, &calibration, &mut Vec::new());
@@ -856,7 +912,15 @@ pub fn calibrate(
     let mut final_calibration = calibration.clone();
     if let Some(jopts) = &opts.joint {
         let sizes: Vec<(Plane, (u32, u32))> = crate::run::plane_sizes(session).into_iter().collect();
-        match run_joint(session, tracks, &stages, &calibration, pivot_in_base_mm, jopts, &sizes) {
+        match run_joint(
+            session,
+            tracks,
+            &stages,
+            &calibration,
+            pivot_in_base_mm,
+            jopts,
+            &sizes,
+        ) {
             Ok(outcome) => {
                 if let Some(note) = &outcome.note {
                     warnings.push(Warning::new(&session.root, None, note.clone()));

@@ -152,7 +152,9 @@ fn plane_sizes(jobs: &[DetectJob], outcomes: &[JobOutcome]) -> Vec<(Plane, (u32,
         // (size, count) in order of first appearance.
         let mut counts: Vec<((u32, u32), usize)> = Vec::new();
         for (job, o) in jobs.iter().zip(outcomes) {
-            let Some(d) = o.dims.filter(|_| job.plane == plane) else { continue };
+            let Some(d) = o.dims.filter(|_| job.plane == plane) else {
+                continue;
+            };
             match counts.iter_mut().find(|(s, _)| *s == d) {
                 Some((_, n)) => *n += 1,
                 None => counts.push((d, 1)),
@@ -220,16 +222,29 @@ pub fn detect_jobs(
                     Ok(img) => {
                         let t1 = Instant::now();
                         let found: Vec<(f64, f64, f64)> = match job.plane {
-                            Plane::S => detect_s_tip(&img, &opts.s, ss).map(|d| (d.u, d.v, d.score)).into_iter().collect(),
-                            Plane::T => detect_t_spots(&img, &opts.t, ts).iter().map(|d| (d.u, d.v, d.score)).collect(),
+                            Plane::S => detect_s_tip(&img, &opts.s, ss)
+                                .map(|d| (d.u, d.v, d.score))
+                                .into_iter()
+                                .collect(),
+                            Plane::T => detect_t_spots(&img, &opts.t, ts)
+                                .iter()
+                                .map(|d| (d.u, d.v, d.score))
+                                .collect(),
                         };
                         detect_ns.fetch_add(nanos(t1.elapsed()), Ordering::Relaxed);
                         let points = if found.is_empty() {
                             vec![point(None, Some(0.0))]
                         } else {
-                            found.into_iter().map(|(u, v, s)| point(Some((u, v)), Some(s))).collect()
+                            found
+                                .into_iter()
+                                .map(|(u, v, s)| point(Some((u, v)), Some(s)))
+                                .collect()
                         };
-                        JobOutcome { points, warning: None, dims: Some(img.dimensions()) }
+                        JobOutcome {
+                            points,
+                            warning: None,
+                            dims: Some(img.dimensions()),
+                        }
                     }
                 };
                 progress.tick();
@@ -306,7 +321,10 @@ pub fn detect_sequence(
 ) -> Result<(Tracks, DetectStats), crate::mha::MhaError> {
     let started = Instant::now();
     let mut reader = crate::mha::SequenceReader::open(path)?;
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     progress.start(reader.header.frame_count);
     let mut tracks = Tracks::new();
     let mut stats = DetectStats::default();
@@ -328,8 +346,14 @@ pub fn detect_sequence(
                 || (SScratch::default(), TScratch::default()),
                 |(ss, ts), img| {
                     let r = match plane {
-                        Plane::S => detect_s_tip(img, &opts.s, ss).map(|d| (d.u, d.v, d.score)).into_iter().collect(),
-                        Plane::T => detect_t_spots(img, &opts.t, ts).iter().map(|d| (d.u, d.v, d.score)).collect(),
+                        Plane::S => detect_s_tip(img, &opts.s, ss)
+                            .map(|d| (d.u, d.v, d.score))
+                            .into_iter()
+                            .collect(),
+                        Plane::T => detect_t_spots(img, &opts.t, ts)
+                            .iter()
+                            .map(|d| (d.u, d.v, d.score))
+                            .collect(),
                     };
                     progress.tick();
                     r
@@ -339,7 +363,14 @@ pub fn detect_sequence(
         stats.detect_s += t1.elapsed().as_secs_f64();
         for spots in found {
             let frame = i64::try_from(index).unwrap_or(i64::MAX);
-            let point = |uv, score| TrackPoint { stage: name.clone(), frame, plane, image: name.clone(), uv, score };
+            let point = |uv, score| TrackPoint {
+                stage: name.clone(),
+                frame,
+                plane,
+                image: name.clone(),
+                uv,
+                score,
+            };
             stats.frames += 1;
             if spots.is_empty() {
                 tracks.push(point(None, Some(0.0)));

@@ -47,8 +47,16 @@ pub fn labelled_folder(dir: &Path) -> Result<LabelledSet, PipelineError> {
     } else {
         SessionConfig::default()
     };
-    let stage = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let mut set = LabelledSet { jobs: Vec::new(), labels: Vec::new(), config, warnings };
+    let stage = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let mut set = LabelledSet {
+        jobs: Vec::new(),
+        labels: Vec::new(),
+        config,
+        warnings,
+    };
     for (i, l) in labels.labels.iter().enumerate() {
         set.jobs.push(DetectJob {
             stage: stage.clone(),
@@ -65,8 +73,12 @@ pub fn labelled_folder(dir: &Path) -> Result<LabelledSet, PipelineError> {
 
 /// Every stage's `labels.csv` of a session, as a labelled set.
 pub fn labelled_session(session: &Session) -> LabelledSet {
-    let mut set =
-        LabelledSet { jobs: Vec::new(), labels: Vec::new(), config: session.config.clone(), warnings: Vec::new() };
+    let mut set = LabelledSet {
+        jobs: Vec::new(),
+        labels: Vec::new(),
+        config: session.config.clone(),
+        warnings: Vec::new(),
+    };
     for stage in &session.stages {
         let Some(labels) = &stage.labels else { continue };
         for (i, l) in labels.labels.iter().enumerate() {
@@ -189,9 +201,15 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks, keep_worst: usize) -> Vec<Pl
         .into_iter()
         .map(|(plane, mut frames)| {
             let visible = frames.iter().filter(|f| f.label.is_some()).count();
-            let found = frames.iter().filter(|f| f.label.is_some() && f.detection.is_some()).count();
+            let found = frames
+                .iter()
+                .filter(|f| f.label.is_some() && f.detection.is_some())
+                .count();
             let needle_free = frames.iter().filter(|f| f.label.is_none()).count();
-            let false_positives = frames.iter().filter(|f| f.label.is_none() && f.detection.is_some()).count();
+            let false_positives = frames
+                .iter()
+                .filter(|f| f.label.is_none() && f.detection.is_some())
+                .count();
             let mut errors: Vec<f64> = frames.iter().filter_map(|f| f.error_px).collect();
             errors.sort_by(f64::total_cmp);
             // Misses and false positives first, then by error.
@@ -201,8 +219,10 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks, keep_worst: usize) -> Vec<Pl
             };
             frames.sort_by(|a, b| badness(b).total_cmp(&badness(a)));
             frames.truncate(keep_worst);
-            let mm_per_px: Option<f64> =
-                set.config.spacing(plane).map(|s: PixelSpacing| 0.5 * (s.sx_mm + s.sy_mm));
+            let mm_per_px: Option<f64> = set
+                .config
+                .spacing(plane)
+                .map(|s: PixelSpacing| 0.5 * (s.sx_mm + s.sy_mm));
             PlaneEvaluation {
                 plane,
                 visible,

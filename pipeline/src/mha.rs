@@ -443,7 +443,10 @@ fn parse_header<R: BufRead>(buf: &mut R, path: &Path) -> Result<SequenceHeader, 
             }
             "ElementType" => element_type = Some((line_no, value.to_string())),
             "ElementNumberOfChannels" if value != "1" => {
-                return Err(herr(line_no, format!("only 1 channel is supported, not `{}`", truncate(value))));
+                return Err(herr(
+                    line_no,
+                    format!("only 1 channel is supported, not `{}`", truncate(value)),
+                ));
             }
             _ => {}
         }

@@ -29,7 +29,12 @@ pub fn draw_circle(img: &mut RgbImage, (u, v): (f64, f64), r: f64, c: [u8; 3]) {
     let n = (r * 8.0).max(16.0) as usize;
     for i in 0..n {
         let a = i as f64 / n as f64 * std::f64::consts::TAU;
-        put(img, (u + r * a.cos()).round() as i64, (v + r * a.sin()).round() as i64, c);
+        put(
+            img,
+            (u + r * a.cos()).round() as i64,
+            (v + r * a.sin()).round() as i64,
+            c,
+        );
     }
 }
 

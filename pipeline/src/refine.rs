@@ -44,7 +44,11 @@ pub struct JointOutcome {
     pub note: Option<String>,
 }
 
-fn state_of<'a>(session: &'a Session, stage_name: &str, frame: i64) -> Option<(&'a crate::session::PoseRow, StageKind)> {
+fn state_of<'a>(
+    session: &'a Session,
+    stage_name: &str,
+    frame: i64,
+) -> Option<(&'a crate::session::PoseRow, StageKind)> {
     let folder = stage_name.split('/').next().unwrap_or(stage_name);
     let stage = session.stage(folder)?;
     Some((stage.row(frame)?, stage.kind))
@@ -58,10 +62,19 @@ pub fn joint_observations(
     tracks: &Tracks,
     stages: &[StageResult],
 ) -> Vec<(String, JointObservation)> {
+    let t_in_translation = session.stages_of(StageKind::ProbeTranslation).any(|stage| {
+        stage.rows.iter().any(|r| {
+            tracks
+                .at_frame(&stage.name, r.frame, Plane::T)
+                .any(|p| p.uv.is_some())
+        })
+    });
     let mut obs = Vec::new();
     for st in stages {
         for o in st.observations.iter().filter(|o| o.inlier) {
-            let Some((row, kind)) = state_of(session, &st.name, o.frame) else { continue };
+            let Some((row, kind)) = state_of(session, &st.name, o.frame) else {
+                continue;
+            };
             let Some(right) = row.right else { continue };
             let item = match (o.plane, o.uv, row.left) {
                 (None, _, _) if kind == StageKind::Pivot => JointObservation::Pivot { right },
@@ -72,11 +85,19 @@ pub fn joint_observations(
                     motors: row.motors.state(),
                     uv_px,
                     // During probe-translation the tip leaves the S plane when v_p is not in
-                    // it: only the in-plane projection is seen. In probe-rotation the tip
-                    // also drifts off the T plane (n is not exactly its normal) but by less
-                    // than the beam's elevation sigma; keeping its elevation term avoids the
-                    // mirror minimum of the n tilt that the axis crossings alone allow.
-                    point: if kind == StageKind::ProbeTranslation { ImagePoint::TipProjection } else { ImagePoint::Tip },
+                    // it: only its in-plane projection is seen. Where T frames of the stage pin
+                    // v_p out of the S plane, the S tips are taken as projections; without
+                    // them their elevation term (sigma = the beam width) is what keeps v_p near
+                    // the S plane, which the mechanism's design puts it in (v_p out of the S
+                    // plane is otherwise unobservable and drifts). In probe-rotation the tip
+                    // also drifts off the T plane by less than the beam sigma; keeping its
+                    // elevation term avoids the mirror minimum of the n tilt that the axis
+                    // crossings alone allow.
+                    point: if kind == StageKind::ProbeTranslation && t_in_translation {
+                        ImagePoint::TipProjection
+                    } else {
+                        ImagePoint::Tip
+                    },
                 },
                 _ => continue,
             };
@@ -86,8 +107,13 @@ pub fn joint_observations(
     for stage in session.stages_of(StageKind::ProbeTranslation) {
         let group = format!("{}/T", stage.name);
         for row in &stage.rows {
-            let (Some(right), Some(left)) = (row.right, row.left) else { continue };
-            let Some(uv_px) = tracks.at_frame(&stage.name, row.frame, Plane::T).find_map(|p| p.uv) else {
+            let (Some(right), Some(left)) = (row.right, row.left) else {
+                continue;
+            };
+            let Some(uv_px) = tracks
+                .at_frame(&stage.name, row.frame, Plane::T)
+                .find_map(|p| p.uv)
+            else {
                 continue;
             };
             obs.push((
@@ -125,7 +151,11 @@ pub fn pixel_uncertainties(report: &JointReport, sizes: &[(Plane, (u32, u32))]) 
             else {
                 continue;
             };
-            let mut ev: Vec<f64> = cov.symmetric_eigenvalues().iter().map(|e| e.max(0.0).sqrt()).collect();
+            let mut ev: Vec<f64> = cov
+                .symmetric_eigenvalues()
+                .iter()
+                .map(|e| e.max(0.0).sqrt())
+                .collect();
             ev.sort_by(|a, b| b.total_cmp(a));
             let rms = (cov.trace().max(0.0) / 3.0).sqrt();
             out.push(PixelUncertainty {
@@ -160,5 +190,10 @@ pub fn run_joint(
         )
     });
     let uncertainty = pixel_uncertainties(&report, sizes);
-    Ok(JointOutcome { report, adopted: ok, uncertainty, note })
+    Ok(JointOutcome {
+        report,
+        adopted: ok,
+        uncertainty,
+        note,
+    })
 }

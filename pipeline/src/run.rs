@@ -8,8 +8,8 @@ use thiserror::Error;
 use truscal_geometry::Plane;
 
 use crate::atomic::OutputDir;
-use crate::detection::{detect_jobs, session_jobs, DetectOptions, DetectStats, Progress};
 use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationRun};
+use crate::detection::{detect_jobs, session_jobs, DetectOptions, DetectStats, Progress};
 use crate::error::{PipelineError, Warning};
 use crate::report::{render_report, ReportOptions};
 use crate::session::{load_session, Session};
@@ -115,13 +115,23 @@ pub fn run_calibration(
         }
         TrackSource::Detect => {
             let jobs = session_jobs(&session, None);
-            let (tracks, w, stats) = detect_jobs(&jobs, &DetectOptions::for_session(&session.config), progress);
+            let (tracks, w, stats) =
+                detect_jobs(&jobs, &DetectOptions::for_session(&session.config), progress);
             warnings.extend(w);
             detect_stats = Some(stats);
             tracks
         }
     };
-    let mut out = finish(session, tracks, warnings, out_dir, &RunOptions { force: true, ..opts.clone() })?;
+    let mut out = finish(
+        session,
+        tracks,
+        warnings,
+        out_dir,
+        &RunOptions {
+            force: true,
+            ..opts.clone()
+        },
+    )?;
     out.detect_stats = detect_stats;
     Ok(out)
 }
@@ -157,7 +167,15 @@ pub fn finish(
         out.write("tracks.csv", tracks.to_csv().as_bytes())?,
         out.write_json("calibration.json", &json)?,
     ];
-    let mut result = RunOutput { session, tracks, run, truth, warnings, written, detect_stats: None };
+    let mut result = RunOutput {
+        session,
+        tracks,
+        run,
+        truth,
+        warnings,
+        written,
+        detect_stats: None,
+    };
     let html = render_report(&result, &ReportOptions::default())?;
     result.written.push(out.write("report.html", html.as_bytes())?);
     Ok(result)

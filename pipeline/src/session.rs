@@ -579,7 +579,11 @@ pub fn load_session(root: &Path) -> Result<Session, PipelineError> {
             .filter(|e| e.path().is_dir())
             .map(|e| e.file_name().to_string_lossy().into_owned())
             // `truth/` sits beside `truth.json` in simulated sessions (noise-free poses).
-            .filter(|n| !n.starts_with('.') && n != "validation" && !(n == "truth" && root.join("truth.json").is_file()))
+            .filter(|n| {
+                !n.starts_with('.')
+                    && n != "validation"
+                    && !(n == "truth" && root.join("truth.json").is_file())
+            })
             .filter(|n| StageKind::CALIBRATION.iter().all(|k| k.folder() != n))
             .collect();
         unknown.sort();

@@ -149,19 +149,33 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             Err(e) => {
                 failed += 1;
                 eprintln!("truscal: error: {}: {e}", session.display());
-                rows.push(format!("{},failed,,,,,,,{}", csv_field(&session.display().to_string()), csv_field(&e.to_string())));
+                rows.push(format!(
+                    "{},failed,,,,,,,{}",
+                    csv_field(&session.display().to_string()),
+                    csv_field(&e.to_string())
+                ));
             }
         }
     }
     if !single {
         let table = rows.join("\n") + "\n";
-        std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create folder", args.out.display()))?;
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("{}: cannot create folder", args.out.display()))?;
         let path = args.out.join("summary.csv");
         truscal_pipeline::atomic::write_atomic(&path, table.as_bytes())?;
         println!("\n{}", table.replace(',', "\t"));
-        println!("{} of {} sessions calibrated; summary in {}", sessions.len() - failed, sessions.len(), path.display());
+        println!(
+            "{} of {} sessions calibrated; summary in {}",
+            sessions.len() - failed,
+            sessions.len(),
+            path.display()
+        );
     }
-    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }
 
 /// A CSV field, quoted when it holds a comma, quote or newline.

@@ -51,8 +51,15 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         report.elapsed.as_secs_f64(),
         report.render_elapsed.as_secs_f64()
     );
-    let opts = RunOptions { tracks: TrackSource::Detect, calibrate: CalibrateOptions::default(), force: true };
-    println!("detecting the needle in every frame and calibrating into {}", cal_dir.display());
+    let opts = RunOptions {
+        tracks: TrackSource::Detect,
+        calibrate: CalibrateOptions::default(),
+        force: true,
+    };
+    println!(
+        "detecting the needle in every frame and calibrating into {}",
+        cal_dir.display()
+    );
     let out = run_calibration(&session_dir, &cal_dir, &opts, &Bar::new("detecting", false))?;
     if let Some(st) = &out.detect_stats {
         println!("{}", summary::detect_stats(st));

@@ -6,7 +6,9 @@ use std::process::ExitCode;
 use anyhow::Context;
 use truscal_geometry::Plane;
 use truscal_pipeline::atomic::OutputDir;
-use truscal_pipeline::detection::{detect_jobs, detect_sequence, session_jobs, DetectJob, DetectOptions, DetectStats};
+use truscal_pipeline::detection::{
+    detect_jobs, detect_sequence, session_jobs, DetectJob, DetectOptions, DetectStats,
+};
 use truscal_pipeline::error::Warning;
 use truscal_pipeline::evaluate::labelled_folder;
 use truscal_pipeline::overlay::overlay;
@@ -52,7 +54,9 @@ pub struct Args {
 }
 
 fn parse_pair(s: &str) -> Result<(f64, f64), String> {
-    let (a, b) = s.split_once(',').ok_or_else(|| format!("expected U,V, got {s:?}"))?;
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected U,V, got {s:?}"))?;
     let p = |t: &str| t.trim().parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
     Ok((p(a)?, p(b)?))
 }
@@ -85,14 +89,23 @@ fn folder_jobs(args: &Args) -> anyhow::Result<(Vec<DetectJob>, DetectOptions, Ve
         return Ok((session_jobs(&s, opts.plane), opts, s.warnings));
     }
     if input.join("poses.csv").is_file() {
-        let root = input.parent().and_then(|p| if p.join("session.toml").is_file() { Some(p) } else { p.parent() });
+        let root = input.parent().and_then(|p| {
+            if p.join("session.toml").is_file() {
+                Some(p)
+            } else {
+                p.parent()
+            }
+        });
         if let Some(root) = root.filter(|r| r.join("session.toml").is_file()) {
             let s = load_session(root)?;
             let opts = args.apply(DetectOptions::for_session(&s.config));
             let dir = std::fs::canonicalize(input).unwrap_or_else(|_| input.clone());
             let jobs = session_jobs(&s, opts.plane)
                 .into_iter()
-                .filter(|j| s.stage(&j.stage).is_some_and(|st| std::fs::canonicalize(&st.dir).ok().as_ref() == Some(&dir)))
+                .filter(|j| {
+                    s.stage(&j.stage)
+                        .is_some_and(|st| std::fs::canonicalize(&st.dir).ok().as_ref() == Some(&dir))
+                })
                 .collect();
             return Ok((jobs, opts, s.warnings));
         }
@@ -100,7 +113,11 @@ fn folder_jobs(args: &Args) -> anyhow::Result<(Vec<DetectJob>, DetectOptions, Ve
     if input.join("labels.csv").is_file() {
         let set = labelled_folder(input)?;
         let opts = args.apply(set.detect_options());
-        let jobs = set.jobs.into_iter().filter(|j| opts.plane.is_none_or(|p| p == j.plane)).collect();
+        let jobs = set
+            .jobs
+            .into_iter()
+            .filter(|j| opts.plane.is_none_or(|p| p == j.plane))
+            .collect();
         return Ok((jobs, opts, set.warnings));
     }
     anyhow::bail!(
@@ -112,16 +129,28 @@ fn folder_jobs(args: &Args) -> anyhow::Result<(Vec<DetectJob>, DetectOptions, Ve
 fn write_overlays(out: &OutputDir, tracks: &Tracks, jobs: &[DetectJob]) -> anyhow::Result<usize> {
     let mut n = 0;
     for job in jobs {
-        let Ok(frame) = load_frame(&job.path) else { continue };
+        let Ok(frame) = load_frame(&job.path) else {
+            continue;
+        };
         let key = truscal_pipeline::tracks::image_key(&job.image);
-        let dets: Vec<(f64, f64)> = tracks.at_image(&job.stage, &key, job.plane).filter_map(|p| p.uv).collect();
+        let dets: Vec<(f64, f64)> = tracks
+            .at_image(&job.stage, &key, job.plane)
+            .filter_map(|p| p.uv)
+            .collect();
         let img = overlay(&frame, None, &dets);
-        let name = format!("overlays/{}/{}_{}.png", job.stage.replace('/', "_"), job.plane, key.replace('/', "_"));
+        let name = format!(
+            "overlays/{}/{}_{}.png",
+            job.stage.replace('/', "_"),
+            job.plane,
+            key.replace('/', "_")
+        );
         let path = out.path(&name)?;
         if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent).with_context(|| format!("{}: cannot create folder", parent.display()))?;
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("{}: cannot create folder", parent.display()))?;
         }
-        img.save(&path).with_context(|| format!("{}: cannot write overlay", path.display()))?;
+        img.save(&path)
+            .with_context(|| format!("{}: cannot write overlay", path.display()))?;
         n += 1;
     }
     Ok(n)
@@ -132,7 +161,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let out = OutputDir::prepare(&args.out, args.force)?;
     let bar = Bar::new("detecting", args.quiet);
     let (tracks, stats, warnings): (Tracks, DetectStats, Vec<Warning>) = if is_sequence(&args.input) {
-        let plane = args.plane.context("a PLUS sequence holds one plane: say which with --plane S or --plane T")?;
+        let plane = args
+            .plane
+            .context("a PLUS sequence holds one plane: say which with --plane S or --plane T")?;
         let opts = args.apply(DetectOptions::default());
         let (tracks, stats) = detect_sequence(&args.input, plane, &opts, &bar)?;
         if args.overlays {

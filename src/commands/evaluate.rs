@@ -32,7 +32,8 @@ pub struct Args {
 }
 
 fn mm(e: &PlaneEvaluation, px: f64) -> String {
-    e.mm_per_px.map_or_else(|| "-".to_string(), |s| format!("{:.3}", px * s))
+    e.mm_per_px
+        .map_or_else(|| "-".to_string(), |s| format!("{:.3}", px * s))
 }
 
 /// The evaluation table, one row per plane.
@@ -66,7 +67,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     } else {
         labelled_session(&load_session(&args.dir)?)
     };
-    anyhow::ensure!(!set.jobs.is_empty(), "{}: no labelled frames found", args.dir.display());
+    anyhow::ensure!(
+        !set.jobs.is_empty(),
+        "{}: no labelled frames found",
+        args.dir.display()
+    );
     let opts = set.detect_options();
     let (tracks, warnings, stats) = detect_jobs(&set.jobs, &opts, &Bar::new("detecting", args.quiet));
     for w in set.warnings.iter().chain(&warnings) {
@@ -81,10 +86,18 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         for (rank, f) in e.worst.iter().enumerate() {
             let Ok(frame) = load_frame(&f.path) else { continue };
             let img = overlay(&frame, f.label, f.detection.as_slice());
-            let err = f.error_px.map_or_else(|| "miss".to_string(), |x| format!("{x:.1}px"));
-            let name = format!("worst_{}_{rank:02}_{}_{}.png", e.plane, err, f.image.replace('/', "_"));
+            let err = f
+                .error_px
+                .map_or_else(|| "miss".to_string(), |x| format!("{x:.1}px"));
+            let name = format!(
+                "worst_{}_{rank:02}_{}_{}.png",
+                e.plane,
+                err,
+                f.image.replace('/', "_")
+            );
             let path = out.path(&name)?;
-            img.save(&path).with_context(|| format!("{}: cannot write overlay", path.display()))?;
+            img.save(&path)
+                .with_context(|| format!("{}: cannot write overlay", path.display()))?;
             written += 1;
         }
     }

@@ -49,7 +49,10 @@ fn mean_worst(v: &[f64]) -> (f64, f64) {
     if v.is_empty() {
         return (f64::NAN, f64::NAN);
     }
-    (v.iter().sum::<f64>() / v.len() as f64, v.iter().copied().fold(f64::MIN, f64::max))
+    (
+        v.iter().sum::<f64>() / v.len() as f64,
+        v.iter().copied().fold(f64::MIN, f64::max),
+    )
 }
 
 fn noisy(tracks: &Tracks, sigma_px: f64, seed: u64) -> anyhow::Result<Tracks> {
@@ -59,7 +62,9 @@ fn noisy(tracks: &Tracks, sigma_px: f64, seed: u64) -> anyhow::Result<Tracks> {
         .points()
         .iter()
         .map(|p| TrackPoint {
-            uv: p.uv.map(|(u, v)| (u + noise.sample(&mut rng), v + noise.sample(&mut rng))),
+            uv: p
+                .uv
+                .map(|(u, v)| (u + noise.sample(&mut rng), v + noise.sample(&mut rng))),
             ..p.clone()
         })
         .collect())
@@ -78,19 +83,28 @@ fn run_config(cfg: Config, args: &Args) -> anyhow::Result<Figures> {
             probe_init_spread_deg: cfg.probe_init_spread_deg,
             ..StageOptions::default()
         };
-        let sim = SimOptions { seed, stages, write_images: false, ..SimOptions::default() };
+        let sim = SimOptions {
+            seed,
+            stages,
+            write_images: false,
+            ..SimOptions::default()
+        };
         truscal_sim::simulate_session(&sim, tmp.path())?;
         let session = load_session(tmp.path())?;
         let (labels, _) = Tracks::from_session_labels(&session);
         let tracks = noisy(&labels, args.pixel_noise_px, seed)?;
-        let opts = CalibrateOptions { accept_poor: true, ..CalibrateOptions::default() };
+        let opts = CalibrateOptions {
+            accept_poor: true,
+            ..CalibrateOptions::default()
+        };
         match calibrate(&session, &tracks, &opts) {
             Ok(run) => {
                 let truth = load_truth(&tmp.path().join("truth.json"))?;
                 let sizes = truscal_pipeline::run::plane_sizes(&session);
                 let t = compare(&run.calibration, &truth, &sizes);
                 f.tip_mm.push(t.tip_mm);
-                f.fov_mm.push(t.planes.values().map(|p| p.fov_max_mm).fold(0.0, f64::max));
+                f.fov_mm
+                    .push(t.planes.values().map(|p| p.fov_max_mm).fold(0.0, f64::max));
                 f.mae_mm.push(run.overall_validation().mae_mm);
             }
             Err(_) => f.failed += 1,
@@ -105,11 +119,26 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let mut configs = Vec::new();
     for &(pivot_poses, pivot_spread_deg) in &[(8, 15.0), (15, 20.0), (30, 30.0)] {
         for &probe_init in &[6, 10, 15, 30] {
-            configs.push(Config { pivot_poses, pivot_spread_deg, probe_init, probe_init_spread_deg: 20.0 });
+            configs.push(Config {
+                pivot_poses,
+                pivot_spread_deg,
+                probe_init,
+                probe_init_spread_deg: 20.0,
+            });
         }
     }
-    configs.push(Config { pivot_poses: 30, pivot_spread_deg: 10.0, probe_init: 30, probe_init_spread_deg: 20.0 });
-    configs.push(Config { pivot_poses: 30, pivot_spread_deg: 30.0, probe_init: 30, probe_init_spread_deg: 5.0 });
+    configs.push(Config {
+        pivot_poses: 30,
+        pivot_spread_deg: 10.0,
+        probe_init: 30,
+        probe_init_spread_deg: 20.0,
+    });
+    configs.push(Config {
+        pivot_poses: 30,
+        pivot_spread_deg: 30.0,
+        probe_init: 30,
+        probe_init_spread_deg: 5.0,
+    });
     println!(
         "{} simulated sessions per configuration, {:.2} px detection noise, target system MAE {:.2} mm",
         args.seeds, args.pixel_noise_px, args.target_mm

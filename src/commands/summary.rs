@@ -43,8 +43,12 @@ pub fn render(out: &RunOutput) -> String {
         "all states", all.n, all.mae_mm, all.rmse_mm, all.sd_mm, all.max_mm
     );
     if let Some(j) = &out.run.joint {
-        let seq: Vec<f64> =
-            out.run.sequential_validation.iter().flat_map(|v| v.points.iter().map(|p| p.error_mm)).collect();
+        let seq: Vec<f64> = out
+            .run
+            .sequential_validation
+            .iter()
+            .flat_map(|v| v.points.iter().map(|p| p.error_mm))
+            .collect();
         let seq = truscal_geometry::metrics::error_stats(&seq);
         let _ = writeln!(
             s,
@@ -62,9 +66,17 @@ pub fn render(out: &RunOutput) -> String {
             );
         }
         for w in &j.report.observability.weak {
-            let _ = writeln!(s, "  weakly determined: {} (relative singular value {:.1e})", w.description, w.singular_value_rel);
+            let _ = writeln!(
+                s,
+                "  weakly determined: {} (relative singular value {:.1e})",
+                w.description, w.singular_value_rel
+            );
         }
-        for u in j.uncertainty.iter().filter(|u| u.place == "centre" || u.place == "bottom-right") {
+        for u in j
+            .uncertainty
+            .iter()
+            .filter(|u| u.place == "centre" || u.place == "bottom-right")
+        {
             let _ = writeln!(
                 s,
                 "  predicted mapping error, {} plane {:<12} 95% radius {:.3} mm",

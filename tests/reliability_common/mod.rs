@@ -42,7 +42,9 @@ pub fn calibrate_cmd(session: &Path, out: &Path, extra: &[&str], env: &[(&str, &
 
 /// Runs `truscal calibrate` (needle detection, the default) to completion.
 pub fn calibrate(session: &Path, out: &Path, extra: &[&str], env: &[(&str, &str)]) -> Output {
-    calibrate_cmd(session, out, extra, env).output().expect("run truscal")
+    calibrate_cmd(session, out, extra, env)
+        .output()
+        .expect("run truscal")
 }
 
 /// The number N of the final `N warning(s)` line of stderr, when that is the last line.
@@ -56,7 +58,9 @@ pub fn printed_warnings(stderr: &str) -> (Vec<String>, usize) {
     let mut lines = Vec::new();
     let mut more = 0;
     for l in stderr.lines() {
-        let Some(w) = l.strip_prefix("warning: ") else { continue };
+        let Some(w) = l.strip_prefix("warning: ") else {
+            continue;
+        };
         if let Some(rest) = w.strip_prefix("... and ") {
             more = rest
                 .split_whitespace()

@@ -1,0 +1,334 @@
+//! Every sequential calibration stage survives 10 % wrong detections (decoys), end to end
+//! without images: a simulated session's true labels plus 0.5 px Gaussian detection noise,
+//! then in every calibration stage with images (probe-init S and T, needle-translation,
+//! probe-translation, probe-rotation) 10 % of each plane's image tracks (at least one) are
+//! replaced by a wrong detection, a random pixel 30-300 px from the true one inside the image
+//! (what a decoy reflector gives). The validation stages are left clean: they have no outlier
+//! rejection, so the system error is measured over uncorrupted validation tips.
+//!
+//! Tolerances are those of the pipeline issue (as in `end_to_end.rs`): tip <= 0.2 mm, S and T
+//! image-to-flange reconstruction over the field of view <= 0.25 mm, needle position at 55 mm
+//! <= 0.4 mm, system error MAE <= 0.3 mm. On 12 seeds, with the default options (LMedS start,
+//! then k-sigma rejection) and decoys:
+//! - every seed whose decoy-free run (same noise, no decoys) meets the tolerances meets them
+//!   too (the noise alone can miss one: seed 35's decoy-free system MAE is 0.301 mm);
+//! - on every seed the decoys cost at most 0.1 mm in any figure over the decoy-free run;
+//! - every decoy kept as an inlier has a residual under 1 mm (indistinguishable from a
+//!   detection, e.g. moved along the needle's track, hence harmless).
+//!
+//! With outlier handling disabled (`outlier_sigma = inf` in every solver, poor stages
+//! accepted) every seed misses at least one tolerance, and the former behaviour (k-sigma
+//! rejection started from the least-squares fit of all points, `robust_start = false`)
+//! misses one on some seeds. All figures are printed (`--nocapture`) for the record.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use truscal_geometry::Plane;
+use truscal_pipeline::calibrate::{calibrate, CalibrateOptions, CalibrationRun};
+use truscal_pipeline::session::{load_session, Session};
+use truscal_pipeline::tracks::{TrackPoint, Tracks};
+use truscal_pipeline::truth::{compare, load_truth};
+use truscal_sim::SimOptions;
+
+/// Fraction of each calibration stage's image tracks (per plane) replaced by decoys.
+const DECOY_FRACTION: f64 = 0.1;
+
+/// Simulated sessions (seeds not used elsewhere).
+const SEEDS: [u64; 12] = [31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42];
+
+/// Stage folders whose tracks are corrupted (every sequential procedure with images).
+const CORRUPTED_STAGES: [&str; 4] = [
+    "probe-init",
+    "needle-translation",
+    "probe-translation",
+    "probe-rotation",
+];
+
+/// A replaced track point.
+#[derive(Debug, Clone, Copy)]
+struct Decoy {
+    stage: &'static str,
+    frame: i64,
+    plane: Plane,
+}
+
+/// The figures the assertions look at.
+#[derive(Debug, Clone, Copy)]
+struct Figures {
+    tip_mm: f64,
+    fov_s_mm: f64,
+    fov_t_mm: f64,
+    needle_at_55_mm: f64,
+    mae_mm: f64,
+    /// Validation tips the MAE is over.
+    n: usize,
+}
+
+impl Figures {
+    /// The tolerances this test holds the calibration to; `None` when all are met, else the
+    /// first one missed.
+    fn missed(&self) -> Option<String> {
+        if !(self.tip_mm <= 0.2) {
+            return Some(format!("tip {:.3} mm > 0.2", self.tip_mm));
+        }
+        if !(self.fov_s_mm <= 0.25) {
+            return Some(format!("S FOV {:.3} mm > 0.25", self.fov_s_mm));
+        }
+        if !(self.fov_t_mm <= 0.25) {
+            return Some(format!("T FOV {:.3} mm > 0.25", self.fov_t_mm));
+        }
+        if !(self.needle_at_55_mm <= 0.4) {
+            return Some(format!("needle at 55 mm {:.3} mm > 0.4", self.needle_at_55_mm));
+        }
+        if !(self.mae_mm <= 0.3) {
+            return Some(format!("system MAE {:.3} mm > 0.3", self.mae_mm));
+        }
+        None
+    }
+
+    fn line(&self) -> String {
+        format!(
+            "tip {:.3} mm, FOV S/T {:.3}/{:.3} mm, needle@55 {:.3} mm, system MAE {:.3} mm over {} clean tips",
+            self.tip_mm, self.fov_s_mm, self.fov_t_mm, self.needle_at_55_mm, self.mae_mm, self.n
+        )
+    }
+}
+
+/// A pixel `30-300 px` from `uv` in a random direction, inside a `w x h` image.
+fn decoy_pixel(rng: &mut ChaCha8Rng, uv: (f64, f64), (w, h): (u32, u32)) -> (f64, f64) {
+    let (w, h) = (f64::from(w) - 1.0, f64::from(h) - 1.0);
+    for _ in 0..1000 {
+        let a = rng.random_range(0.0..std::f64::consts::TAU);
+        let d = rng.random_range(30.0..300.0);
+        let (u, v) = (uv.0 + d * a.cos(), uv.1 + d * a.sin());
+        if (0.0..=w).contains(&u) && (0.0..=h).contains(&v) {
+            return (u, v);
+        }
+    }
+    panic!("no in-image decoy pixel 30-300 px from {uv:?} in a {w} x {h} image");
+}
+
+/// The labels with 0.5 px noise, and `fraction` of each corrupted stage's image tracks (per
+/// plane, at least one unless `fraction` is 0) replaced by decoys; also how many were
+/// replaced. The noise does not depend on `fraction`.
+fn corrupted_tracks(labels: &Tracks, seed: u64, sim: &SimOptions, fraction: f64) -> (Tracks, Vec<Decoy>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xdec0_7);
+    let noise = Normal::new(0.0, 0.5).expect("sigma");
+    let mut points: Vec<TrackPoint> = labels
+        .points()
+        .iter()
+        .map(|p| TrackPoint {
+            uv: p
+                .uv
+                .map(|(u, v)| (u + noise.sample(&mut rng), v + noise.sample(&mut rng))),
+            ..p.clone()
+        })
+        .collect();
+    let mut replaced = Vec::new();
+    if fraction <= 0.0 {
+        return (points.into_iter().collect(), replaced);
+    }
+    for stage in CORRUPTED_STAGES {
+        for plane in Plane::ALL {
+            let idx: Vec<usize> = points
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| p.stage == stage && p.plane == plane && p.uv.is_some())
+                .map(|(i, _)| i)
+                .collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let k = ((fraction * idx.len() as f64).round() as usize).max(1);
+            let mut chosen: Vec<usize> = Vec::new();
+            while chosen.len() < k {
+                let i = idx[rng.random_range(0..idx.len())];
+                if !chosen.contains(&i) {
+                    chosen.push(i);
+                }
+            }
+            let size = match plane {
+                Plane::S => (sim.s_plane.width_px, sim.s_plane.height_px),
+                Plane::T => (sim.t_plane.width_px, sim.t_plane.height_px),
+            };
+            for i in chosen {
+                if let Some(uv) = points[i].uv {
+                    points[i].uv = Some(decoy_pixel(&mut rng, uv, size));
+                    replaced.push(Decoy {
+                        stage,
+                        frame: points[i].frame,
+                        plane,
+                    });
+                }
+            }
+        }
+    }
+    (points.into_iter().collect(), replaced)
+}
+
+fn figures(
+    session: &Session,
+    tracks: &Tracks,
+    opts: &CalibrateOptions,
+    dir: &std::path::Path,
+) -> (Figures, CalibrationRun) {
+    let run = calibrate(session, tracks, opts).expect("calibrate");
+    let truth = load_truth(&dir.join("truth.json")).expect("truth.json");
+    let sizes = truscal_pipeline::run::plane_sizes(session);
+    let t = compare(&run.calibration, &truth, &sizes);
+    let fov = |p: Plane| t.planes.get(&p).map_or(f64::NAN, |c| c.fov_max_mm);
+    let sys = run.overall_validation();
+    let f = Figures {
+        tip_mm: t.tip_mm,
+        fov_s_mm: fov(Plane::S),
+        fov_t_mm: fov(Plane::T),
+        needle_at_55_mm: t.needle_at_55_mm,
+        mae_mm: sys.mae_mm,
+        n: sys.n,
+    };
+    (f, run)
+}
+
+/// The decoys a run kept as inliers, with their residuals (mm).
+fn kept_decoys(run: &CalibrationRun, decoys: &[Decoy]) -> Vec<(Decoy, f64)> {
+    decoys
+        .iter()
+        .filter_map(|d| {
+            let stage = run
+                .stages
+                .iter()
+                .find(|s| s.name == d.stage || s.name == format!("{}/{}", d.stage, d.plane))?;
+            let o = stage
+                .observations
+                .iter()
+                .find(|o| o.frame == d.frame && o.plane == Some(d.plane))?;
+            o.inlier.then_some((*d, o.residual_mm))
+        })
+        .collect()
+}
+
+/// Every solver's rejection disabled (`outlier_sigma = inf`), poor stages accepted.
+fn no_outlier_handling() -> CalibrateOptions {
+    let mut o = CalibrateOptions {
+        accept_poor: true,
+        ..CalibrateOptions::default()
+    };
+    o.pivot.outlier_sigma = f64::INFINITY;
+    o.registration.outlier_sigma = f64::INFINITY;
+    o.line.outlier_sigma = f64::INFINITY;
+    o.circle.outlier_sigma = f64::INFINITY;
+    o
+}
+
+/// The former behaviour: k-sigma rejection started from the least-squares fit of all points.
+fn least_squares_start() -> CalibrateOptions {
+    let mut o = CalibrateOptions {
+        accept_poor: true,
+        ..CalibrateOptions::default()
+    };
+    o.pivot.robust_start = false;
+    o.registration.robust_start = false;
+    o.line.robust_start = false;
+    o.circle.robust_start = false;
+    o
+}
+
+#[test]
+fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
+    let mut failures = Vec::new();
+    let mut former_missed = 0;
+    for seed in SEEDS {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        let sim = SimOptions {
+            seed,
+            write_images: false,
+            ..SimOptions::default()
+        };
+        truscal_sim::simulate_session(&sim, dir).expect("simulate");
+        let session = load_session(dir).expect("load session");
+        let (labels, _) = Tracks::from_session_labels(&session);
+        let (clean, none) = corrupted_tracks(&labels, seed, &sim, 0.0);
+        let (tracks, decoys) = corrupted_tracks(&labels, seed, &sim, DECOY_FRACTION);
+        // probe-init S and T (30 each: 3 + 3), needle-translation (12: 1),
+        // probe-translation (14: 1), probe-rotation (33: 3), plus any T frames of the
+        // translation stages.
+        assert!(none.is_empty());
+        let replaced = decoys.len();
+        assert!(replaced >= 11, "seed {seed}: only {replaced} decoys");
+
+        let (baseline, _) = figures(&session, &clean, &CalibrateOptions::default(), dir);
+        let (robust, robust_run) = figures(&session, &tracks, &CalibrateOptions::default(), dir);
+        let (former, _) = figures(&session, &tracks, &least_squares_start(), dir);
+        let (off, _) = figures(&session, &tracks, &no_outlier_handling(), dir);
+        let missed = |f: &Figures| f.missed().map_or(String::new(), |m| format!("  [misses: {m}]"));
+        eprintln!("seed {seed}, {replaced} decoys:");
+        eprintln!("  no decoys (0.5 px noise only), defaults:  {}", baseline.line());
+        eprintln!(
+            "  outlier handling (LMedS start + k-sigma): {}{}",
+            robust.line(),
+            missed(&robust)
+        );
+        eprintln!(
+            "  k-sigma from least squares (former):      {}{}",
+            former.line(),
+            missed(&former)
+        );
+        eprintln!(
+            "  no outlier handling:                      {}{}",
+            off.line(),
+            missed(&off)
+        );
+        let kept = kept_decoys(&robust_run, &decoys);
+        eprintln!("  decoys kept as inliers (stage, frame, plane, residual mm): {kept:?}");
+        former_missed += usize::from(former.missed().is_some());
+        if robust.n < 40 {
+            failures.push(format!("seed {seed}: only {} validation tips", robust.n));
+        }
+        // A kept decoy must be one the fit cannot tell from a detection (e.g. moved along the
+        // needle's track), hence harmless: every grossly inconsistent one is rejected.
+        for (d, e) in &kept {
+            if !(*e < 1.0) {
+                failures.push(format!("seed {seed}: decoy {d:?} kept with residual {e:.3} mm"));
+            }
+        }
+        // Absolute tolerances wherever the decoy-free run meets them (the 0.5 px noise alone
+        // can cost them: seed 35's clean system MAE is 0.301 mm) ...
+        if baseline.missed().is_none() {
+            if let Some(why) = robust.missed() {
+                failures.push(format!(
+                    "seed {seed}: with outlier handling {why} ({})",
+                    robust.line()
+                ));
+            }
+        }
+        // ... and on every seed the decoys cost at most 0.1 mm in any figure.
+        let cost = [
+            robust.tip_mm - baseline.tip_mm,
+            robust.fov_s_mm - baseline.fov_s_mm,
+            robust.fov_t_mm - baseline.fov_t_mm,
+            robust.needle_at_55_mm - baseline.needle_at_55_mm,
+            robust.mae_mm - baseline.mae_mm,
+        ];
+        if !cost.iter().all(|c| *c <= 0.1) {
+            failures.push(format!(
+                "seed {seed}: decoys cost {cost:.3?} mm over the decoy-free run"
+            ));
+        }
+        if off.missed().is_none() {
+            failures.push(format!(
+                "seed {seed}: without outlier handling every tolerance is still met ({})",
+                off.line()
+            ));
+        }
+    }
+    // The robust start is what makes the difference: k-sigma rejection from the
+    // least-squares fit of all points misses a tolerance on some seeds.
+    assert!(
+        former_missed > 0,
+        "k-sigma from least squares met every tolerance on every seed"
+    );
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
