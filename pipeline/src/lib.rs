@@ -4,6 +4,8 @@
 
 pub mod atomic;
 pub mod calibrate;
+pub mod config;
+mod csv_table;
 pub mod detection;
 pub mod error;
 pub mod evaluate;
