@@ -292,7 +292,6 @@ mod cv {
             axis_offset_px: ours.axis_offset_px,
             angle_range_deg: ours.angle_range_deg,
             min_length_px: ours.min_length_px,
-            tip_toward_positive_u: ours.tip_toward_positive_u,
             ..CvSTipOptions::default()
         }
     }

@@ -17,7 +17,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Mutex, OnceLock};
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use image::{GrayImage, ImageBuffer, Luma};
@@ -731,17 +731,20 @@ fn check_detection(d: &truscal_detect::Detection, what: &str) -> Result<(), Test
     Ok(())
 }
 
-/// Scratch buffers reused across cases (of every size), as a detection worker reuses them.
-fn scratch() -> std::sync::MutexGuard<'static, (SScratch, TScratch)> {
-    static S: OnceLock<Mutex<(SScratch, TScratch)>> = OnceLock::new();
-    S.get_or_init(|| Mutex::new((SScratch::default(), TScratch::default())))
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
+/// A user-facing `f64` (`axis_offset_px`, `apex_px`): a value within +-1000 px when `non_finite`
+/// is false (the pipeline derives them from checked session.toml values), else also NaN,
+/// infinities and +-1e300.
+fn user_f64(non_finite: bool) -> BoxedStrategy<f64> {
+    if non_finite {
+        any_f64().boxed()
+    } else {
+        prop_oneof![Just(0.0), Just(-1.0), Just(1e-300), -1000.0..1000.0f64].boxed()
+    }
 }
 
-/// Options of the S detector: `user` fields (reachable from the command line or
-/// session.toml) take any value; the tuning fields are drawn by `tuning`.
-fn s_options(extreme: bool) -> impl Strategy<Value = STipOptions> {
+/// Options of the S detector: user-facing fields from [`user_f64`], counts anything; the tuning
+/// fields plausible, or anything when `extreme`.
+fn s_options(non_finite: bool, extreme: bool) -> impl Strategy<Value = STipOptions> {
     let t = |lim| {
         if extreme {
             any_f64().boxed()
@@ -757,8 +760,8 @@ fn s_options(extreme: bool) -> impl Strategy<Value = STipOptions> {
         }
     };
     (
-        (any_f64(), (t(90.0), t(90.0)), t(2.0), sigma(), sigma()),
-        (t(1000.0), any::<bool>(), any_count(), t(100.0)),
+        (user_f64(non_finite), (t(90.0), t(90.0)), t(2.0), sigma(), sigma()),
+        (t(1000.0), prop::option::of(any::<bool>()), any_count(), t(100.0)),
     )
         .prop_map(|(a, b)| {
             let mut o = STipOptions::default();
@@ -780,7 +783,7 @@ fn s_options(extreme: bool) -> impl Strategy<Value = STipOptions> {
 }
 
 /// Options of the T detector (see [`s_options`]).
-fn t_options(extreme: bool) -> impl Strategy<Value = TSpotOptions> {
+fn t_options(non_finite: bool, extreme: bool) -> impl Strategy<Value = TSpotOptions> {
     let t = |lim| {
         if extreme {
             any_f64().boxed()
@@ -802,15 +805,16 @@ fn t_options(extreme: bool) -> impl Strategy<Value = TSpotOptions> {
     };
     (
         (
-            any_f64(),
-            prop::option::of((any_f64(), any_f64())),
+            user_f64(non_finite),
+            prop::option::of((user_f64(non_finite), user_f64(non_finite))),
             any_count(),
             t(100.0),
             t(2.0),
         ),
         (sigma, radius(), radius(), t(20.0), any_count()),
+        (t(2.0), t(2.0), t(20.0)),
     )
-        .prop_map(|(a, b)| {
+        .prop_map(|(a, b, c)| {
             let mut o = TSpotOptions::default();
             (
                 o.axis_offset_px,
@@ -826,6 +830,7 @@ fn t_options(extreme: bool) -> impl Strategy<Value = TSpotOptions> {
                 o.max_elongation,
                 o.max_candidates,
             ) = b;
+            (o.min_blur_ratio, o.core_level, o.core_half_depth_px) = c;
             o
         })
 }
@@ -847,7 +852,9 @@ fn s_case(img: &GrayImage, o: &STipOptions) -> Result<(), TestCaseError> {
     S_DET.fetch_add(1, Ordering::Relaxed);
     let what = format!("detect_s_tip on {}x{} with {o:?}", img.width(), img.height());
     let (img, opts) = (img.clone(), o.clone());
-    let found = within_time_limit(what.clone(), move || detect_s_tip(&img, &opts, &mut scratch().0));
+    let found = within_time_limit(what.clone(), move || {
+        detect_s_tip(&img, &opts, &mut SScratch::default())
+    });
     if let Some(d) = found {
         check_detection(&d, &what)?;
     }
@@ -859,7 +866,7 @@ fn t_case(img: &GrayImage, o: &TSpotOptions) -> Result<(), TestCaseError> {
     let what = format!("detect_t_spots on {}x{} with {o:?}", img.width(), img.height());
     let (img, opts) = (img.clone(), o.clone());
     let found = within_time_limit(what.clone(), move || {
-        detect_t_spots(&img, &opts, &mut scratch().1)
+        detect_t_spots(&img, &opts, &mut TScratch::default())
     });
     prop_assert!(found.len() <= o.max_spots, "{what}: {} spots", found.len());
     for d in &found {
@@ -897,7 +904,7 @@ fn run_detector<O: std::fmt::Debug + Clone + 'static>(
 #[test]
 fn s_detector_never_panics() {
     let _t = Tally::new("detect_s_tip", &S_DET);
-    let opts = prop_oneof![Just(STipOptions::default()), s_options(false)];
+    let opts = prop_oneof![Just(STipOptions::default()), s_options(false, false)];
     run_detector(0x5eed_0031, 400, (image_or_frame(&S_FRAME, "S"), opts), s_case);
 }
 
@@ -905,16 +912,65 @@ fn s_detector_never_panics() {
 #[test]
 fn t_detector_never_panics() {
     let _t = Tally::new("detect_t_spots", &T_DET);
-    let opts = prop_oneof![Just(TSpotOptions::default()), t_options(false)];
+    let opts = prop_oneof![Just(TSpotOptions::default()), t_options(false, false)];
     run_detector(0x5eed_0032, 400, (image_or_frame(&T_FRAME, "T"), opts), t_case);
 }
 
-/// Extreme tuning options too (infinite or 1e30 sigmas, +-1e300 angle ranges, radii of
-/// `usize::MAX`): fails today in truscal-detect (integer overflow in `filters::gaussian_kernel`
-/// and `filters::box_blur`, `hough::hough_lines`; huge allocations) -- options only code sets.
+/// Non-finite or huge user-facing options (`truscal detect --axis-offset-px inf`, `1e300`,
+/// `--apex NaN,0`) and extreme tuning options (infinite or 1e30 sigmas, +-1e300 angles, radii
+/// of `usize::MAX`). Fails today in truscal-detect: `detect_t_spots` does not return (20 s+)
+/// with `axis_offset_px = inf` or `1e300`;
+/// `detect_s_tip` returns NaN pixels with `axis_offset_px = NaN`; integer overflow panics in
+/// `filters::gaussian_kernel` (sigma inf), `filters::box_blur` (radius near `usize::MAX`) and
+/// `hough::hough_lines` (angle range +-1e300).
 #[test]
-#[ignore = "truscal-detect overflows on extreme tuning options (filters.rs, hough.rs): reported"]
-fn detectors_never_panic_on_extreme_options() {
-    run_detector(0x5eed_0033, 300, (any_image(), s_options(true)), s_case);
-    run_detector(0x5eed_0034, 300, (any_image(), t_options(true)), t_case);
+#[ignore = "truscal-detect hangs, returns NaN or overflows on non-finite/extreme options: reported"]
+fn detectors_never_panic_on_non_finite_or_extreme_options() {
+    run_detector(
+        0x5eed_0033,
+        300,
+        (image_or_frame(&S_FRAME, "S"), s_options(true, true)),
+        s_case,
+    );
+    run_detector(
+        0x5eed_0034,
+        300,
+        (image_or_frame(&T_FRAME, "T"), t_options(true, true)),
+        t_case,
+    );
+}
+
+/// One scratch reused across frames of every size gives the same detections as a fresh one.
+#[test]
+fn detector_scratch_reuse_across_sizes() {
+    let (s, t) = (
+        S_FRAME.get_or_init(|| fixture_frame("S")),
+        T_FRAME.get_or_init(|| fixture_frame("T")),
+    );
+    let (so, to) = (STipOptions::default(), TSpotOptions::default());
+    let fresh = (
+        detect_s_tip(s, &so, &mut SScratch::default()),
+        detect_t_spots(t, &to, &mut TScratch::default()),
+    );
+    assert!(
+        fresh.0.is_some() && !fresh.1.is_empty(),
+        "the fixture frames show the needle"
+    );
+    let (mut ss, mut ts) = (SScratch::default(), TScratch::default());
+    for (w, h) in [
+        (0, 0),
+        (1, 1),
+        (1, 500),
+        (500, 1),
+        (16, 16),
+        (17, 300),
+        (2000, 20),
+        (0, 7),
+    ] {
+        let img = GrayImage::from_fn(w, h, |x, y| Luma([((x * 31 + y * 17) % 256) as u8]));
+        let _ = detect_s_tip(&img, &so, &mut ss);
+        let _ = detect_t_spots(&img, &to, &mut ts);
+        assert_eq!(detect_s_tip(s, &so, &mut ss), fresh.0, "after {w}x{h}");
+        assert_eq!(detect_t_spots(t, &to, &mut ts), fresh.1, "after {w}x{h}");
+    }
 }

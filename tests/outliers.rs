@@ -11,7 +11,8 @@
 //! <= 0.4 mm, system error MAE <= 0.3 mm. On 12 seeds, with the default options (LMedS start,
 //! then k-sigma rejection) and decoys:
 //! - every seed whose decoy-free run (same noise, no decoys) meets the tolerances meets them
-//!   too (the noise alone can miss one: seed 35's decoy-free system MAE is 0.301 mm);
+//!   too (the 0.5 px noise alone brings some figures near their tolerance, e.g. a system MAE
+//!   of 0.298 mm without decoys on seed 35), and at least 10 of the 12 are checked so;
 //! - on every seed the decoys cost at most 0.1 mm in any figure over the decoy-free run;
 //! - every decoy kept as an inlier has a residual under 1 mm (indistinguishable from a
 //!   detection, e.g. moved along the needle's track, hence harmless).
@@ -70,22 +71,23 @@ impl Figures {
     /// The tolerances this test holds the calibration to; `None` when all are met, else the
     /// first one missed.
     fn missed(&self) -> Option<String> {
-        if !(self.tip_mm <= 0.2) {
-            return Some(format!("tip {:.3} mm > 0.2", self.tip_mm));
-        }
-        if !(self.fov_s_mm <= 0.25) {
-            return Some(format!("S FOV {:.3} mm > 0.25", self.fov_s_mm));
-        }
-        if !(self.fov_t_mm <= 0.25) {
-            return Some(format!("T FOV {:.3} mm > 0.25", self.fov_t_mm));
-        }
-        if !(self.needle_at_55_mm <= 0.4) {
-            return Some(format!("needle at 55 mm {:.3} mm > 0.4", self.needle_at_55_mm));
-        }
-        if !(self.mae_mm <= 0.3) {
-            return Some(format!("system MAE {:.3} mm > 0.3", self.mae_mm));
-        }
-        None
+        let checks = [
+            ("tip", self.tip_mm, 0.2),
+            ("S FOV", self.fov_s_mm, 0.25),
+            ("T FOV", self.fov_t_mm, 0.25),
+            ("needle at 55 mm", self.needle_at_55_mm, 0.4),
+            ("system MAE", self.mae_mm, 0.3),
+        ];
+        checks
+            .iter()
+            // `x <= tol` is false for NaN: a NaN figure misses.
+            .find(|(_, x, tol)| {
+                !matches!(
+                    x.partial_cmp(tol),
+                    Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+                )
+            })
+            .map(|(name, x, tol)| format!("{name} {x:.3} mm > {tol}"))
     }
 
     fn line(&self) -> String {
@@ -114,7 +116,7 @@ fn decoy_pixel(rng: &mut ChaCha8Rng, uv: (f64, f64), (w, h): (u32, u32)) -> (f64
 /// plane, at least one unless `fraction` is 0) replaced by decoys; also how many were
 /// replaced. The noise does not depend on `fraction`.
 fn corrupted_tracks(labels: &Tracks, seed: u64, sim: &SimOptions, fraction: f64) -> (Tracks, Vec<Decoy>) {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xdec0_7);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xdec0);
     let noise = Normal::new(0.0, 0.5).expect("sigma");
     let mut points: Vec<TrackPoint> = labels
         .points()
@@ -239,6 +241,7 @@ fn least_squares_start() -> CalibrateOptions {
 fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
     let mut failures = Vec::new();
     let mut former_missed = 0;
+    let mut checked = 0;
     for seed in SEEDS {
         let tmp = tempfile::tempdir().expect("tempdir");
         let dir = tmp.path();
@@ -290,13 +293,14 @@ fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
         // A kept decoy must be one the fit cannot tell from a detection (e.g. moved along the
         // needle's track), hence harmless: every grossly inconsistent one is rejected.
         for (d, e) in &kept {
-            if !(*e < 1.0) {
+            if e.partial_cmp(&1.0) != Some(std::cmp::Ordering::Less) {
                 failures.push(format!("seed {seed}: decoy {d:?} kept with residual {e:.3} mm"));
             }
         }
-        // Absolute tolerances wherever the decoy-free run meets them (the 0.5 px noise alone
-        // can cost them: seed 35's clean system MAE is 0.301 mm) ...
+        // Absolute tolerances wherever the decoy-free run meets them (the noise alone could
+        // cost one) ...
         if baseline.missed().is_none() {
+            checked += 1;
             if let Some(why) = robust.missed() {
                 failures.push(format!(
                     "seed {seed}: with outlier handling {why} ({})",
@@ -329,6 +333,10 @@ fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
     assert!(
         former_missed > 0,
         "k-sigma from least squares met every tolerance on every seed"
+    );
+    assert!(
+        checked >= 10,
+        "only {checked} seeds met the tolerances without decoys"
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

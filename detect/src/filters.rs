@@ -29,28 +29,92 @@ pub fn convolve_separable(src: &Plane, kx: &[f32], ky: &[f32], tmp: &mut Plane, 
         return;
     }
     let rx = kx.len() / 2;
+    let taps_x = Taps::new(kx);
     let mut pad = vec![0.0f32; w + 2 * rx];
+    let offs_x: Vec<usize> = (0..kx.len()).collect();
     for v in 0..h {
         let row = src.row(v);
         pad[..rx].fill(row[0]);
         pad[rx..rx + w].copy_from_slice(row);
         pad[rx + w..].fill(row[w - 1]);
-        let out = tmp.row_mut(v);
-        out.fill(0.0);
-        for (j, &kj) in kx.iter().enumerate() {
-            for (o, &p) in out.iter_mut().zip(&pad[j..j + w]) {
-                *o += kj * p;
-            }
-        }
+        taps_x.apply(&pad, &offs_x, tmp.row_mut(v));
     }
     let ry = ky.len() / 2;
+    let taps_y = Taps::new(ky);
+    let mut offs_y = vec![0usize; ky.len()];
     for v in 0..h {
-        let out = dst.row_mut(v);
-        out.fill(0.0);
-        for (j, &kj) in ky.iter().enumerate() {
-            let vs = (v + j).saturating_sub(ry).min(h - 1);
-            for (o, &p) in out.iter_mut().zip(tmp.row(vs)) {
-                *o += kj * p;
+        for (j, o) in offs_y.iter_mut().enumerate() {
+            *o = (v + j).saturating_sub(ry).min(h - 1) * w;
+        }
+        taps_y.apply(tmp.data(), &offs_y, dst.row_mut(v));
+    }
+}
+
+/// Output pixels computed together (two SSE registers; the accumulators stay in registers while
+/// all taps are summed, instead of one read-modify-write pass over the row per tap).
+const LANES: usize = 8;
+
+/// A 1-D kernel prepared for [`Taps::apply`]: symmetric odd kernels are folded (one multiply per
+/// tap pair).
+struct Taps<'a> {
+    k: &'a [f32],
+    symmetric: bool,
+}
+
+impl<'a> Taps<'a> {
+    fn new(k: &'a [f32]) -> Self {
+        let n = k.len();
+        let symmetric = n % 2 == 1 && (0..n / 2).all(|i| k[i] == k[n - 1 - i]);
+        Taps { k, symmetric }
+    }
+
+    /// `out[u] = sum_j k[j] base[offs[j] + u]`; `offs.len() == k.len()` and every
+    /// `offs[j] + out.len() <= base.len()`.
+    fn apply(&self, base: &[f32], offs: &[usize], out: &mut [f32]) {
+        let k = self.k;
+        let w = out.len();
+        let nb = w - w % LANES;
+        if self.symmetric {
+            let r = k.len() / 2;
+            let (k0, centre) = (k[r], &base[offs[r]..offs[r] + w]);
+            let (lo, hi) = (&offs[..r], &offs[r + 1..]);
+            let pairs = || lo.iter().rev().zip(hi).zip(&k[r + 1..]);
+            for (b, o) in out[..nb].chunks_exact_mut(LANES).enumerate() {
+                let b = b * LANES;
+                let c = &centre[b..b + LANES];
+                let mut acc = [0.0f32; LANES];
+                for l in 0..LANES {
+                    acc[l] = k0 * c[l];
+                }
+                for ((&ja, &jp), &kj) in pairs() {
+                    let (a, p) = (&base[ja + b..ja + b + LANES], &base[jp + b..jp + b + LANES]);
+                    for l in 0..LANES {
+                        acc[l] += kj * (a[l] + p[l]);
+                    }
+                }
+                o.copy_from_slice(&acc);
+            }
+            for u in nb..w {
+                let mut s = k0 * centre[u];
+                for ((&ja, &jp), &kj) in pairs() {
+                    s += kj * (base[ja + u] + base[jp + u]);
+                }
+                out[u] = s;
+            }
+        } else {
+            for (b, o) in out[..nb].chunks_exact_mut(LANES).enumerate() {
+                let b = b * LANES;
+                let mut acc = [0.0f32; LANES];
+                for (&j, &kj) in offs.iter().zip(k) {
+                    let a = &base[j + b..j + b + LANES];
+                    for l in 0..LANES {
+                        acc[l] += kj * a[l];
+                    }
+                }
+                o.copy_from_slice(&acc);
+            }
+            for u in nb..w {
+                out[u] = offs.iter().zip(k).map(|(&j, &kj)| kj * base[j + u]).sum();
             }
         }
     }
@@ -70,22 +134,57 @@ pub fn box_blur(src: &Plane, rx: usize, ry: usize, tmp: &mut Plane, dst: &mut Pl
     if w == 0 || h == 0 {
         return;
     }
-    let nx = (2 * rx + 1) as f32;
-    let mut pad = vec![0.0f32; w + 2 * rx + 1];
-    for v in 0..h {
-        let row = src.row(v);
-        pad[..rx].fill(row[0]);
-        pad[rx..rx + w].copy_from_slice(row);
-        pad[rx + w..].fill(row[w - 1]);
-        let out = tmp.row_mut(v);
-        // f64 running sum limits drift on wide rows.
-        let mut s: f64 = pad[..2 * rx + 1].iter().map(|&x| f64::from(x)).sum();
-        for (u, o) in out.iter_mut().enumerate() {
-            *o = (s as f32) / nx;
-            s += f64::from(pad[u + 2 * rx + 1]) - f64::from(pad[u]);
+    // Horizontal running sums, ROWS rows at a time: the f64 running sum is a serial dependency
+    // chain per row, so interleaving independent rows hides its latency.
+    const ROWS: usize = 4;
+    let inv_nx = 1.0 / (2 * rx + 1) as f64;
+    let span = w + 2 * rx + 1;
+    let mut pad = vec![0.0f32; ROWS * span];
+    let mut v0 = 0;
+    while v0 < h {
+        let nrows = (h - v0).min(ROWS);
+        let mut s = [0.0f64; ROWS];
+        for (q, (p, sq)) in pad.chunks_exact_mut(span).zip(&mut s).take(nrows).enumerate() {
+            let row = src.row(v0 + q);
+            p[..rx].fill(row[0]);
+            p[rx..rx + w].copy_from_slice(row);
+            p[rx + w..].fill(row[w - 1]);
+            // f64 running sum limits drift on wide rows.
+            *sq = p[..2 * rx + 1].iter().map(|&x| f64::from(x)).sum();
         }
+        let out = &mut tmp.data_mut()[v0 * w..(v0 + nrows) * w];
+        if nrows == ROWS {
+            let (o01, o23) = out.split_at_mut(2 * w);
+            let (o0, o1) = o01.split_at_mut(w);
+            let (o2, o3) = o23.split_at_mut(w);
+            let (p0, rest) = pad.split_at(span);
+            let (p1, rest) = rest.split_at(span);
+            let (p2, p3) = rest.split_at(span);
+            let d = 2 * rx + 1;
+            let (p0a, p1a, p2a, p3a) = (&p0[d..d + w], &p1[d..d + w], &p2[d..d + w], &p3[d..d + w]);
+            let (p0s, p1s, p2s, p3s) = (&p0[..w], &p1[..w], &p2[..w], &p3[..w]);
+            let (o0, o1, o2, o3) = (&mut o0[..w], &mut o1[..w], &mut o2[..w], &mut o3[..w]);
+            for u in 0..w {
+                o0[u] = (s[0] * inv_nx) as f32;
+                o1[u] = (s[1] * inv_nx) as f32;
+                o2[u] = (s[2] * inv_nx) as f32;
+                o3[u] = (s[3] * inv_nx) as f32;
+                s[0] += f64::from(p0a[u]) - f64::from(p0s[u]);
+                s[1] += f64::from(p1a[u]) - f64::from(p1s[u]);
+                s[2] += f64::from(p2a[u]) - f64::from(p2s[u]);
+                s[3] += f64::from(p3a[u]) - f64::from(p3s[u]);
+            }
+        } else {
+            for ((o, p), sq) in out.chunks_exact_mut(w).zip(pad.chunks_exact(span)).zip(&mut s) {
+                for (u, o) in o.iter_mut().enumerate() {
+                    *o = (*sq * inv_nx) as f32;
+                    *sq += f64::from(p[u + 2 * rx + 1]) - f64::from(p[u]);
+                }
+            }
+        }
+        v0 += nrows;
     }
-    let ny = (2 * ry + 1) as f64;
+    let inv_ny = 1.0 / (2 * ry + 1) as f64;
     let mut acc = vec![0.0f64; w];
     for j in 0..=2 * ry {
         let vs = j.saturating_sub(ry).min(h - 1);
@@ -95,7 +194,7 @@ pub fn box_blur(src: &Plane, rx: usize, ry: usize, tmp: &mut Plane, dst: &mut Pl
     }
     for v in 0..h {
         for (o, &a) in dst.row_mut(v).iter_mut().zip(&acc) {
-            *o = (a / ny) as f32;
+            *o = (a * inv_ny) as f32;
         }
         let add = (v + ry + 1).min(h - 1);
         let sub = v.saturating_sub(ry);
@@ -114,29 +213,35 @@ pub fn box_blur(src: &Plane, rx: usize, ry: usize, tmp: &mut Plane, dst: &mut Pl
 pub fn ridge_strength(smoothed: &Plane, min_normal_cos2: f32, dst: &mut Plane) {
     let (w, h) = (smoothed.width(), smoothed.height());
     dst.resize(w, h);
-    dst.data_mut().fill(0.0);
     if w < 3 || h < 3 {
+        dst.data_mut().fill(0.0);
         return;
     }
+    // only the border needs zeroing: every interior pixel is written below
+    dst.row_mut(0).fill(0.0);
+    dst.row_mut(h - 1).fill(0.0);
+    let n = w - 2;
     for v in 1..h - 1 {
         let (up, mid, dn) = (smoothed.row(v - 1), smoothed.row(v), smoothed.row(v + 1));
-        let out = &mut dst.row_mut(v)[1..w - 1];
-        let it = out
-            .iter_mut()
-            .zip(mid.windows(3))
-            .zip(up.windows(3).zip(dn.windows(3)))
-            .map(|((o, m), (a, b))| (o, m, a, b));
-        for (o, m, a, b) in it {
-            let iuu = m[0] - 2.0 * m[1] + m[2];
-            let ivv = a[1] - 2.0 * m[1] + b[1];
-            let iuv = 0.25 * (b[2] - b[0] - a[2] + a[0]);
+        let row = dst.row_mut(v);
+        row[0] = 0.0;
+        row[w - 1] = 0.0;
+        // equal-length slices: no bounds checks in the loop, which vectorises
+        let out = &mut row[1..1 + n];
+        let (m0, m1, m2) = (&mid[..n], &mid[1..1 + n], &mid[2..2 + n]);
+        let (a0, a1, a2) = (&up[..n], &up[1..1 + n], &up[2..2 + n]);
+        let (b0, b1, b2) = (&dn[..n], &dn[1..1 + n], &dn[2..2 + n]);
+        for i in 0..n {
+            let iuu = m0[i] - 2.0 * m1[i] + m2[i];
+            let ivv = a1[i] - 2.0 * m1[i] + b1[i];
+            let iuv = 0.25 * (b2[i] - b0[i] - a2[i] + a0[i]);
             let half_tr = 0.5 * (iuu + ivv);
             let disc = (0.25 * (iuu - ivv) * (iuu - ivv) + iuv * iuv).sqrt();
             let l1 = half_tr - disc;
             let l2 = half_tr + disc;
             let r = -l1 - l2.abs();
             let keep = r > 0.0 && (min_normal_cos2 <= 0.0 || -ivv >= min_normal_cos2 * -l1);
-            *o = if keep { r } else { 0.0 };
+            out[i] = if keep { r } else { 0.0 };
         }
     }
 }
@@ -254,5 +359,118 @@ mod tests {
         assert!(r.get(100, 30).expect("in") == 0.0);
         assert!(r.get(25, 20).expect("in") > 5.0);
         assert_eq!(r.get(0, 20), Some(0.0));
+    }
+
+    /// Pseudo-random test image (xorshift), values 0..255.
+    fn noise_plane(w: usize, h: usize, seed: u64) -> Plane {
+        let mut x = seed | 1;
+        let mut p = Plane::new(w, h);
+        for o in p.data_mut() {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            *o = (x % 256) as f32;
+        }
+        p
+    }
+
+    /// Straightforward separable convolution with clamped borders (f64 accumulation).
+    fn naive_separable(src: &Plane, kx: &[f32], ky: &[f32]) -> Plane {
+        let (w, h) = (src.width() as isize, src.height() as isize);
+        let (rx, ry) = ((kx.len() / 2) as isize, (ky.len() / 2) as isize);
+        let at = |p: &Plane, u: isize, v: isize| {
+            f64::from(p.get(u.clamp(0, w - 1), v.clamp(0, h - 1)).expect("in"))
+        };
+        let mut t = Plane::new(w as usize, h as usize);
+        for v in 0..h {
+            for u in 0..w {
+                let s: f64 = kx
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &k)| f64::from(k) * at(src, u + j as isize - rx, v))
+                    .sum();
+                t.row_mut(v as usize)[u as usize] = s as f32;
+            }
+        }
+        let mut d = Plane::new(w as usize, h as usize);
+        for v in 0..h {
+            for u in 0..w {
+                let s: f64 = ky
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &k)| f64::from(k) * at(&t, u, v + j as isize - ry))
+                    .sum();
+                d.row_mut(v as usize)[u as usize] = s as f32;
+            }
+        }
+        d
+    }
+
+    fn assert_close(got: &Plane, want: &Plane, rel: f32, what: &str) {
+        assert_eq!((got.width(), got.height()), (want.width(), want.height()));
+        // relative error, with an absolute floor of `rel` for values below 1 gray level
+        for (i, (&g, &e)) in got.data().iter().zip(want.data()).enumerate() {
+            assert!(
+                (g - e).abs() <= rel * e.abs().max(1.0),
+                "{what} at {i}: {g} vs {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn separable_blur_matches_naive_reference() {
+        let (mut t, mut d) = (Plane::default(), Plane::default());
+        // widths around the 8-lane block size, kernels as the detectors request (sigma 1.5, 2.0,
+        // 2.5), an asymmetric and an even kernel (general path), and the identity
+        for (w, h) in [(37usize, 23usize), (8, 8), (3, 17), (1, 1), (61, 2)] {
+            let p = noise_plane(w, h, (w * 31 + h) as u64);
+            for sigma in [1.5f32, 2.0, 2.5, 0.0] {
+                let k = gaussian_kernel(sigma);
+                gaussian_blur(&p, sigma, &mut t, &mut d);
+                assert_close(
+                    &d,
+                    &naive_separable(&p, &k, &k),
+                    1e-4,
+                    &format!("sigma {sigma} {w}x{h}"),
+                );
+            }
+            let (ka, kb) = ([0.1f32, 0.5, 0.2, 0.15, 0.05], [0.25f32, 0.75]);
+            convolve_separable(&p, &ka, &kb, &mut t, &mut d);
+            assert_close(&d, &naive_separable(&p, &ka, &kb), 1e-4, &format!("asym {w}x{h}"));
+            convolve_separable(&p, &kb, &ka, &mut t, &mut d);
+            assert_close(&d, &naive_separable(&p, &kb, &ka), 1e-4, &format!("even {w}x{h}"));
+        }
+    }
+
+    #[test]
+    fn ridge_matches_naive_reference() {
+        let p = noise_plane(45, 19, 7);
+        let (mut t, mut g, mut r) = (Plane::default(), Plane::default(), Plane::default());
+        gaussian_blur(&p, 1.0, &mut t, &mut g);
+        for cos2 in [0.0f32, 0.75] {
+            r.data_mut().fill(f32::NAN); // stale contents must not leak through
+            ridge_strength(&g, cos2, &mut r);
+            for v in 0..19isize {
+                for u in 0..45isize {
+                    let want = if u == 0 || v == 0 || u == 44 || v == 18 {
+                        0.0
+                    } else {
+                        let x = |du: isize, dv: isize| g.get(u + du, v + dv).expect("in");
+                        let iuu = x(-1, 0) - 2.0 * x(0, 0) + x(1, 0);
+                        let ivv = x(0, -1) - 2.0 * x(0, 0) + x(0, 1);
+                        let iuv = 0.25 * (x(1, 1) - x(-1, 1) - x(1, -1) + x(-1, -1));
+                        let disc = (0.25 * (iuu - ivv) * (iuu - ivv) + iuv * iuv).sqrt();
+                        let (l1, l2) = (0.5 * (iuu + ivv) - disc, 0.5 * (iuu + ivv) + disc);
+                        let s = -l1 - l2.abs();
+                        if s > 0.0 && (cos2 <= 0.0 || -ivv >= cos2 * -l1) {
+                            s
+                        } else {
+                            0.0
+                        }
+                    };
+                    assert_eq!(r.get(u, v), Some(want), "{u} {v}");
+                }
+            }
+        }
     }
 }

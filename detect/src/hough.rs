@@ -74,6 +74,8 @@ impl HoughLine {
 pub struct HoughScratch {
     acc: Vec<f32>,
     trig: Vec<(f32, f32)>,
+    /// Voting pixels `(u - uc, v - vc, weight - threshold)`, in row-major scan order.
+    voters: Vec<(f32, f32, f32)>,
 }
 
 /// Weighted Hough transform of `weights` (e.g. ridge strength) over the angle range; returns up to
@@ -101,23 +103,34 @@ pub fn hough_lines(weights: &Plane, opts: &HoughOptions, scratch: &mut HoughScra
     let inv = (1.0 / opts.rho_step_px) as f32;
     let off = (rho_max / opts.rho_step_px) as f32;
     let thr = opts.vote_threshold;
+    // Collect the voters first (a cheap scan; most pixels are below the threshold), then vote
+    // angle by angle: each accumulator row stays in L1 and every bin still receives its votes in
+    // the same (pixel scan) order, so the sums are bit-identical to pixel-major voting.
+    scratch.voters.clear();
     for v in 0..h {
         let dv = (v as f64 - vc) as f32;
         for (u, &wt) in weights.row(v).iter().enumerate() {
-            if wt <= thr {
-                continue;
+            // `!(wt <= thr)` keeps NaN weights voting, as before
+            if !(wt <= thr) {
+                scratch.voters.push(((u as f64 - uc) as f32, dv, wt - thr));
             }
-            let wt = wt - thr;
-            let du = (u as f64 - uc) as f32;
-            for (acc_row, &(s, c)) in scratch.acc.chunks_exact_mut(n_r).zip(&scratch.trig) {
-                let r = (c * dv - s * du) * inv + off;
+        }
+    }
+    for (acc_row, &(s, c)) in scratch.acc.chunks_exact_mut(n_r).zip(&scratch.trig) {
+        for &(du, dv, wt) in &scratch.voters {
+            let r = (c * dv - s * du) * inv + off;
+            // r >= 0 in practice (off covers the image's half diagonal): truncation is floor
+            // there and avoids a libm call; the fallback keeps negative r exact.
+            let (i, f) = if r >= 0.0 {
+                let i = r as usize;
+                (i, r - i as f32)
+            } else {
                 let r0 = r.floor();
-                let f = r - r0;
-                let i = r0 as usize;
-                if let Some(pair) = acc_row.get_mut(i..i + 2) {
-                    pair[0] += wt * (1.0 - f);
-                    pair[1] += wt * f;
-                }
+                (r0 as usize, r - r0)
+            };
+            if let Some(pair) = acc_row.get_mut(i..i + 2) {
+                pair[0] += wt * (1.0 - f);
+                pair[1] += wt * f;
             }
         }
     }
@@ -126,10 +139,13 @@ pub fn hough_lines(weights: &Plane, opts: &HoughOptions, scratch: &mut HoughScra
     let mut order: Vec<usize> = Vec::new();
     for t in 0..n_t {
         for r in 1..n_r - 1 {
-            let v0 = at(t, r);
-            if v0 <= 0.0 {
+            let i0 = t * n_r + r;
+            let v0 = scratch.acc[i0];
+            // quick rejects by the row neighbours (the same test as the full 3x3 loop below)
+            if v0 <= 0.0 || scratch.acc[i0 - 1] >= v0 || scratch.acc[i0 + 1] > v0 {
                 continue;
             }
+            let v0 = f64::from(v0);
             let mut is_max = true;
             'nb: for tt in t.saturating_sub(1)..(t + 2).min(n_t) {
                 for rr in r - 1..=r + 1 {
@@ -233,5 +249,117 @@ mod tests {
             &mut HoughScratch::default()
         )
         .is_empty());
+    }
+
+    /// Straightforward reference: pixel-major voting with `floor`, brute-force 3x3 maxima, same
+    /// interpolation and suppression.
+    fn naive_hough(weights: &Plane, opts: &HoughOptions) -> Vec<HoughLine> {
+        let (w, h) = (weights.width(), weights.height());
+        let (a0, a1) = (opts.angle_range_deg.0, opts.angle_range_deg.1);
+        let n_t = ((a1 - a0) / opts.angle_step_deg).round() as usize + 1;
+        let (uc, vc) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let rho_max = 0.5 * ((w * w + h * h) as f64).sqrt() + 2.0;
+        let n_r = (2.0 * rho_max / opts.rho_step_px).ceil() as usize + 2;
+        let (inv, off) = (
+            (1.0 / opts.rho_step_px) as f32,
+            (rho_max / opts.rho_step_px) as f32,
+        );
+        let mut acc = vec![0.0f32; n_t * n_r];
+        for v in 0..h {
+            for u in 0..w {
+                let wt = weights.row(v)[u];
+                if wt <= opts.vote_threshold {
+                    continue;
+                }
+                for t in 0..n_t {
+                    let a = (a0 + t as f64 * opts.angle_step_deg).to_radians();
+                    let (s, c) = (a.sin() as f32, a.cos() as f32);
+                    let r = (c * (v as f64 - vc) as f32 - s * (u as f64 - uc) as f32) * inv + off;
+                    let i = r.floor() as usize;
+                    let f = r - r.floor();
+                    acc[t * n_r + i] += (wt - opts.vote_threshold) * (1.0 - f);
+                    acc[t * n_r + i + 1] += (wt - opts.vote_threshold) * f;
+                }
+            }
+        }
+        let at = |t: usize, r: usize| f64::from(acc[t * n_r + r]);
+        let mut order = Vec::new();
+        for t in 0..n_t {
+            for r in 1..n_r - 1 {
+                let i0 = t * n_r + r;
+                let nb = (t.saturating_sub(1)..(t + 2).min(n_t))
+                    .flat_map(|tt| (r - 1..=r + 1).map(move |rr| (tt, rr)));
+                let beaten = nb
+                    .filter(|&(tt, rr)| tt * n_r + rr != i0)
+                    .any(|(tt, rr)| at(tt, rr) > at(t, r) || (at(tt, rr) == at(t, r) && tt * n_r + rr < i0));
+                if at(t, r) > 0.0 && !beaten {
+                    order.push(i0);
+                }
+            }
+        }
+        order.sort_by(|&a, &b| acc[b].total_cmp(&acc[a]).then(a.cmp(&b)));
+        let mut peaks: Vec<HoughLine> = Vec::new();
+        for idx in order {
+            if peaks.len() >= opts.max_peaks {
+                break;
+            }
+            let (t, r) = (idx / n_r, idx % n_r);
+            let interp = |m: f64, c: f64, p: f64| {
+                let d = m - 2.0 * c + p;
+                if d < 0.0 {
+                    (0.5 * (m - p) / d).clamp(-0.5, 0.5)
+                } else {
+                    0.0
+                }
+            };
+            let dt = if t > 0 && t + 1 < n_t {
+                interp(at(t - 1, r), at(t, r), at(t + 1, r))
+            } else {
+                0.0
+            };
+            let dr = interp(at(t, r - 1), at(t, r), at(t, r + 1));
+            let line = HoughLine {
+                angle_deg: a0 + (t as f64 + dt) * opts.angle_step_deg,
+                rho_px: (r as f64 + dr - off as f64) * opts.rho_step_px,
+                votes: at(t, r),
+                centre_px: (uc, vc),
+            };
+            if !peaks.iter().any(|p| {
+                (p.angle_deg - line.angle_deg).abs() < opts.min_separation.0
+                    && (p.rho_px - line.rho_px).abs() < opts.min_separation.1
+            }) {
+                peaks.push(line);
+            }
+        }
+        peaks
+    }
+
+    #[test]
+    fn peaks_equal_naive_reference_on_a_noisy_image() {
+        let mut p = Plane::new(173, 97);
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for v in 0..97 {
+            for o in p.row_mut(v) {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                *o = (x % 1000) as f32 / 1000.0;
+            }
+        }
+        draw_line(&mut p, 6.5, 20.0, 3.0);
+        draw_line(&mut p, -11.0, 80.0, 2.0);
+        draw_line(&mut p, 1.0, 50.0, 1.5);
+        for (thr, step) in [(0.0f32, 0.5f64), (0.9, 0.5), (0.95, 0.25)] {
+            let opts = HoughOptions {
+                vote_threshold: thr,
+                angle_step_deg: step,
+                max_peaks: 8,
+                ..Default::default()
+            };
+            let got = hough_lines(&p, &opts, &mut HoughScratch::default());
+            let want = naive_hough(&p, &opts);
+            assert!(want.len() >= 3);
+            assert_eq!(got, want, "threshold {thr}");
+        }
     }
 }

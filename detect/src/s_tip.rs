@@ -11,7 +11,10 @@
 //!    gives the subpixel end point;
 //! 4. score from the shaft's brightness over its surroundings, the sharpness of its end, straightness
 //!    and length; the best candidate wins, preferring the topmost of parallel lines ending together
-//!    (reverberations repeat the echo below the needle);
+//!    (reverberations repeat the echo below the needle; compared on the refined lines);
+//!    with the tip end automatic (`tip_toward_positive_u: None`, the default) each line is read
+//!    both ways and the better reading kept (the shaft reaches the border on the entry side, the
+//!    tip ends inside the image with background after it);
 //! 5. the end point is shifted by `axis_offset_px` along `+v` (away from the transducer) to the axis.
 
 use image::GrayImage;
@@ -42,8 +45,12 @@ pub struct STipOptions {
     pub ridge_sigma_px: f32,
     /// Shortest visible shaft accepted, pixels (default 40).
     pub min_length_px: f64,
-    /// `true` (default): the needle enters from the left, the tip is the end toward `+u`.
-    pub tip_toward_positive_u: bool,
+    /// Which end of the shaft is the tip. `Some(true)`: the needle enters from the left, the tip
+    /// is the end toward `+u`; `Some(false)`: toward `-u`. `None` (default): automatic, each
+    /// candidate line is evaluated both ways and the better-scoring reading wins (the shaft
+    /// reaches the image border on the entry side and ends inside the image with a sharp falloff
+    /// at the tip).
+    pub tip_toward_positive_u: Option<bool>,
     /// Hough peaks evaluated as candidates (default 6).
     pub max_candidates: usize,
     /// Log-compression range of the display, dB over the 0..255 gray range (default 55). The end
@@ -61,7 +68,7 @@ impl Default for STipOptions {
             smooth_sigma_px: 1.5,
             ridge_sigma_px: 2.5,
             min_length_px: 40.0,
-            tip_toward_positive_u: true,
+            tip_toward_positive_u: None,
             max_candidates: 6,
             display_range_db: 55.0,
         }
@@ -99,12 +106,13 @@ struct Candidate {
     tip: (f64, f64),
     score: f64,
     line: Line2,
-    rho_px: f64,
     angle_deg: f64,
 }
 
 /// Half-height of the column search window around a candidate line, pixels.
 const SEARCH_HALF_PX: isize = 4;
+/// Image length that must follow the tip along the line, pixels.
+const MIN_TAIL_PX: f64 = 8.0;
 /// Half-length of the profile window for the edge fit, pixels.
 const EDGE_HALF_PX: f64 = 30.0;
 
@@ -157,10 +165,22 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
     };
     let lines = hough_lines(&scratch.ridge, &hopts, &mut scratch.hough);
     let mut cands: Vec<Candidate> = Vec::new();
+    let dirs: &[bool] = match opts.tip_toward_positive_u {
+        Some(true) => &[true],
+        Some(false) => &[false],
+        None => &[true, false],
+    };
     for l in &lines {
-        if let Some(c) = evaluate(l, opts, scratch) {
-            cands.push(c);
+        // both readings of a line in automatic mode: keep the better one
+        let mut best: Option<Candidate> = None;
+        for &pos in dirs {
+            if let Some(c) = evaluate(l, pos, opts, scratch) {
+                if best.is_none_or(|b| c.score > b.score) {
+                    best = Some(c);
+                }
+            }
         }
+        cands.extend(best);
     }
     let best = cands.iter().copied().max_by(|a, b| a.score.total_cmp(&b.score))?;
     // Reverberations repeat the echo below the needle: prefer the topmost parallel line with a
@@ -168,7 +188,10 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
     let mut chosen = best;
     for c in &cands {
         let parallel = (c.angle_deg - best.angle_deg).abs() < 2.0;
-        let above = c.rho_px < chosen.rho_px - 3.0 && c.rho_px > best.rho_px - 40.0;
+        // measured on the refined lines at the candidate's tip: two Hough peaks on one echo
+        // refine to the same line and must not count as a reverberation pair
+        let rise = |l: &Line2| l.v_at(c.tip.0).map_or(0.0, |v| v - c.tip.1);
+        let above = rise(&chosen.line) > 3.0 && rise(&best.line) < 40.0;
         let same_end = (c.tip.0 - best.tip.0).abs() < 25.0;
         if parallel && above && same_end && c.score >= 0.5 * best.score {
             chosen = *c;
@@ -262,7 +285,7 @@ fn sat(z: f64, z0: f64) -> f64 {
     }
 }
 
-fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Candidate> {
+fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScratch) -> Option<Candidate> {
     let img = &s.smooth;
     let (w, h) = (img.width(), img.height());
     // 1. column-wise ridge peaks near the Hough line, ordered from the entry side to the tip side
@@ -291,7 +314,7 @@ fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Cand
             value: if on_edge { f64::NAN } else { at(vb) },
         });
     }
-    if !opts.tip_toward_positive_u {
+    if !toward_pos {
         s.cols.reverse();
     }
     let n = s.cols.len();
@@ -361,7 +384,7 @@ fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Cand
     let init = Line2 { point: p0, dir: d0 };
     let fit = fit_line_robust(&s.pts, &s.wts, Some(init), 2.5, 6)?;
     let mut line = fit.line.toward_positive_u();
-    if !opts.tip_toward_positive_u {
+    if !toward_pos {
         line.dir = (-line.dir.0, -line.dir.1);
     }
     let shaft_pts = s.cols[k_start..k_end.saturating_sub(3)]
@@ -407,6 +430,9 @@ fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Cand
     if !(tip.0 >= -0.5 && tip.1 >= -0.5 && tip.0 <= w as f64 - 0.5 && tip.1 <= h as f64 - 0.5) {
         return None;
     }
+    // the tip ends the echo inside the image: some background must follow it (a reading whose
+    // "tip" is where the shaft leaves the image is the entry side read backwards)
+    profile_at(img, &line, t_tip + MIN_TAIL_PX)?;
     // 5. evidence: surroundings above the line (the side away from shadow and reverberations)
     s.bg.clear();
     let t_first = line.param((s.cols[k_start].u, s.cols[k_start].v));
@@ -516,7 +542,6 @@ fn evaluate(hl: &HoughLine, opts: &STipOptions, s: &mut SScratch) -> Option<Cand
         tip,
         score,
         line,
-        rho_px: hl.rho_px,
         angle_deg: hl.angle_deg,
     })
 }
@@ -579,6 +604,40 @@ mod tests {
             );
             assert!(d.score >= 0.3, "{d:?}");
         }
+    }
+
+    #[test]
+    fn tip_end_is_automatic_for_needles_entering_from_either_side() {
+        let mut sc = SScratch::default();
+        let tip = (250.3, 140.6);
+        let f = render(tip, 5.0, 40.0, 4);
+        let mirrored = image::imageops::flip_horizontal(&f);
+        let want = ((f.width() - 1) as f64 - tip.0, tip.1);
+        let opts = STipOptions {
+            display_range_db: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(opts.tip_toward_positive_u, None);
+        let d = detect_s_tip(&f, &opts, &mut sc).expect("found");
+        assert!((d.u - tip.0).abs() < 0.7 && (d.v - tip.1).abs() < 0.5, "{d:?}");
+        let d = detect_s_tip(&mirrored, &opts, &mut sc).expect("found");
+        assert!(
+            (d.u - want.0).abs() < 0.7 && (d.v - want.1).abs() < 0.5,
+            "{d:?} vs {want:?}"
+        );
+        // forcing the wrong end does not report the tip
+        let wrong = STipOptions {
+            tip_toward_positive_u: Some(true),
+            ..opts.clone()
+        };
+        let d = detect_s_tip(&mirrored, &wrong, &mut sc);
+        assert!(d.is_none_or(|d| (d.u - want.0).abs() > 5.0), "{d:?}");
+        let right = STipOptions {
+            tip_toward_positive_u: Some(false),
+            ..opts
+        };
+        let d = detect_s_tip(&mirrored, &right, &mut sc).expect("found");
+        assert!((d.u - want.0).abs() < 0.7, "{d:?}");
     }
 
     #[test]

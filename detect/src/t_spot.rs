@@ -10,8 +10,11 @@
 //!    intensity-weighted centroid (the subpixel centre), the contrast against a ring around it (the
 //!    ring leaves out the tail sector; neighbouring structures such as screen text raise the ring),
 //!    and the comet tail's brightness as extra evidence;
+//!    compact, clean, unshadowed spots keep a floor on the tail factor (weak echoes in speckle
+//!    show no reverberations; calcifications cast a shadow and do not get it);
 //! 4. scores, non-maximum suppression by `min_separation_px`, best first;
-//! 5. the centre is shifted by `axis_offset_px` radially away from the apex (to the needle axis).
+//! 5. the centre is shifted by `axis_offset_px` radially away from the apex (to the needle axis),
+//!    less the depth of the near wall's arc under the centroid (`arc_correction`).
 
 use image::GrayImage;
 
@@ -58,6 +61,21 @@ pub struct TSpotOptions {
     /// The centroid uses pixels within this distance of the peak along the beam, pixels
     /// (default 4: keeps reverberations one diameter deeper out of the centre).
     pub core_half_depth_px: f64,
+    /// Weight of the near-wall arc correction (default 1): the echo of a needle's near wall is an
+    /// arc of radius `axis_offset_px` curving away from the apex, so the centre's radial shift is
+    /// reduced by `arc_correction * (lateral variance of the core) / (2 axis_offset_px)`, pixels.
+    /// 0 disables it; no effect when `axis_offset_px` is 0.
+    pub arc_correction: f64,
+    /// Tail factor floor for compact, clean spots without a shadow below (default 0.8): the
+    /// score's comet-tail factor runs from 0.2 (no reverberations one diameter apart) to 1; a
+    /// weak needle echo lost in speckle shows no reverberations either, so spots whose low-level
+    /// region has a major standard deviation of at most `compact_radius_px` and whose radial
+    /// segment below is not darker than the surroundings (no shadow: calcifications have one)
+    /// get at least this factor. 0.2 or less disables it; only used when `axis_offset_px > 0`.
+    pub weak_tail_floor: f64,
+    /// Largest major standard deviation of a spot's low-level region for the weak-tail floor,
+    /// pixels (default 2.4: a needle echo after the spot-scale blur; larger blobs are tissue).
+    pub compact_radius_px: f64,
 }
 
 impl Default for TSpotOptions {
@@ -76,6 +94,9 @@ impl Default for TSpotOptions {
             core_half_depth_px: 4.0,
             core_level: 0.8,
             min_blur_ratio: 0.65,
+            arc_correction: 1.0,
+            weak_tail_floor: 0.8,
+            compact_radius_px: 2.4,
         }
     }
 }
@@ -210,6 +231,8 @@ struct Region {
     mean: (f64, f64),
     /// Weighted covariance eigenvalues (major, minor), pixels^2.
     eig: (f64, f64),
+    /// Weighted covariance `(cuu, cvv, cuv)`, pixels^2.
+    cov: (f64, f64, f64),
     /// The region reached the window's border.
     touches: bool,
 }
@@ -285,6 +308,7 @@ fn flood(
     Some(Region {
         mean: (mu, mv),
         eig: ((half_tr + disc).max(0.05), (half_tr - disc).max(0.05)),
+        cov: (cuu, cvv, cuv),
         touches,
     })
 }
@@ -344,6 +368,16 @@ fn evaluate_in(
         s,
     )?;
     let (cu, cv) = (u0 as f64 + core.mean.0, v0 as f64 + core.mean.1);
+    // The echo is an arc of the near wall (radius `axis_offset_px`) curving away from the apex:
+    // its centroid lies deeper than the arc's apex by about (lateral variance) / (2 radius).
+    let arc_depth = if opts.axis_offset_px > 0.0 {
+        let (pu, pv) = (-dv, du);
+        let (cuu, cvv, cuv) = core.cov;
+        let lat_var = (cuu * pu * pu + 2.0 * cuv * pu * pv + cvv * pv * pv).max(0.0);
+        (opts.arc_correction * lat_var / (2.0 * opts.axis_offset_px)).min(0.5 * opts.axis_offset_px)
+    } else {
+        0.0
+    };
     // ring just outside the low-level region and an annulus further out, leaving out the tail
     // sector (within 35 deg of the radial direction away from the apex)
     let ring_r = 2.0 * outer.eig.0.sqrt() + 3.0;
@@ -471,11 +505,24 @@ fn evaluate_in(
     } else {
         0.75 + 0.25 * sat(z_tail, 1.5)
     };
+    // A weak needle echo (low contrast, heavy speckle) may have no visible reverberations; if the
+    // spot is compact and clean (no clutter around) and casts no shadow, the missing tail is not
+    // held against it as hard. Calcifications cast a shadow (a dark segment radially below,
+    // `z_tail` well below the ring's mean) and keep the full penalty; elongated blobs as well.
+    let no_shadow = z_tail > -1.5;
+    let compact = outer.eig.0.sqrt() <= opts.compact_radius_px;
+    // (and blurred well beyond `min_blur_ratio`: crisp screen glyphs are compact and clean too)
+    let blurred = smooth_ratio >= opts.min_blur_ratio + 0.05;
+    let tail = if opts.axis_offset_px > 0.0 && tail_cont <= 0.6 && no_shadow && compact && blurred {
+        tail.max(opts.weak_tail_floor)
+    } else {
+        tail
+    };
     let crisp = ((smooth_ratio - opts.min_blur_ratio) / 0.15 + 1.0).clamp(0.0, 1.0);
     let score = sat(z, 4.5) * shape * clear * reverb * tail * crisp;
     Some(Detection {
-        u: cu + opts.axis_offset_px * du,
-        v: cv + opts.axis_offset_px * dv,
+        u: cu + (opts.axis_offset_px - arc_depth) * du,
+        v: cv + (opts.axis_offset_px - arc_depth) * dv,
         score: score.clamp(0.0, 1.0),
     })
 }
@@ -535,6 +582,55 @@ mod tests {
             (d[0].u - tip.0).abs() < 0.3 && (d[0].v - tip.1 - 5.0).abs() < 0.3,
             "{d:?}"
         );
+    }
+
+    /// The near wall of a needle (axis at `c`, radius `r`, beams along +v): a specular arc whose
+    /// brightness falls off away from the point facing the transducer, over noise.
+    fn render_arc(c: (f64, f64), r: f64, noise: f64, seed: u64) -> GrayImage {
+        let mut rng = Rng(seed | 1);
+        GrayImage::from_fn(320, 240, |x, y| {
+            let mut val = 30.0 + noise * (rng.next() - 0.5);
+            let (du, dv) = (x as f64 - c.0, y as f64 - c.1);
+            // blur the arc with a Gaussian point-spread function by sampling it densely
+            let mut acc = 0.0;
+            for k in -40..=40 {
+                let a = k as f64 * 0.025; // angle from the point facing the transducer, rad
+                let (pu, pv) = (r * a.sin(), -r * a.cos());
+                let w = (-(a / 0.6).powi(2)).exp();
+                acc += w
+                    * (-((du - pu).powi(2) / (2.0 * 2.2 * 2.2) + (dv - pv).powi(2) / (2.0 * 1.4 * 1.4)))
+                        .exp();
+            }
+            val += 180.0 * acc / 20.0;
+            image::Luma([val.clamp(0.0, 255.0) as u8])
+        })
+    }
+
+    #[test]
+    fn arc_correction_removes_the_near_wall_bias() {
+        let c = (160.3, 120.6);
+        let r = 6.0;
+        let f = render_arc(c, r, 20.0, 9);
+        let mut sc = TScratch::default();
+        let opts = TSpotOptions {
+            axis_offset_px: r,
+            apex_px: Some((160.3, -300.0)),
+            ..Default::default()
+        };
+        // (no reverberations are drawn: the scores are low; the geometry is what is tested)
+        let d = t_spot_candidates(&f, &opts, &mut sc);
+        let plain = t_spot_candidates(
+            &f,
+            &TSpotOptions {
+                arc_correction: 0.0,
+                ..opts.clone()
+            },
+            &mut sc,
+        );
+        assert!(!d.is_empty() && !plain.is_empty(), "{d:?} {plain:?}");
+        let (e, e0) = ((d[0].v - c.1).abs(), (plain[0].v - c.1).abs());
+        assert!(e < 0.2 && (d[0].u - c.0).abs() < 0.2, "{d:?} vs {c:?}");
+        assert!(e0 > e + 0.05, "without the correction {e0} px, with {e} px");
     }
 
     #[test]

@@ -54,6 +54,9 @@ const SPEC: Targets = Targets {
 
 struct Tally {
     errs: Vec<f64>,
+    /// Sums of detection minus label, pixels (for the mean bias).
+    du: f64,
+    dv: f64,
     needles: usize,
     found: usize,
     empty: usize,
@@ -64,6 +67,8 @@ impl Tally {
     fn new() -> Tally {
         Tally {
             errs: Vec::new(),
+            du: 0.0,
+            dv: 0.0,
             needles: 0,
             found: 0,
             empty: 0,
@@ -84,6 +89,8 @@ impl Tally {
                 if let Some(d) = d {
                     self.found += 1;
                     self.errs.push((d.0 - l.0).hypot(d.1 - l.1));
+                    self.du += d.0 - l.0;
+                    self.dv += d.1 - l.1;
                 }
             }
             (None, d) => {
@@ -97,7 +104,15 @@ impl Tally {
         self.check_with(name, SPEC);
     }
 
+    /// Mean detection minus label `(du, dv)`, pixels.
+    fn bias(&self) -> (f64, f64) {
+        let n = self.found.max(1) as f64;
+        (self.du / n, self.dv / n)
+    }
+
     fn check_with(mut self, name: &str, t: Targets) {
+        let (bu, bv) = self.bias();
+        eprintln!("{name}: mean bias du {bu:+.3} px, dv {bv:+.3} px");
         let (med, p95) = median_p95(&mut self.errs);
         let found = self.found as f64 / self.needles.max(1) as f64;
         let fp = self.false_pos as f64 / self.empty.max(1) as f64;
@@ -147,6 +162,28 @@ fn s_plane_synthetic_accuracy() {
         t.add(l, d);
     }
     t.check("S synthetic");
+}
+
+/// The same S frames mirrored left-right (the needle enters from the right, the tip points to
+/// `-u`): the default automatic tip end must meet the same targets.
+#[test]
+fn s_plane_synthetic_accuracy_needle_from_the_right() {
+    let opts = s_opts();
+    assert_eq!(opts.tip_toward_positive_u, None);
+    let results: Vec<_> = scenes(60, 50, true)
+        .into_par_iter()
+        .map_init(SScratch::default, |sc, (scene, seed)| {
+            let (img, label) = s_frame(&scene, seed);
+            let img = image::imageops::flip_horizontal(&img);
+            let label = label.map(|(u, v)| ((img.width() - 1) as f64 - u, v));
+            (label, detect_s_tip(&img, &opts, sc).map(|d| (d.u, d.v)))
+        })
+        .collect();
+    let mut t = Tally::new();
+    for (l, d) in results {
+        t.add(l, d);
+    }
+    t.check("S synthetic, mirrored");
 }
 
 #[test]
@@ -301,32 +338,33 @@ fn sim_fixture_accuracy() {
             }
         }
     }
-    // S: the low-contrast frames (needle echo -16 dB) are the hard part: one of three scores
-    // below min_score, the others end up to ~4 px early (speckle at the weak echo's end).
+    // S: the low-contrast frames (needle echo -16 dB) are the hard part: all are found (one was
+    // lost before the reverberation preference compared refined lines), the tip of one ends up
+    // ~4 px early (speckle at the weak echo's end), so p95 is above the 2 px target.
     if ts.needles + ts.empty > 0 {
-        ts.check_with(
-            "S sim fixtures",
-            Targets {
-                found: 0.9,
-                p95_px: 4.5,
-                ..SPEC
-            },
-        );
+        ts.check_with("S sim fixtures", Targets { p95_px: 2.5, ..SPEC });
     }
+    // T: no systematic radial offset (the near-wall arc correction; before it: dv +0.23 px).
+    let (bu, bv) = tt.bias();
+    assert!(
+        bu.abs() <= 0.3 && bv.abs() <= 0.3,
+        "T sim fixtures: bias ({bu}, {bv}) px"
+    );
     // T: in most fixtures the tip lies in the plane and the needle is tilted up to ~15 deg from
     // the plane normal. The elevation beam (sigma 1 mm) then sees only the shaft behind the tip,
     // whose cross-sections smear toward the shaft by about 0.8 sigma tan(tilt) (1-2 px): a bias a
     // single frame cannot resolve. Crossing needles (out-of-plane cases) are within 0.7 px.
-    // Found: the low-contrast (-16 dB) and two heavy-speckle spots score below min_score
-    // (their candidates lie within 2 px of the label) and one decoy frame loses to a
-    // calcification: 11 of 17 found (measured; raising this is open work).
+    // Found: 14 of 17 (measured; 11 before the weak-tail floor for compact, clean spots without
+    // a shadow). Still missed: two low-contrast spots (scores 0.27, 0.28) and one decoy frame
+    // whose needle echo is not a candidate at all (the best candidate there, a calcification with
+    // a shadow, scores 0.14 and is rejected).
     if tt.needles + tt.empty > 0 {
         tt.check_with(
             "T sim fixtures",
             Targets {
-                found: 0.6,
-                median_px: 2.0,
-                p95_px: 3.0,
+                found: 0.8,
+                median_px: 1.6,
+                p95_px: 2.0,
                 ..SPEC
             },
         );

@@ -26,6 +26,8 @@ use image::GrayImage;
 const MAX_HEADER_BYTES: usize = 256 << 20;
 /// Largest decoded pixel payload accepted, in bytes (guards allocations against garbage headers).
 const MAX_PIXEL_BYTES: u64 = 8 << 30;
+/// Frame buffers are reserved up to this size before their data is read, then grow as it arrives.
+const READ_CHUNK_BYTES: usize = 16 << 20;
 
 /// Errors of the PLUS sequence reader. Every variant names the file.
 #[derive(Debug, thiserror::Error)]
@@ -240,21 +242,16 @@ impl SequenceReader {
     fn read_frame(&mut self) -> Result<GrayImage, MhaError> {
         let h = &self.header;
         let n = h.width as usize * h.height as usize;
-        let mut pixels = vec![0u8; n];
-        let mut got = 0usize;
-        while got < n {
-            match self.data.read(&mut pixels[got..]) {
-                Ok(0) => break,
-                Ok(k) => got += k,
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                Err(e) => {
-                    return Err(MhaError::Data {
-                        path: h.path.clone(),
-                        message: format!("frame {}: {e}", self.next),
-                    })
-                }
-            }
+        // The buffer grows with the data actually read: a header claiming huge frames over a few
+        // bytes of data must fail as truncated, not allocate gigabytes first.
+        let mut pixels = Vec::with_capacity(n.min(READ_CHUNK_BYTES));
+        if let Err(e) = (&mut self.data).take(n as u64).read_to_end(&mut pixels) {
+            return Err(MhaError::Data {
+                path: h.path.clone(),
+                message: format!("frame {}: {e}", self.next),
+            });
         }
+        let got = pixels.len();
         if got < n {
             return Err(MhaError::Data {
                 path: h.path.clone(),

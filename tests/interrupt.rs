@@ -1,0 +1,341 @@
+//! Nothing lost: `truscal calibrate` killed (SIGKILL, SIGINT) at several points of a run on a
+//! rendered session leaves the output folder with either the complete previous output or no
+//! calibration.json, never a partial file, and no stray files that look like outputs; a rerun
+//! into a non-empty output folder is refused unless --force.
+
+mod reliability_common;
+
+use std::os::unix::process::ExitStatusExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use reliability_common::{calibrate, calibrate_cmd, read_json, render_session};
+use truscal_pipeline::tracks::Tracks;
+use truscal_sim::SimOptions;
+
+/// The files `truscal calibrate` writes into its output folder (besides them, e.g. report.html,
+/// whatever a complete run writes).
+const OUTPUTS: [&str; 2] = ["calibration.json", "tracks.csv"];
+
+fn session() -> &'static Path {
+    static S: OnceLock<PathBuf> = OnceLock::new();
+    S.get_or_init(|| {
+        render_session(
+            "interrupt-session",
+            &SimOptions {
+                seed: 51,
+                ..SimOptions::default()
+            },
+        )
+    })
+}
+
+/// The names in `dir`, sorted.
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = match std::fs::read_dir(dir) {
+        Ok(rd) => rd
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect(),
+        Err(_) => Vec::new(),
+    };
+    v.sort();
+    v
+}
+
+/// A temporary file of the atomic writer: `.<name>.<pid>.<n>.tmp` (hidden).
+fn is_temp(name: &str) -> bool {
+    name.starts_with('.') && name.ends_with(".tmp")
+}
+
+/// The names a complete run writes into an empty folder.
+fn complete_outputs() -> &'static [String] {
+    static N: OnceLock<Vec<String>> = OnceLock::new();
+    N.get_or_init(|| {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let out = tmp.path().join("out");
+        let o = calibrate(session(), &out, &[], &[]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let n = names(&out);
+        for must in OUTPUTS {
+            assert!(
+                n.iter().any(|x| x == must),
+                "a complete run wrote no {must}: {n:?}"
+            );
+        }
+        assert!(n.iter().all(|x| !is_temp(x)), "a complete run left {n:?}");
+        n
+    })
+}
+
+/// Checks an output folder after an interrupted run: every visible file is an output of a
+/// complete run, calibration.json and tracks.csv complete and parseable; hidden files are only
+/// the writer's temporary files.
+fn check_folder(out: &Path, what: &str) {
+    for name in names(out) {
+        if is_temp(&name) {
+            continue;
+        }
+        assert!(
+            complete_outputs().contains(&name),
+            "{what}: unexpected file {name}"
+        );
+        let bytes = std::fs::read(out.join(&name)).expect("read");
+        match name.as_str() {
+            "calibration.json" => {
+                let v: serde_json::Value = serde_json::from_slice(&bytes).unwrap_or_else(|e| {
+                    panic!("{what}: partial calibration.json ({} bytes): {e}", bytes.len())
+                });
+                assert_eq!(v["format"], "calibration/1", "{what}");
+                assert!(
+                    v["planes"]["S"]["image_to_flange"].is_array(),
+                    "{what}: incomplete"
+                );
+            }
+            "tracks.csv" => {
+                let t = Tracks::parse(&bytes, Path::new(&name), None, None)
+                    .unwrap_or_else(|e| panic!("{what}: partial tracks.csv: {e}"));
+                assert!(!t.is_empty(), "{what}: empty tracks.csv");
+                assert!(bytes.ends_with(b"\n"), "{what}: tracks.csv cut");
+            }
+            _ => {}
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Sig {
+    Kill,
+    Int,
+}
+
+/// When to send the signal.
+#[derive(Debug, Clone, Copy)]
+enum When {
+    /// This long after the start.
+    After(Duration),
+    /// As soon as the output folder changed this many times (a file created, renamed or
+    /// rewritten): inside the writing of the outputs.
+    Changes(usize),
+}
+
+/// (name, length, modification time) of every entry of `dir`.
+fn snapshot(dir: &Path) -> Vec<(String, u64, Option<std::time::SystemTime>)> {
+    let mut v: Vec<_> = match std::fs::read_dir(dir) {
+        Ok(rd) => rd
+            .flatten()
+            .map(|e| {
+                let m = e.metadata().ok();
+                (
+                    e.file_name().to_string_lossy().into_owned(),
+                    m.as_ref().map_or(0, |m| m.len()),
+                    m.and_then(|m| m.modified().ok()),
+                )
+            })
+            .collect(),
+        Err(_) => Vec::new(),
+    };
+    v.sort();
+    v
+}
+
+/// Starts `truscal calibrate`, sends `sig` at `when` if it still runs; returns whether it was
+/// still running when signalled.
+fn interrupted_run(out: &Path, extra: &[&str], sig: Sig, when: When) -> bool {
+    let mut last = snapshot(out);
+    let mut child = calibrate_cmd(session(), out, extra, &[])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let started = Instant::now();
+    let mut changes = 0;
+    loop {
+        if child.try_wait().expect("try_wait").is_some() {
+            break;
+        }
+        match when {
+            When::After(d) if started.elapsed() >= d => break,
+            When::After(_) => std::thread::sleep(Duration::from_millis(2)),
+            When::Changes(k) => {
+                std::thread::sleep(Duration::from_millis(1));
+                let now = snapshot(out);
+                if now != last {
+                    changes += 1;
+                    last = now;
+                    if changes >= k {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    let running = child.try_wait().expect("try_wait").is_none();
+    if running {
+        match sig {
+            Sig::Kill => child.kill().expect("kill"),
+            Sig::Int => {
+                let s = Command::new("kill")
+                    .args(["-INT", &child.id().to_string()])
+                    .status()
+                    .expect("kill -INT");
+                assert!(s.success());
+            }
+        }
+    }
+    let status = child.wait().expect("wait");
+    if running {
+        let ok = match sig {
+            Sig::Kill => status.signal() == Some(9),
+            // Default action, or a handler that exits with 128 + 2 (or finishes cleanly).
+            Sig::Int => status.signal() == Some(2) || status.code() == Some(130) || status.success(),
+        };
+        assert!(ok, "{sig:?} at {when:?}: {status:?}");
+    }
+    running
+}
+
+const fn ms(n: u64) -> When {
+    When::After(Duration::from_millis(n))
+}
+
+/// During loading and detection, then while the outputs are being written.
+const POINTS: [(Sig, When); 9] = [
+    (Sig::Kill, ms(0)),
+    (Sig::Int, ms(30)),
+    (Sig::Kill, ms(200)),
+    (Sig::Int, ms(600)),
+    (Sig::Kill, ms(1200)),
+    (Sig::Kill, When::Changes(1)),
+    (Sig::Int, When::Changes(1)),
+    (Sig::Kill, When::Changes(2)),
+    (Sig::Int, When::Changes(3)),
+];
+
+/// Killed while re-running into a folder with a complete earlier output (--force): the folder
+/// always holds that output complete (the run is deterministic, so a finished rewrite is the
+/// same bytes); a final run leaves no temporary file behind.
+#[test]
+fn killed_rerun_keeps_the_previous_output_complete() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("out");
+    let t0 = Instant::now();
+    let o = calibrate(session(), &out, &[], &[]);
+    let full_run = t0.elapsed();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let all = complete_outputs();
+    assert_eq!(names(&out), all, "outputs of a complete run");
+    let before: Vec<Vec<u8>> = all
+        .iter()
+        .map(|n| std::fs::read(out.join(n)).expect("output"))
+        .collect();
+    let mut hit = 0;
+    for (sig, when) in POINTS {
+        let what = format!("{sig:?} at {when:?} (full run {full_run:?})");
+        hit += usize::from(interrupted_run(&out, &["--force"], sig, when));
+        check_folder(&out, &what);
+        for (name, old) in all.iter().zip(&before) {
+            let now = std::fs::read(out.join(name)).unwrap_or_else(|_| panic!("{what}: {name} lost"));
+            assert!(now == *old, "{what}: {name} changed");
+        }
+    }
+    eprintln!(
+        "rerun: {hit} of {} signals hit a running calibrate (full run {full_run:?})",
+        POINTS.len()
+    );
+    assert!(
+        hit >= 5,
+        "only {hit} of {} signals hit a running calibrate (full run {full_run:?})",
+        POINTS.len()
+    );
+    let o = calibrate(session(), &out, &["--force"], &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(names(&out), all, "stray files left");
+}
+
+/// Killed on a first run into a new folder: afterwards there is no calibration.json or a
+/// complete one, never a partial file; the folder is then reused (or refused while it holds
+/// outputs, unless --force).
+#[test]
+fn killed_first_run_leaves_no_partial_output() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut hit = 0;
+    for (i, (sig, when)) in POINTS.into_iter().enumerate() {
+        let out = tmp.path().join(format!("out{i}"));
+        let what = format!("{sig:?} at {when:?}");
+        hit += usize::from(interrupted_run(&out, &[], sig, when));
+        check_folder(&out, &what);
+        if i == 0 {
+            // Rerun without --force: allowed when no output was written (stale temporary files
+            // of the killed writer do not count and are removed).
+            let visible = names(&out).iter().any(|n| !is_temp(n));
+            let o = calibrate(session(), &out, &[], &[]);
+            assert_eq!(
+                o.status.success(),
+                !visible,
+                "{what}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            if o.status.success() {
+                read_json(&out);
+                assert!(
+                    names(&out).iter().all(|n| !is_temp(n)),
+                    "{what}: {:?}",
+                    names(&out)
+                );
+            }
+        }
+    }
+    eprintln!(
+        "first run: {hit} of {} signals hit a running calibrate",
+        POINTS.len()
+    );
+    assert!(
+        hit >= 5,
+        "only {hit} of {} signals hit a running calibrate",
+        POINTS.len()
+    );
+}
+
+/// A rerun into a folder holding outputs is refused before any work unless --force, and leaves
+/// the outputs untouched; with --force it succeeds.
+#[test]
+fn rerun_into_non_empty_folder_needs_force() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("out");
+    std::fs::create_dir_all(&out).expect("mkdir");
+    // Temporary files left by a killed writer (pid above any Linux pid_max) do not count.
+    let stale = format!(".calibration.json.{}.0.tmp", u32::MAX);
+    std::fs::write(out.join(&stale), b"{\"format\": \"calib").expect("stale temp");
+    let o = calibrate(session(), &out, &[], &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!out.join(&stale).exists(), "stale temporary file kept");
+    let before = std::fs::read(out.join("calibration.json")).expect("json");
+
+    let t0 = Instant::now();
+    let o = calibrate(session(), &out, &[], &[]);
+    let refused_in = t0.elapsed();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("not empty") && stderr.contains("force"),
+        "{stderr}"
+    );
+    assert!(std::fs::read(out.join("calibration.json")).expect("json") == before);
+    assert!(
+        refused_in < Duration::from_secs(1),
+        "refused only after {refused_in:?} (before detection?)"
+    );
+
+    // A folder with any other file is not empty either.
+    let other = tmp.path().join("other");
+    std::fs::create_dir_all(&other).expect("mkdir");
+    std::fs::write(other.join("notes.txt"), b"mine").expect("write");
+    assert_eq!(calibrate(session(), &other, &[], &[]).status.code(), Some(2));
+    assert!(!other.join("calibration.json").exists());
+
+    let o = calibrate(session(), &out, &["--force"], &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    read_json(&out);
+}
