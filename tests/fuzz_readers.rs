@@ -924,7 +924,6 @@ fn t_detector_never_panics() {
 /// `filters::gaussian_kernel` (sigma inf), `filters::box_blur` (radius near `usize::MAX`) and
 /// `hough::hough_lines` (angle range +-1e300).
 #[test]
-#[ignore = "truscal-detect hangs, returns NaN or overflows on non-finite/extreme options: reported"]
 fn detectors_never_panic_on_non_finite_or_extreme_options() {
     run_detector(
         0x5eed_0033,

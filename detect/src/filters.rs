@@ -4,12 +4,18 @@
 
 use crate::frame::Plane;
 
+/// Largest Gaussian sigma used, pixels (wider requests are clamped).
+pub const MAX_SIGMA_PX: f32 = 64.0;
+
 /// Normalised 1-D Gaussian kernel of standard deviation `sigma_px` (radius `ceil(3 sigma)`, at
-/// least 1). `sigma_px <= 0` gives the identity kernel `[1]`.
+/// least 1). `sigma_px <= 0` (or NaN) gives the identity kernel `[1]`; sigmas above
+/// [`MAX_SIGMA_PX`] (infinite included) are clamped to it.
 pub fn gaussian_kernel(sigma_px: f32) -> Vec<f32> {
     if !(sigma_px > 0.0) {
         return vec![1.0];
     }
+    // A wider blur than any frame needs would only overflow the kernel length.
+    let sigma_px = sigma_px.min(MAX_SIGMA_PX);
     let r = ((3.0 * sigma_px).ceil() as usize).max(1);
     let mut k: Vec<f32> = (0..=2 * r)
         .map(|i| (-((i as f32 - r as f32).powi(2)) / (2.0 * sigma_px * sigma_px)).exp())
@@ -129,6 +135,8 @@ pub fn gaussian_blur(src: &Plane, sigma_px: f32, tmp: &mut Plane, dst: &mut Plan
 /// Mean over a `(2 rx + 1) x (2 ry + 1)` box (running sums, O(1) per pixel) into `dst`. Borders clamp.
 pub fn box_blur(src: &Plane, rx: usize, ry: usize, tmp: &mut Plane, dst: &mut Plane) {
     let (w, h) = (src.width(), src.height());
+    // A radius beyond the image averages the same clamped pixels: cap it (no overflow).
+    let (rx, ry) = (rx.min(w.max(1)), ry.min(h.max(1)));
     tmp.resize(w, h);
     dst.resize(w, h);
     if w == 0 || h == 0 {

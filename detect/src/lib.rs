@@ -36,6 +36,10 @@ use rayon::prelude::*;
 pub use s_tip::{detect_s_tip, s_tip_candidate, SScratch, STipOptions};
 pub use t_spot::{detect_t_spots, t_spot_candidates, TScratch, TSpotOptions};
 
+/// Largest accepted echo-to-axis shift, pixels: a needle radius is a few pixels; options
+/// beyond this (or not finite) make the detectors report nothing found.
+pub const MAX_AXIS_OFFSET_PX: f64 = 1000.0;
+
 /// A detected needle axis point.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Detection {

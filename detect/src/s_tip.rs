@@ -125,7 +125,9 @@ pub fn detect_s_tip(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratc
 /// The best tip candidate whatever its score (for reporting the score of "not found" frames).
 pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Option<Detection> {
     let (w, h) = (frame.width() as usize, frame.height() as usize);
-    if w < 16 || h < 16 {
+    // A non-finite or absurd axis shift (more than any frame is wide) can only give
+    // meaningless pixels: nothing is found.
+    if w < 16 || h < 16 || !(opts.axis_offset_px.abs() <= crate::MAX_AXIS_OFFSET_PX) {
         return None;
     }
     scratch.img.load_gray(frame);
@@ -293,6 +295,10 @@ fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScrat
     let m = SEARCH_HALF_PX;
     for u in 0..w {
         let vl = hl.v_at(u as f64);
+        // Outside the rows (or not finite: a near-vertical line) before any integer cast.
+        if !(vl >= (m + 1) as f64 && vl < (h as isize - m - 2) as f64) {
+            continue;
+        }
         let vc = vl.round() as isize;
         if vc - m - 1 < 0 || vc + m + 1 >= h as isize {
             continue;

@@ -126,6 +126,11 @@ pub fn detect_t_spots(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut TScr
 
 /// All separated candidates whatever their score, best first (at most `max_candidates`).
 pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut TScratch) -> Vec<Detection> {
+    // A non-finite or absurd axis shift or apex can only give meaningless pixels.
+    let apex_ok = opts.apex_px.is_none_or(|(u, v)| u.is_finite() && v.is_finite() && u.abs() < 1e7 && v.abs() < 1e7);
+    if !(opts.axis_offset_px.abs() <= crate::MAX_AXIS_OFFSET_PX) || !apex_ok {
+        return Vec::new();
+    }
     let (w, h) = (frame.width() as usize, frame.height() as usize);
     if w < 8 || h < 8 {
         return Vec::new();
@@ -249,8 +254,8 @@ fn flood(
     s: &mut TScratch,
 ) -> Option<Region> {
     let (w, h) = (g.width(), g.height());
-    let (ulo, uhi) = (u0.saturating_sub(r), (u0 + r).min(w - 1));
-    let (vlo, vhi) = (v0.saturating_sub(r), (v0 + r).min(h - 1));
+    let (ulo, uhi) = (u0.saturating_sub(r), u0.saturating_add(r).min(w - 1));
+    let (vlo, vhi) = (v0.saturating_sub(r), v0.saturating_add(r).min(h - 1));
     s.epoch = s.epoch.wrapping_add(1);
     if s.epoch == 0 {
         s.mark.iter_mut().for_each(|m| *m = 0);

@@ -37,7 +37,7 @@ pub struct Args {
     #[arg(long, value_parser = parse_pair)]
     pub apex: Option<(f64, f64)>,
     /// Echo-to-axis shift in pixels (default: needle radius / spacing from session.toml, else 0).
-    #[arg(long)]
+    #[arg(long, value_parser = parse_offset)]
     pub axis_offset_px: Option<f64>,
     /// Also write each frame with its detection drawn to OUT/overlays/.
     #[arg(long)]
@@ -54,11 +54,23 @@ pub struct Args {
 }
 
 fn parse_pair(s: &str) -> Result<(f64, f64), String> {
-    let (a, b) = s
-        .split_once(',')
-        .ok_or_else(|| format!("expected U,V, got {s:?}"))?;
-    let p = |t: &str| t.trim().parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
+    let (a, b) = s.split_once(',').ok_or_else(|| format!("expected U,V, got {s:?}"))?;
+    let p = |t: &str| t.trim().parse::<f64>().map_err(|e| format!("{t:?}: {e}")).and_then(|x| finite(x, 1e7));
     Ok((p(a)?, p(b)?))
+}
+
+/// `x` when finite and within `+-limit`.
+fn finite(x: f64, limit: f64) -> Result<f64, String> {
+    if x.is_finite() && x.abs() <= limit {
+        Ok(x)
+    } else {
+        Err(format!("{x} is not a finite value within +-{limit}"))
+    }
+}
+
+fn parse_offset(s: &str) -> Result<f64, String> {
+    let x = s.trim().parse::<f64>().map_err(|e| format!("{s:?}: {e}"))?;
+    finite(x, truscal_detect::MAX_AXIS_OFFSET_PX)
 }
 
 impl Args {
