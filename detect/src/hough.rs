@@ -87,7 +87,12 @@ pub fn hough_lines(weights: &Plane, opts: &HoughOptions, scratch: &mut HoughScra
         opts.angle_range_deg.0.min(opts.angle_range_deg.1).max(-90.0),
         opts.angle_range_deg.0.max(opts.angle_range_deg.1).min(90.0),
     );
-    if w == 0 || h == 0 || !(a1 - a0).is_finite() || a1 < a0 || !(opts.angle_step_deg > 0.0 && opts.rho_step_px > 0.0) {
+    if w == 0
+        || h == 0
+        || !(a1 - a0).is_finite()
+        || a1 < a0
+        || !(opts.angle_step_deg > 0.0 && opts.rho_step_px > 0.0)
+    {
         return Vec::new();
     }
     let n_t = ((a1 - a0) / opts.angle_step_deg).round() as usize + 1;

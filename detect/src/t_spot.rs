@@ -127,7 +127,9 @@ pub fn detect_t_spots(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut TScr
 /// All separated candidates whatever their score, best first (at most `max_candidates`).
 pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut TScratch) -> Vec<Detection> {
     // A non-finite or absurd axis shift or apex can only give meaningless pixels.
-    let apex_ok = opts.apex_px.is_none_or(|(u, v)| u.is_finite() && v.is_finite() && u.abs() < 1e7 && v.abs() < 1e7);
+    let apex_ok = opts
+        .apex_px
+        .is_none_or(|(u, v)| u.is_finite() && v.is_finite() && u.abs() < 1e7 && v.abs() < 1e7);
     if !(opts.axis_offset_px.abs() <= crate::MAX_AXIS_OFFSET_PX) || !apex_ok {
         return Vec::new();
     }

@@ -54,8 +54,15 @@ pub struct Args {
 }
 
 fn parse_pair(s: &str) -> Result<(f64, f64), String> {
-    let (a, b) = s.split_once(',').ok_or_else(|| format!("expected U,V, got {s:?}"))?;
-    let p = |t: &str| t.trim().parse::<f64>().map_err(|e| format!("{t:?}: {e}")).and_then(|x| finite(x, 1e7));
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected U,V, got {s:?}"))?;
+    let p = |t: &str| {
+        t.trim()
+            .parse::<f64>()
+            .map_err(|e| format!("{t:?}: {e}"))
+            .and_then(|x| finite(x, 1e7))
+    };
     Ok((p(a)?, p(b)?))
 }
 
