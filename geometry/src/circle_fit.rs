@@ -36,6 +36,7 @@ use levenberg_marquardt::LeastSquaresProblem;
 use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Owned, Point3, Unit, Vector3};
 use serde::Serialize;
 
+use crate::pointset::{centred_svd, CentredSvd};
 use crate::robust::{below, fit_with_rejection, masked_rms_max, not_above};
 use crate::solver::{minimize, SolverReport};
 use crate::GeometryError;
@@ -295,49 +296,15 @@ fn fit_inliers(
     mask: &[bool],
     opts: &CircleFitOptions,
 ) -> Result<Circle, GeometryError> {
-    let idx: Vec<usize> = mask
-        .iter()
-        .enumerate()
-        .filter(|(_, &m)| m)
-        .map(|(i, _)| i)
-        .collect();
-    let n = idx.len();
-    if n < 4 {
-        return Err(GeometryError::TooFew {
-            solver: SOLVER,
-            got: n,
-            need: 4,
-        });
-    }
-    let (lo, hi) = idx
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
-            (lo.min(angles[i]), hi.max(angles[i]))
-        });
-    if not_above(hi - lo, 0.0) {
-        return Err(GeometryError::Degenerate {
-            solver: SOLVER,
-            why: format!("angle spread {:.3e} deg is not positive", hi - lo),
-        });
-    }
-    let nf = n as f64;
-    let centroid = idx.iter().map(|&i| points[i].coords).sum::<Vector3<f64>>() / nf;
-    let mut a = DMatrix::zeros(n, 3);
-    for (k, &i) in idx.iter().enumerate() {
-        let d = points[i].coords - centroid;
-        for c in 0..3 {
-            a[(k, c)] = d[c];
-        }
-    }
-    let svd = a.svd(false, true);
-    let (s1, s2) = (svd.singular_values[0], svd.singular_values[1]);
+    let CentredSvd {
+        idx,
+        centroid,
+        v_t,
+        singular_values,
+    } = centred_svd(SOLVER, points, angles, mask, 4, ("angle", " deg"))?;
+    let nf = idx.len() as f64;
+    let (s1, s2) = (singular_values[0], singular_values[1]);
     let ratio = if s1 > 0.0 { s2 / s1 } else { 0.0 };
-    let Some(v_t) = svd.v_t else {
-        return Err(GeometryError::Degenerate {
-            solver: SOLVER,
-            why: "SVD did not produce a plane".into(),
-        });
-    };
     if below(ratio, MIN_COLLINEARITY_RATIO) || not_above(s1, 1e-9 * nf.sqrt()) {
         return Err(GeometryError::Degenerate {
             solver: SOLVER,

@@ -30,6 +30,7 @@ pub mod line_fit;
 pub mod metrics;
 pub mod observability;
 pub mod pivot;
+mod pointset;
 pub mod registration;
 pub mod robust;
 pub mod solver;

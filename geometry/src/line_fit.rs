@@ -16,9 +16,10 @@
 //! Outliers are rejected iteratively on the perpendicular distances (see [`crate::robust`]).
 //! At least 3 points with a non-zero command spread and not all coincident are required.
 
-use nalgebra::{DMatrix, Point3, Unit, Vector3};
+use nalgebra::{Point3, Unit, Vector3};
 use serde::Serialize;
 
+use crate::pointset::{centred_svd, CentredSvd};
 use crate::robust::{fit_with_rejection, masked_rms_max, not_above};
 use crate::GeometryError;
 
@@ -88,48 +89,14 @@ struct Line {
 }
 
 fn fit_inliers(points: &[Point3<f64>], commands: &[f64], mask: &[bool]) -> Result<Line, GeometryError> {
-    let idx: Vec<usize> = mask
-        .iter()
-        .enumerate()
-        .filter(|(_, &m)| m)
-        .map(|(i, _)| i)
-        .collect();
-    let n = idx.len();
-    if n < 3 {
-        return Err(GeometryError::TooFew {
-            solver: SOLVER,
-            got: n,
-            need: 3,
-        });
-    }
-    let (lo, hi) = idx
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &i| {
-            (lo.min(commands[i]), hi.max(commands[i]))
-        });
-    if not_above(hi - lo, 0.0) {
-        return Err(GeometryError::Degenerate {
-            solver: SOLVER,
-            why: format!("command spread {:.3e} is not positive", hi - lo),
-        });
-    }
-    let nf = n as f64;
-    let centroid = idx.iter().map(|&i| points[i].coords).sum::<Vector3<f64>>() / nf;
-    let mut a = DMatrix::zeros(n, 3);
-    for (k, &i) in idx.iter().enumerate() {
-        let d = points[i].coords - centroid;
-        for c in 0..3 {
-            a[(k, c)] = d[c];
-        }
-    }
-    let svd = a.svd(false, true);
-    let s1 = svd.singular_values[0];
-    let Some(v_t) = svd.v_t else {
-        return Err(GeometryError::Degenerate {
-            solver: SOLVER,
-            why: "SVD did not produce a direction".into(),
-        });
-    };
+    let CentredSvd {
+        idx,
+        centroid,
+        v_t,
+        singular_values,
+    } = centred_svd(SOLVER, points, commands, mask, 3, ("command", ""))?;
+    let nf = idx.len() as f64;
+    let s1 = singular_values[0];
     // Points all within 1e-9 mm (RMS) of their centroid: no direction.
     if not_above(s1, 1e-9 * nf.sqrt()) {
         return Err(GeometryError::Degenerate {
