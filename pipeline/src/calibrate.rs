@@ -28,7 +28,7 @@ use truscal_geometry::calibration::{
 use truscal_geometry::circle_fit::{fit_circle, CircleFitOptions};
 use truscal_geometry::joint::JointOptions;
 use truscal_geometry::kinematics::{base_to_plane, pixel_to_base};
-use truscal_geometry::line_fit::{fit_line, LineFitOptions};
+use truscal_geometry::line_fit::{fit_line, LineFit, LineFitOptions};
 use truscal_geometry::metrics::{error_stats, ErrorStats};
 use truscal_geometry::pivot::{pivot_calibrate, PivotOptions};
 use truscal_geometry::registration::{register_known_spacing, register_unknown_spacing, RegistrationOptions};
@@ -651,20 +651,8 @@ fn run_needle_translation(
     let commands: Vec<f64> = obs.iter().map(|o| Motor::Needle.value(o.row)).collect();
     let fit = fit_line(&points, &commands, &opts.line).map_err(solver(&stage.name))?;
     // Where the imaged track puts the tip at d_n = 0, against the pivot's P_t(0): a consistency check.
-    let mean_cmd = mean_of(&commands, &fit.inliers);
-    let at_zero = fit.point_mm - fit.direction.into_inner() * (mean_cmd * fit.mm_per_unit);
-    let detail = json!({
-        "spacing_proportion": fit.spacing_proportion,
-        "mm_per_mm": fit.mm_per_unit,
-        "tip_at_zero_vs_pivot_mm": (at_zero - tip_mm).norm(),
-        "line": { "point_mm": p3(&fit.point_mm), "direction": v3(&fit.direction) },
-    });
-    let outcome = FitOutcome {
-        residuals_mm: &fit.residuals_mm,
-        inliers: &fit.inliers,
-        rms_mm: fit.rms_mm,
-        max_mm: fit.max_mm,
-    };
+    let (outcome, mut detail) = line_outcome(&fit);
+    detail["tip_at_zero_vs_pivot_mm"] = json!((fit.point_at(0.0) - tip_mm).norm());
     let result = stage_result(
         &stage.name,
         frames,
@@ -678,17 +666,20 @@ fn run_needle_translation(
     Ok((fit.direction, result))
 }
 
-fn mean_of(values: &[f64], keep: &[bool]) -> f64 {
-    let (sum, n) = values
-        .iter()
-        .zip(keep)
-        .filter(|(_, &k)| k)
-        .fold((0.0, 0usize), |(s, n), (&v, _)| (s + v, n + 1));
-    if n == 0 {
-        0.0
-    } else {
-        sum / n as f64
-    }
+/// A line fit's per-point outcome and its report figures (proportion, slope, the line).
+fn line_outcome(fit: &LineFit) -> (FitOutcome<'_>, Value) {
+    let outcome = FitOutcome {
+        residuals_mm: &fit.residuals_mm,
+        inliers: &fit.inliers,
+        rms_mm: fit.rms_mm,
+        max_mm: fit.max_mm,
+    };
+    let detail = json!({
+        "spacing_proportion": fit.spacing_proportion,
+        "mm_per_mm": fit.mm_per_unit,
+        "line": { "point_mm": p3(&fit.point_mm), "direction": v3(&fit.direction) },
+    });
+    (outcome, detail)
 }
 
 /// Procedure 4: the probe translation direction `v_p` in `L`.
@@ -715,17 +706,7 @@ fn run_probe_translation(
         .collect();
     let commands: Vec<f64> = obs.iter().map(|o| Motor::ProbeTranslation.value(o.row)).collect();
     let fit = fit_line(&displacements, &commands, &opts.line).map_err(solver(&stage.name))?;
-    let detail = json!({
-        "spacing_proportion": fit.spacing_proportion,
-        "mm_per_mm": fit.mm_per_unit,
-        "line": { "point_mm": p3(&fit.point_mm), "direction": v3(&fit.direction) },
-    });
-    let outcome = FitOutcome {
-        residuals_mm: &fit.residuals_mm,
-        inliers: &fit.inliers,
-        rms_mm: fit.rms_mm,
-        max_mm: fit.max_mm,
-    };
+    let (outcome, detail) = line_outcome(&fit);
     let result = stage_result(
         &stage.name,
         frames,
