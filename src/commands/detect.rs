@@ -102,6 +102,18 @@ fn is_sequence(p: &Path) -> bool {
 /// The frames named by a folder input, with their detector options.
 fn folder_jobs(args: &Args) -> anyhow::Result<(Vec<DetectJob>, DetectOptions, Vec<Warning>)> {
     let input = &args.input;
+    // A labelled folder (labels.csv at its root, which a session never has) may carry a
+    // session.toml for spacing, apex and needle diameter.
+    if input.join("labels.csv").is_file() {
+        let set = labelled_folder(input)?;
+        let opts = args.apply(set.detect_options());
+        let jobs = set
+            .jobs
+            .into_iter()
+            .filter(|j| opts.plane.is_none_or(|p| p == j.plane))
+            .collect();
+        return Ok((jobs, opts, set.warnings));
+    }
     if input.join("session.toml").is_file() {
         let s = load_session(input)?;
         let opts = args.apply(DetectOptions::for_session(&s.config));
@@ -128,16 +140,6 @@ fn folder_jobs(args: &Args) -> anyhow::Result<(Vec<DetectJob>, DetectOptions, Ve
                 .collect();
             return Ok((jobs, opts, s.warnings));
         }
-    }
-    if input.join("labels.csv").is_file() {
-        let set = labelled_folder(input)?;
-        let opts = args.apply(set.detect_options());
-        let jobs = set
-            .jobs
-            .into_iter()
-            .filter(|j| opts.plane.is_none_or(|p| p == j.plane))
-            .collect();
-        return Ok((jobs, opts, set.warnings));
     }
     anyhow::bail!(
         "{}: not a session (session.toml), a stage folder (poses.csv), a labelled folder (labels.csv) or a PLUS sequence (.mha)",
