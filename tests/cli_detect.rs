@@ -26,7 +26,11 @@ fn detect_on_a_labelled_folder_writes_one_row_per_image() {
             seen.insert(f[3].to_string(), (u, v));
         }
     }
-    assert_eq!(rows, labels.lines().count() - 1, "one tracks.csv row per labelled image");
+    assert_eq!(
+        rows,
+        labels.lines().count() - 1,
+        "one tracks.csv row per labelled image"
+    );
     // Visible needles found within 5 px (the fixture set's hard cases included).
     let mut close = 0;
     let mut visible = 0;
@@ -34,10 +38,16 @@ fn detect_on_a_labelled_folder_writes_one_row_per_image() {
         let f: Vec<&str> = line.split(',').collect();
         if let (Ok(u), Ok(v)) = (f[2].parse::<f64>(), f[3].parse::<f64>()) {
             visible += 1;
-            if seen.get(f[0]).is_some_and(|&(du, dv)| (du - u).hypot(dv - v) <= 5.0) {
+            if seen
+                .get(f[0])
+                .is_some_and(|&(du, dv)| (du - u).hypot(dv - v) <= 5.0)
+            {
                 close += 1;
             }
         }
     }
-    assert!(close as f64 >= 0.8 * visible as f64, "{close} of {visible} within 5 px");
+    assert!(
+        close as f64 >= 0.8 * visible as f64,
+        "{close} of {visible} within 5 px"
+    );
 }
