@@ -103,7 +103,7 @@ pub fn run_calibration(
 ) -> Result<RunOutput, RunError> {
     let session = load_session(session_dir)?;
     // Refuse an existing output folder before any long work.
-    OutputDir::prepare(out_dir, opts.force)?;
+    let out = OutputDir::prepare(out_dir, opts.force)?;
     let mut warnings = session.warnings.clone();
     let mut detect_stats = None;
     let tracks = match &opts.tracks {
@@ -122,30 +122,20 @@ pub fn run_calibration(
             tracks
         }
     };
-    let mut out = finish(
-        session,
-        tracks,
-        warnings,
-        out_dir,
-        &RunOptions {
-            force: true,
-            ..opts.clone()
-        },
-    )?;
-    out.detect_stats = detect_stats;
-    Ok(out)
+    finish(session, tracks, warnings, detect_stats, &out, &opts.calibrate)
 }
 
-/// Calibrates a loaded session from `tracks` and writes the outputs (see [`run_calibration`]).
-pub fn finish(
+/// Calibrates a loaded session from `tracks` and writes the outputs into `out` (see
+/// [`run_calibration`]).
+fn finish(
     session: Session,
     tracks: Tracks,
     mut warnings: Vec<Warning>,
-    out_dir: &Path,
-    opts: &RunOptions,
+    detect_stats: Option<DetectStats>,
+    out: &OutputDir,
+    opts: &CalibrateOptions,
 ) -> Result<RunOutput, RunError> {
-    let out = OutputDir::prepare(out_dir, opts.force)?;
-    let run = calibrate(&session, &tracks, &opts.calibrate)?;
+    let run = calibrate(&session, &tracks, opts)?;
     warnings.extend(run.warnings.iter().cloned());
     let truth = match session.truth_path() {
         Some(p) => Some(compare(
@@ -174,7 +164,7 @@ pub fn finish(
         truth,
         warnings,
         written,
-        detect_stats: None,
+        detect_stats,
     };
     let html = render_report(&result, &ReportOptions::default())?;
     result.written.push(out.write("report.html", html.as_bytes())?);
