@@ -36,7 +36,7 @@ use levenberg_marquardt::LeastSquaresProblem;
 use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Owned, Point3, Unit, Vector3};
 use serde::Serialize;
 
-use crate::pointset::{centred_svd, CentredSvd};
+use crate::pointset::{centred_svd, check_inputs, CentredSvd};
 use crate::robust::{below, fit_with_rejection, masked_rms_max, not_above};
 use crate::solver::{minimize, SolverReport};
 use crate::GeometryError;
@@ -411,19 +411,7 @@ pub fn fit_circle(
     angles_deg: &[f64],
     opts: &CircleFitOptions,
 ) -> Result<CircleFit, GeometryError> {
-    if points_mm.len() != angles_deg.len() {
-        return Err(GeometryError::LengthMismatch {
-            solver: SOLVER,
-            a: points_mm.len(),
-            b: angles_deg.len(),
-        });
-    }
-    if points_mm.iter().any(|p| !p.coords.iter().all(|c| c.is_finite())) {
-        return Err(GeometryError::NotFinite { what: "point" });
-    }
-    if angles_deg.iter().any(|a| !a.is_finite()) {
-        return Err(GeometryError::NotFinite { what: "angle" });
-    }
+    check_inputs(SOLVER, points_mm, angles_deg, "angle")?;
     let robust = fit_with_rejection(
         points_mm.len(),
         4,

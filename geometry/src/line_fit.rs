@@ -19,7 +19,7 @@
 use nalgebra::{Point3, Unit, Vector3};
 use serde::Serialize;
 
-use crate::pointset::{centred_svd, CentredSvd};
+use crate::pointset::{centred_svd, check_inputs, CentredSvd};
 use crate::robust::{fit_with_rejection, masked_rms_max, not_above};
 use crate::GeometryError;
 
@@ -141,19 +141,7 @@ pub fn fit_line(
     commands: &[f64],
     opts: &LineFitOptions,
 ) -> Result<LineFit, GeometryError> {
-    if points_mm.len() != commands.len() {
-        return Err(GeometryError::LengthMismatch {
-            solver: SOLVER,
-            a: points_mm.len(),
-            b: commands.len(),
-        });
-    }
-    if points_mm.iter().any(|p| !p.coords.iter().all(|c| c.is_finite())) {
-        return Err(GeometryError::NotFinite { what: "point" });
-    }
-    if commands.iter().any(|c| !c.is_finite()) {
-        return Err(GeometryError::NotFinite { what: "command" });
-    }
+    check_inputs(SOLVER, points_mm, commands, "command")?;
     let robust = fit_with_rejection(
         points_mm.len(),
         3,

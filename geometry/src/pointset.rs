@@ -81,3 +81,27 @@ pub(crate) fn centred_svd(
         singular_values: sv,
     })
 }
+
+/// Equal lengths and finite values of a point set and its motor commands (named `what`, e.g.
+/// `"angle"`), else the documented errors of `solver`.
+pub(crate) fn check_inputs(
+    solver: &'static str,
+    points: &[Point3<f64>],
+    commands: &[f64],
+    what: &'static str,
+) -> Result<(), GeometryError> {
+    if points.len() != commands.len() {
+        return Err(GeometryError::LengthMismatch {
+            solver,
+            a: points.len(),
+            b: commands.len(),
+        });
+    }
+    if points.iter().any(|p| !p.coords.iter().all(|c| c.is_finite())) {
+        return Err(GeometryError::NotFinite { what: "point" });
+    }
+    if commands.iter().any(|c| !c.is_finite()) {
+        return Err(GeometryError::NotFinite { what });
+    }
+    Ok(())
+}
