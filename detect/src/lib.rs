@@ -29,6 +29,8 @@ pub mod opencv_ref;
 pub mod s_tip;
 pub mod subpixel;
 pub mod t_spot;
+#[cfg(test)]
+mod test_rng;
 
 use image::GrayImage;
 use rayon::prelude::*;

@@ -556,16 +556,7 @@ fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScrat
 mod tests {
     use super::*;
 
-    /// xorshift noise in [0, 1)
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> f64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::test_rng::Rng;
 
     /// Bright line from the left edge to `tip` at `angle_deg`, over uniform noise.
     fn render(tip: (f64, f64), angle_deg: f64, noise: f64, seed: u64) -> GrayImage {

@@ -538,15 +538,7 @@ fn evaluate_in(
 mod tests {
     use super::*;
 
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> f64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::test_rng::Rng;
 
     /// Gaussian spots (lateral sigma 2.5, axial 2.0: a log-compressed echo) with a comet tail
     /// along +v, over noise.
