@@ -56,72 +56,124 @@ pub fn convolve_separable(src: &Plane, kx: &[f32], ky: &[f32], tmp: &mut Plane, 
     }
 }
 
-/// Output pixels computed together (two SSE registers; the accumulators stay in registers while
-/// all taps are summed, instead of one read-modify-write pass over the row per tap).
+/// Output pixels computed together on the portable path (two SSE registers; the accumulators
+/// stay in registers while all taps are summed, instead of one read-modify-write pass over the
+/// row per tap).
 const LANES: usize = 8;
+/// Output pixels computed together on the AVX2 path (two 256-bit registers).
+#[cfg(target_arch = "x86_64")]
+const LANES_AVX2: usize = 16;
 
 /// A 1-D kernel prepared for [`Taps::apply`]: symmetric odd kernels are folded (one multiply per
 /// tap pair).
 struct Taps<'a> {
     k: &'a [f32],
     symmetric: bool,
+    #[cfg(target_arch = "x86_64")]
+    avx2: bool,
 }
 
 impl<'a> Taps<'a> {
     fn new(k: &'a [f32]) -> Self {
         let n = k.len();
         let symmetric = n % 2 == 1 && (0..n / 2).all(|i| k[i] == k[n - 1 - i]);
-        Taps { k, symmetric }
+        Taps {
+            k,
+            symmetric,
+            #[cfg(target_arch = "x86_64")]
+            avx2: std::arch::is_x86_feature_detected!("avx2"),
+        }
     }
 
     /// `out[u] = sum_j k[j] base[offs[j] + u]`; `offs.len() == k.len()` and every
-    /// `offs[j] + out.len() <= base.len()`.
+    /// `offs[j] + out.len() <= base.len()`. Same sums in the same order on every path (no fused
+    /// multiply-add), so results do not depend on the CPU.
     fn apply(&self, base: &[f32], offs: &[usize], out: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: the CPU supports AVX2 (checked at run time in `Taps::new`).
+            unsafe { self.apply_avx2(base, offs, out) };
+            return;
+        }
+        self.apply_lanes::<LANES>(base, offs, out);
+    }
+
+    /// [`Taps::apply`] compiled for AVX2 (the same code; the compiler vectorises it 8-wide).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn apply_avx2(&self, base: &[f32], offs: &[usize], out: &mut [f32]) {
+        self.apply_lanes::<LANES_AVX2>(base, offs, out);
+    }
+
+    #[inline(always)]
+    fn apply_lanes<const N: usize>(&self, base: &[f32], offs: &[usize], out: &mut [f32]) {
+        if self.symmetric {
+            // the common radii get a fully unrolled tap loop with the kernel in registers
+            match self.k.len() / 2 {
+                1 => return self.symmetric_fixed::<1, N>(base, offs, out),
+                2 => return self.symmetric_fixed::<2, N>(base, offs, out),
+                3 => return self.symmetric_fixed::<3, N>(base, offs, out),
+                4 => return self.symmetric_fixed::<4, N>(base, offs, out),
+                5 => return self.symmetric_fixed::<5, N>(base, offs, out),
+                6 => return self.symmetric_fixed::<6, N>(base, offs, out),
+                7 => return self.symmetric_fixed::<7, N>(base, offs, out),
+                8 => return self.symmetric_fixed::<8, N>(base, offs, out),
+                _ => {}
+            }
+        }
         let k = self.k;
         let w = out.len();
-        let nb = w - w % LANES;
-        if self.symmetric {
-            let r = k.len() / 2;
-            let (k0, centre) = (k[r], &base[offs[r]..offs[r] + w]);
-            let (lo, hi) = (&offs[..r], &offs[r + 1..]);
-            let pairs = || lo.iter().rev().zip(hi).zip(&k[r + 1..]);
-            for (b, o) in out[..nb].chunks_exact_mut(LANES).enumerate() {
-                let b = b * LANES;
-                let c = &centre[b..b + LANES];
-                let mut acc = [0.0f32; LANES];
-                for l in 0..LANES {
-                    acc[l] = k0 * c[l];
+        let nb = w - w % N;
+        for (b, o) in out[..nb].chunks_exact_mut(N).enumerate() {
+            let b = b * N;
+            let mut acc = [0.0f32; N];
+            for (&j, &kj) in offs.iter().zip(k) {
+                let a = &base[j + b..j + b + N];
+                for l in 0..N {
+                    acc[l] += kj * a[l];
                 }
-                for ((&ja, &jp), &kj) in pairs() {
-                    let (a, p) = (&base[ja + b..ja + b + LANES], &base[jp + b..jp + b + LANES]);
-                    for l in 0..LANES {
-                        acc[l] += kj * (a[l] + p[l]);
-                    }
+            }
+            o.copy_from_slice(&acc);
+        }
+        for u in nb..w {
+            out[u] = offs.iter().zip(k).map(|(&j, &kj)| kj * base[j + u]).sum();
+        }
+    }
+
+    /// A symmetric kernel of radius `R`: `out = k0 c + sum_j k_j (lo_j + hi_j)` over row slices,
+    /// the pair nearest the centre first.
+    #[inline(always)]
+    fn symmetric_fixed<const R: usize, const N: usize>(&self, base: &[f32], offs: &[usize], out: &mut [f32]) {
+        let w = out.len();
+        let nb = w - w % N;
+        let k = self.k;
+        let row = |o: usize| &base[o..o + w];
+        let centre = row(offs[R]);
+        let lo: [&[f32]; R] = std::array::from_fn(|j| row(offs[R - 1 - j]));
+        let hi: [&[f32]; R] = std::array::from_fn(|j| row(offs[R + 1 + j]));
+        let kv: [f32; R] = std::array::from_fn(|j| k[R + 1 + j]);
+        let k0 = k[R];
+        for (b, o) in out[..nb].chunks_exact_mut(N).enumerate() {
+            let b = b * N;
+            let c = &centre[b..b + N];
+            let mut acc = [0.0f32; N];
+            for l in 0..N {
+                acc[l] = k0 * c[l];
+            }
+            for j in 0..R {
+                let (a, p) = (&lo[j][b..b + N], &hi[j][b..b + N]);
+                for l in 0..N {
+                    acc[l] += kv[j] * (a[l] + p[l]);
                 }
-                o.copy_from_slice(&acc);
             }
-            for u in nb..w {
-                let mut s = k0 * centre[u];
-                for ((&ja, &jp), &kj) in pairs() {
-                    s += kj * (base[ja + u] + base[jp + u]);
-                }
-                out[u] = s;
+            o.copy_from_slice(&acc);
+        }
+        for u in nb..w {
+            let mut s = k0 * centre[u];
+            for j in 0..R {
+                s += kv[j] * (lo[j][u] + hi[j][u]);
             }
-        } else {
-            for (b, o) in out[..nb].chunks_exact_mut(LANES).enumerate() {
-                let b = b * LANES;
-                let mut acc = [0.0f32; LANES];
-                for (&j, &kj) in offs.iter().zip(k) {
-                    let a = &base[j + b..j + b + LANES];
-                    for l in 0..LANES {
-                        acc[l] += kj * a[l];
-                    }
-                }
-                o.copy_from_slice(&acc);
-            }
-            for u in nb..w {
-                out[u] = offs.iter().zip(k).map(|(&j, &kj)| kj * base[j + u]).sum();
-            }
+            out[u] = s;
         }
     }
 }
@@ -209,6 +261,26 @@ pub fn box_blur(src: &Plane, rx: usize, ry: usize, tmp: &mut Plane, dst: &mut Pl
         let (ra, rs) = (tmp.row(add), tmp.row(sub));
         for ((a, &pa), &ps) in acc.iter_mut().zip(ra).zip(rs) {
             *a += f64::from(pa) - f64::from(ps);
+        }
+    }
+}
+
+/// Halves the resolution: `dst(i, j)` is the mean of the 2x2 block `src(2i..2i+2, 2j..2j+2)`
+/// (a trailing odd row or column is dropped). `dst` pixel centre `(i, j)` lies at `src`
+/// coordinates `(2 i + 0.5, 2 j + 0.5)`; the block mean adds a blur of variance 0.25 src px^2 per
+/// axis. `dst` is resized to `(w / 2, h / 2)`.
+pub fn downsample2(src: &Plane, dst: &mut Plane) {
+    let (w, h) = (src.width() / 2, src.height() / 2);
+    dst.resize(w, h);
+    for j in 0..h {
+        let (r0, r1) = (&src.row(2 * j)[..2 * w], &src.row(2 * j + 1)[..2 * w]);
+        for ((o, a), b) in dst
+            .row_mut(j)
+            .iter_mut()
+            .zip(r0.chunks_exact(2))
+            .zip(r1.chunks_exact(2))
+        {
+            *o = 0.25 * ((a[0] + a[1]) + (b[0] + b[1]));
         }
     }
 }

@@ -61,6 +61,21 @@ impl HoughLine {
         ((uc - s * self.rho_px, vc + c * self.rho_px), (c, s))
     }
 
+    /// The same line in an image whose coordinates are `factor * x + offset_px` of this one's
+    /// (e.g. `factor` 2, `offset_px` 0.5 for a line found at half resolution by
+    /// [`crate::filters::downsample2`]); angle and votes are unchanged.
+    pub fn rescaled(&self, factor: f64, offset_px: f64) -> HoughLine {
+        HoughLine {
+            angle_deg: self.angle_deg,
+            rho_px: factor * self.rho_px,
+            votes: self.votes,
+            centre_px: (
+                factor * self.centre_px.0 + offset_px,
+                factor * self.centre_px.1 + offset_px,
+            ),
+        }
+    }
+
     /// `v` of the line at column `u` (lines are within +-90 deg of the `u` axis).
     pub fn v_at(&self, u: f64) -> f64 {
         let (s, c) = self.angle_deg.to_radians().sin_cos();

@@ -11,11 +11,11 @@
 //! wall nearest the transducer, so it is shifted by the needle radius (`axis_offset_px`) along the
 //! beam away from the transducer (S: `+v`; T: radially away from the apex).
 //!
-//! One module per algorithm: [`filters`] (blurs, ridge filter), [`hough`] (angle-restricted line
-//! Hough), [`subpixel`] (peak, line and edge fits), [`s_tip`], [`t_spot`]; [`frame`] holds the
+//! One module per algorithm: [`filters`] (blurs, ridge filter), [`integral`] (box means at
+//! points), [`hough`] (angle-restricted line Hough), [`subpixel`] (peak, line and edge fits), [`s_tip`], [`t_spot`]; [`frame`] holds the
 //! reusable `f32` buffers. Every detector takes a plain options struct with a documented `Default`
 //! and a scratch struct whose buffers are reused across frames; [`detect_batch_s`] /
-//! [`detect_batch_t`] run frames in parallel (rayon) with one scratch per worker, with results
+//! [`detect_batch_t`] run frames in parallel (rayon) with one scratch per worker thread, with results
 //! identical to a serial loop.
 #![deny(clippy::unwrap_used)]
 // `!(x > 0.0)` is used on purpose: it also rejects NaN.
@@ -24,6 +24,7 @@
 pub mod filters;
 pub mod frame;
 pub mod hough;
+pub mod integral;
 #[cfg(feature = "opencv")]
 pub mod opencv_ref;
 pub mod s_tip;
@@ -53,20 +54,38 @@ pub struct Detection {
     pub score: f64,
 }
 
-/// [`detect_s_tip`] over many frames in parallel (one [`SScratch`] per rayon worker); the result
-/// is in frame order and equal to a serial loop's.
+thread_local! {
+    static SCRATCH: std::cell::RefCell<(SScratch, TScratch)> = std::cell::RefCell::default();
+}
+
+/// Runs `f` with this thread's detector buffers. They live as long as the thread, so rayon
+/// workers reuse them across frames and batches (not once per work split: each new scratch
+/// would fault in a few megabytes of fresh pages, which also limits the scaling over threads).
+/// A nested call (from inside `f`) gets fresh buffers.
+pub fn with_thread_scratch<R>(f: impl FnOnce(&mut SScratch, &mut TScratch) -> R) -> R {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut guard) => {
+            let (s, t) = &mut *guard;
+            f(s, t)
+        }
+        Err(_) => f(&mut SScratch::default(), &mut TScratch::default()),
+    })
+}
+
+/// [`detect_s_tip`] over many frames in parallel (each rayon worker with its own buffers, see
+/// [`with_thread_scratch`]); the result is in frame order and equal to a serial loop's.
 pub fn detect_batch_s(frames: &[&GrayImage], opts: &STipOptions) -> Vec<Option<Detection>> {
     frames
         .par_iter()
-        .map_init(SScratch::default, |sc, f| detect_s_tip(f, opts, sc))
+        .map(|f| with_thread_scratch(|sc, _| detect_s_tip(f, opts, sc)))
         .collect()
 }
 
-/// [`detect_t_spots`] over many frames in parallel (one [`TScratch`] per rayon worker); the result
-/// is in frame order and equal to a serial loop's.
+/// [`detect_t_spots`] over many frames in parallel (each rayon worker with its own buffers, see
+/// [`with_thread_scratch`]); the result is in frame order and equal to a serial loop's.
 pub fn detect_batch_t(frames: &[&GrayImage], opts: &TSpotOptions) -> Vec<Vec<Detection>> {
     frames
         .par_iter()
-        .map_init(TScratch::default, |sc, f| detect_t_spots(f, opts, sc))
+        .map(|f| with_thread_scratch(|_, sc| detect_t_spots(f, opts, sc)))
         .collect()
 }

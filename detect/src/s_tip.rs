@@ -3,8 +3,9 @@
 //! Beams run down the columns (`v` is depth). The needle, within a few degrees of the `u` axis,
 //! shows as a bright straight line: the specular echo of the wall nearest the transducer (reverberation
 //! lines and a shadow below it). The tip is where that echo ends. Steps:
-//! 1. Gaussian denoise, Hessian ridge strength restricted to roughly horizontal ridges;
-//! 2. weighted Hough over the plausible angle range, a few candidate lines;
+//! 1. Gaussian denoise; at half resolution, Hessian ridge strength restricted to roughly
+//!    horizontal ridges;
+//! 2. weighted Hough (half resolution) over the plausible angle range, a few candidate lines;
 //! 3. per candidate: ridge points (column-wise subpixel peaks) and the intensity profile along the
 //!    line; the shaft is the bright run found by a change-point split; a robust TLS fit of the shaft's
 //!    ridge points gives the line; an erf (blurred step) fit of the profile along the refined line
@@ -19,7 +20,7 @@
 
 use image::GrayImage;
 
-use crate::filters::{gaussian_blur, ridge_strength};
+use crate::filters::{downsample2, gaussian_blur, ridge_strength};
 use crate::frame::Plane;
 use crate::hough::{hough_lines, HoughLine, HoughOptions, HoughScratch};
 use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, Line2};
@@ -81,6 +82,7 @@ pub struct SScratch {
     img: Plane,
     tmp: Plane,
     smooth: Plane,
+    half: Plane,
     coarse: Plane,
     ridge: Plane,
     hough: HoughScratch,
@@ -91,6 +93,8 @@ pub struct SScratch {
     ys: Vec<f64>,
     bg: Vec<f64>,
     lut: Vec<f32>,
+    /// The exponent factor `lut` was made for.
+    lut_k: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -131,15 +135,19 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
         return None;
     }
     scratch.img.load_gray(frame);
-    scratch.lut.clear();
     let k = opts.display_range_db.max(0.0) / 255.0 / 20.0;
-    scratch.lut.extend((0..256).map(|g| {
-        if k > 0.0 {
-            10f64.powf(g as f64 * k) as f32
-        } else {
-            g as f32
-        }
-    }));
+    // the gray-to-amplitude table only changes with the display range
+    if scratch.lut.len() != 256 || scratch.lut_k.to_bits() != k.to_bits() {
+        scratch.lut.clear();
+        scratch.lut.extend((0..256).map(|g| {
+            if k > 0.0 {
+                10f64.powf(g as f64 * k) as f32
+            } else {
+                g as f32
+            }
+        }));
+        scratch.lut_k = k;
+    }
     gaussian_blur(
         &scratch.img,
         opts.smooth_sigma_px,
@@ -148,11 +156,15 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
     );
     let max_abs = opts.angle_range_deg.0.abs().max(opts.angle_range_deg.1.abs());
     let cos2 = ((max_abs + 10.0).min(80.0).to_radians().cos().powi(2)) as f32;
-    // the ridge filter works at the echo's scale, coarser than speckle grains
-    let extra = (opts.ridge_sigma_px.powi(2) - opts.smooth_sigma_px.powi(2))
+    // The line search runs at half resolution: the ridge filter works at the echo's scale
+    // (coarser than speckle grains), which the 2x2 block mean does not harm, and a quarter of the
+    // pixels filter and vote. The extra blur brings the total to `ridge_sigma_px` (full-resolution
+    // pixels: the smoothing, the block mean's 0.25 px^2 and the rest), in half-resolution pixels.
+    downsample2(&scratch.smooth, &mut scratch.half);
+    let extra = (opts.ridge_sigma_px.powi(2) - opts.smooth_sigma_px.powi(2) - 0.25)
         .max(0.0)
         .sqrt();
-    gaussian_blur(&scratch.smooth, extra, &mut scratch.tmp, &mut scratch.coarse);
+    gaussian_blur(&scratch.half, 0.5 * extra, &mut scratch.tmp, &mut scratch.coarse);
     ridge_strength(&scratch.coarse, cos2, &mut scratch.ridge);
     let thr = vote_threshold(&scratch.ridge);
     let hopts = HoughOptions {
@@ -165,7 +177,10 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
         max_peaks: opts.max_candidates.max(1),
         ..HoughOptions::default()
     };
-    let lines = hough_lines(&scratch.ridge, &hopts, &mut scratch.hough);
+    let lines: Vec<HoughLine> = hough_lines(&scratch.ridge, &hopts, &mut scratch.hough)
+        .iter()
+        .map(|l| l.rescaled(2.0, 0.5))
+        .collect();
     let mut cands: Vec<Candidate> = Vec::new();
     let dirs: &[bool] = match opts.tip_toward_positive_u {
         Some(true) => &[true],
@@ -352,7 +367,8 @@ fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScrat
             end = (t, k);
         }
     }
-    if end.1 == 0 {
+    // no brighter run before a darker one: this reading has no shaft ending in a tip
+    if end.1 == 0 || !(end.0 > 0.0) {
         return None;
     }
     let k_end = end.1;

@@ -4,17 +4,20 @@
 
 /// Error function (Abramowitz & Stegun 7.1.26; absolute error below 1.5e-7).
 pub fn erf(x: f64) -> f64 {
+    erf_and_gauss(x).0
+}
+
+/// `(erf(x), exp(-x^2))`, sharing the exponential (see [`erf`]).
+#[inline]
+fn erf_and_gauss(x: f64) -> (f64, f64) {
     let t = 1.0 / (1.0 + 0.327_591_1 * x.abs());
+    let g = (-x * x).exp();
     let y = 1.0
         - (((((1.061_405_429 * t - 1.453_152_027) * t) + 1.421_413_741) * t - 0.284_496_736) * t
             + 0.254_829_592)
             * t
-            * (-x * x).exp();
-    if x >= 0.0 {
-        y
-    } else {
-        -y
-    }
+            * g;
+    (if x >= 0.0 { y } else { -y }, g)
 }
 
 /// Offset in `[-1, 1]` of the vertex of the parabola through `(-1, a), (0, b), (1, c)`; 0 if the
@@ -240,8 +243,9 @@ pub struct EdgeFit {
 fn edge_model(t: f64, p: &[f64; 4]) -> (f64, [f64; 4]) {
     let (t0, s, a, b) = (p[0], p[1], p[2], p[3]);
     let z = (t - t0) / (std::f64::consts::SQRT_2 * s);
-    let e = 0.5 * (1.0 - erf(z));
-    let g = (-z * z).exp() / (std::f64::consts::PI.sqrt() * std::f64::consts::SQRT_2 * s);
+    let (erf_z, gauss_z) = erf_and_gauss(z);
+    let e = 0.5 * (1.0 - erf_z);
+    let g = gauss_z / (std::f64::consts::PI.sqrt() * std::f64::consts::SQRT_2 * s);
     // d/dt0 = a g ; d/ds = a g (t - t0)/s ; d/da = e ; d/db = 1
     (b + a * e, [a * g, a * g * (t - t0) / s, e, 1.0])
 }
@@ -352,10 +356,12 @@ pub fn fit_falling_edge(ts: &[f64], ys: &[f64], position0: f64, width0: f64) -> 
             let cq = cost(&q);
             if cq.is_finite() && cq < c {
                 let rel = (c - cq) / c.max(1e-300);
+                // converged once the cost stalls or the edge moves by less than 1e-4 px
+                let moved = (q[0] - p[0]).abs() > 1e-4 || (q[1] - p[1]).abs() > 1e-4;
                 p = q;
                 c = cq;
                 lambda = (lambda * 0.3).max(1e-9);
-                improved = rel > 1e-10;
+                improved = rel > 1e-6 && moved;
                 break;
             }
             lambda *= 10.0;

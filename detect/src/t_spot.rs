@@ -3,7 +3,8 @@
 //! Beams run radially from the fan apex. The needle crossing the plane shows as a compact bright
 //! spot (the echo of the wall nearest the transducer) with a comet tail radially away from the
 //! apex. Steps:
-//! 1. Gaussian denoise at the spot scale minus a box-mean background (difference of filters);
+//! 1. Gaussian denoise at the spot scale minus a box-mean background of the frame (difference of
+//!    filters; the box means come from an integral image, at the points that need them);
 //! 2. local maxima of that response above a few robust noise levels are candidates;
 //! 3. per candidate: the connected region above half the peak's height over the local background
 //!    (regions running out of a window, i.e. long boundaries, are rejected), its elongation, its
@@ -18,8 +19,9 @@
 
 use image::GrayImage;
 
-use crate::filters::{box_blur, gaussian_blur};
+use crate::filters::gaussian_blur;
 use crate::frame::Plane;
+use crate::integral::{integral_image, IntegralImage};
 use crate::Detection;
 
 /// Options of [`detect_t_spots`].
@@ -39,7 +41,8 @@ pub struct TSpotOptions {
     pub min_score: f64,
     /// Gaussian matched to the spot size, pixels (default 1.5).
     pub spot_sigma_px: f32,
-    /// Half-size of the box giving the local background, pixels (default 12).
+    /// Half-size of the box giving the local background, pixels (default 12; near the frame's
+    /// borders the box is cut to the frame).
     pub background_radius_px: usize,
     /// Half-size of the window a spot's region must fit in, pixels (default 16).
     pub max_spot_radius_px: usize,
@@ -107,7 +110,8 @@ pub struct TScratch {
     img: Plane,
     tmp: Plane,
     smooth: Plane,
-    back: Plane,
+    integral: IntegralImage,
+    flags: Vec<u8>,
     peaks: Vec<(f32, usize, usize)>,
     stack: Vec<(usize, usize)>,
     mark: Vec<u32>,
@@ -140,37 +144,43 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
     let s = scratch;
     s.img.load_gray(frame);
     gaussian_blur(&s.img, opts.spot_sigma_px, &mut s.tmp, &mut s.smooth);
+    // the local background: box means of the frame at the points that need one
+    integral_image(frame, &mut s.integral);
     let rb = opts.background_radius_px.max(2);
-    box_blur(&s.smooth, rb, rb, &mut s.tmp, &mut s.back);
+    let back = |u: usize, v: usize| s.integral.box_mean(u, v, rb).unwrap_or(0.0);
     // robust noise of the response (mean absolute value ~ 0.8 sd for Gaussian noise)
     let (mut acc, mut cnt) = (0.0f64, 0usize);
     for v in (0..h).step_by(3) {
-        let (g, b) = (s.smooth.row(v), s.back.row(v));
-        for (x, y) in g.iter().zip(b).step_by(3) {
-            acc += f64::from((x - y).abs());
+        for (u, x) in s.smooth.row(v).iter().enumerate().step_by(3) {
+            acc += f64::from((x - back(u, v)).abs());
             cnt += 1;
         }
     }
     let noise = (1.25 * acc / cnt.max(1) as f64).max(1.0);
     let thr = (3.0 * noise) as f32;
     s.peaks.clear();
+    let n = w - 2;
+    s.flags.clear();
+    s.flags.resize(n, 0);
     for v in 1..h - 1 {
         let (up, mid, dn) = (s.smooth.row(v - 1), s.smooth.row(v), s.smooth.row(v + 1));
-        let back = s.back.row(v);
-        for u in 1..w - 1 {
-            let c = mid[u];
-            let r = c - back[u];
-            if r <= thr {
-                continue;
+        // strict local maxima (ties resolved toward the first in scan order), branch-free over
+        // equal-length slices (vectorised); then the height over the background at those few
+        let (m0, m1, m2) = (&mid[..n], &mid[1..n + 1], &mid[2..n + 2]);
+        let (a0, a1, a2) = (&up[..n], &up[1..n + 1], &up[2..n + 2]);
+        let (b0, b1, b2) = (&dn[..n], &dn[1..n + 1], &dn[2..n + 2]);
+        for (i, f) in s.flags.iter_mut().enumerate() {
+            let c = m1[i];
+            let above = (c > m0[i]) & (c > a0[i]) & (c > a1[i]) & (c > a2[i]);
+            let below = (c >= m2[i]) & (c >= b0[i]) & (c >= b1[i]) & (c >= b2[i]);
+            *f = u8::from(above & below);
+        }
+        for (i, _) in s.flags.iter().enumerate().filter(|(_, &f)| f != 0) {
+            let u = i + 1;
+            let r = m1[i] - back(u, v);
+            if r > thr {
+                s.peaks.push((r, u, v));
             }
-            // strict local maximum (ties resolved toward the first in scan order)
-            if c < mid[u + 1] || c <= mid[u - 1] || c <= up[u - 1] || c <= up[u] || c <= up[u + 1] {
-                continue;
-            }
-            if c < dn[u - 1] || c < dn[u] || c < dn[u + 1] {
-                continue;
-            }
-            s.peaks.push((r, u, v));
         }
     }
     s.peaks
@@ -336,7 +346,11 @@ fn evaluate_in(
     s: &mut TScratch,
 ) -> Option<Detection> {
     let peak = f64::from(g.row(v0)[u0]);
-    let base = f64::from(s.back.row(v0)[u0]);
+    let base = f64::from(
+        s.integral
+            .box_mean(u0, v0, opts.background_radius_px.max(2))
+            .unwrap_or(0.0),
+    );
     if !(peak > base) {
         return None;
     }

@@ -7,7 +7,9 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
-use truscal_detect::{detect_s_tip, detect_t_spots, SScratch, STipOptions, TScratch, TSpotOptions};
+use truscal_detect::{
+    detect_s_tip, detect_t_spots, with_thread_scratch, SScratch, STipOptions, TScratch, TSpotOptions,
+};
 use truscal_geometry::Plane;
 
 use crate::error::Warning;
@@ -172,6 +174,27 @@ fn nanos(d: Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
+/// One frame's detections `(u, v, score)` (pixels) with the plane's detector: at most one tip in
+/// S, up to `max_spots` spots in T, best first.
+fn detect_frame(
+    img: &image::GrayImage,
+    plane: Plane,
+    opts: &DetectOptions,
+    ss: &mut SScratch,
+    ts: &mut TScratch,
+) -> Vec<(f64, f64, f64)> {
+    match plane {
+        Plane::S => detect_s_tip(img, &opts.s, ss)
+            .map(|d| (d.u, d.v, d.score))
+            .into_iter()
+            .collect(),
+        Plane::T => detect_t_spots(img, &opts.t, ts)
+            .iter()
+            .map(|d| (d.u, d.v, d.score))
+            .collect(),
+    }
+}
+
 /// Runs the detectors on `jobs` in parallel on the current rayon pool; `progress` ticks
 /// once per finished frame (from worker threads). Unreadable frames give a warning naming the
 /// file and a "not found" track point; every job gives at least one track point.
@@ -192,9 +215,8 @@ pub fn detect_jobs(
     let unreadable = AtomicUsize::new(0);
     let outcomes: Vec<JobOutcome> = jobs
         .par_iter()
-        .map_init(
-            || (SScratch::default(), TScratch::default()),
-            |(ss, ts), job| {
+        .map(|job| {
+            with_thread_scratch(|ss, ts| {
                 let t0 = Instant::now();
                 let frame = load_frame(&job.path);
                 decode_ns.fetch_add(nanos(t0.elapsed()), Ordering::Relaxed);
@@ -221,16 +243,7 @@ pub fn detect_jobs(
                     }
                     Ok(img) => {
                         let t1 = Instant::now();
-                        let found: Vec<(f64, f64, f64)> = match job.plane {
-                            Plane::S => detect_s_tip(&img, &opts.s, ss)
-                                .map(|d| (d.u, d.v, d.score))
-                                .into_iter()
-                                .collect(),
-                            Plane::T => detect_t_spots(&img, &opts.t, ts)
-                                .iter()
-                                .map(|d| (d.u, d.v, d.score))
-                                .collect(),
-                        };
+                        let found = detect_frame(&img, job.plane, opts, ss, ts);
                         detect_ns.fetch_add(nanos(t1.elapsed()), Ordering::Relaxed);
                         let points = if found.is_empty() {
                             vec![point(None, Some(0.0))]
@@ -249,8 +262,8 @@ pub fn detect_jobs(
                 };
                 progress.tick();
                 outcome
-            },
-        )
+            })
+        })
         .collect();
     progress.finish();
     let sizes = plane_sizes(jobs, &outcomes);
@@ -342,23 +355,11 @@ pub fn detect_sequence(
         let t1 = Instant::now();
         let found: Vec<Vec<(f64, f64, f64)>> = chunk
             .par_iter()
-            .map_init(
-                || (SScratch::default(), TScratch::default()),
-                |(ss, ts), img| {
-                    let r = match plane {
-                        Plane::S => detect_s_tip(img, &opts.s, ss)
-                            .map(|d| (d.u, d.v, d.score))
-                            .into_iter()
-                            .collect(),
-                        Plane::T => detect_t_spots(img, &opts.t, ts)
-                            .iter()
-                            .map(|d| (d.u, d.v, d.score))
-                            .collect(),
-                    };
-                    progress.tick();
-                    r
-                },
-            )
+            .map(|img| {
+                let r = with_thread_scratch(|ss, ts| detect_frame(img, plane, opts, ss, ts));
+                progress.tick();
+                r
+            })
             .collect();
         stats.detect_s += t1.elapsed().as_secs_f64();
         for spots in found {
