@@ -21,6 +21,12 @@
 //! accepted) every seed misses at least one tolerance, and the former behaviour (k-sigma
 //! rejection started from the least-squares fit of all points, `robust_start = false`)
 //! misses one on some seeds. All figures are printed (`--nocapture`) for the record.
+//!
+//! The rejected observations are listed: in `calibration.json` (each stage's `outliers`) and
+//! in `report.html` (`table-outliers`, one row per rejected frame); over the 12 seeds at
+//! least 90 % of the injected decoys are listed in both (measured 130 of 132, 0.985; the two
+//! unlisted ones, on seed 37, are harmless decoys kept as inliers with residuals of 0.33 and
+//! 0.08 mm).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -28,6 +34,8 @@ use rand_distr::{Distribution, Normal};
 
 use truscal_geometry::Plane;
 use truscal_pipeline::calibrate::{calibrate, CalibrateOptions, CalibrationRun};
+use truscal_pipeline::report::{render_report, ReportOptions};
+use truscal_pipeline::run::RunOutput;
 use truscal_pipeline::session::{load_session, Session};
 use truscal_pipeline::tracks::{TrackPoint, Tracks};
 use truscal_pipeline::truth::{compare, load_truth};
@@ -211,6 +219,54 @@ fn kept_decoys(run: &CalibrationRun, decoys: &[Decoy]) -> Vec<(Decoy, f64)> {
         .collect()
 }
 
+/// The decoys listed as outliers in `calibration.json` (stage `outliers`) and in the report's
+/// `table-outliers` (a row with the stage and frame): `(listed in the JSON, listed in the
+/// report)`.
+fn listed_decoys(
+    run: &CalibrationRun,
+    session: &Session,
+    tracks: &Tracks,
+    decoys: &[Decoy],
+) -> (usize, usize) {
+    let json = serde_json::to_value(run.to_json()).expect("calibration.json");
+    let out = RunOutput {
+        session: session.clone(),
+        tracks: tracks.clone(),
+        run: run.clone(),
+        truth: None,
+        warnings: Vec::new(),
+        written: Vec::new(),
+        detect_stats: None,
+    };
+    let html = render_report(
+        &out,
+        &ReportOptions {
+            thumbnails: 0,
+            ..ReportOptions::default()
+        },
+    )
+    .expect("report");
+    let start = html.find("id=\"table-outliers\"").expect("outlier table");
+    let table = &html[start..start + html[start..].find("</table>").expect("table end")];
+    let (mut in_json, mut in_html) = (0, 0);
+    for d in decoys {
+        let Some(stage) = run
+            .stages
+            .iter()
+            .find(|s| s.name == d.stage || s.name == format!("{}/{}", d.stage, d.plane))
+        else {
+            continue;
+        };
+        let listed = json["stages"][&stage.name]["outliers"]
+            .as_array()
+            .is_some_and(|a| a.iter().any(|f| f.as_i64() == Some(d.frame)));
+        in_json += usize::from(listed);
+        let row = format!("<th scope=\"row\">{}</th><td>{}</td>", stage.name, d.frame);
+        in_html += usize::from(table.contains(&row));
+    }
+    (in_json, in_html)
+}
+
 /// Every solver's rejection disabled (`outlier_sigma = inf`), poor stages accepted.
 fn no_outlier_handling() -> CalibrateOptions {
     let mut o = CalibrateOptions {
@@ -242,6 +298,7 @@ fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
     let mut failures = Vec::new();
     let mut former_missed = 0;
     let mut checked = 0;
+    let (mut total_decoys, mut listed_json, mut listed_html) = (0, 0, 0);
     for seed in SEEDS {
         let tmp = tempfile::tempdir().expect("tempdir");
         let dir = tmp.path();
@@ -286,6 +343,11 @@ fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
         );
         let kept = kept_decoys(&robust_run, &decoys);
         eprintln!("  decoys kept as inliers (stage, frame, plane, residual mm): {kept:?}");
+        let (j, h) = listed_decoys(&robust_run, &session, &tracks, &decoys);
+        eprintln!("  decoys listed as outliers: {j} of {replaced} in calibration.json, {h} in report.html");
+        total_decoys += replaced;
+        listed_json += j;
+        listed_html += h;
         former_missed += usize::from(former.missed().is_some());
         if robust.n < 40 {
             failures.push(format!("seed {seed}: only {} validation tips", robust.n));
@@ -328,6 +390,16 @@ fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
             ));
         }
     }
+    let (fj, fh) = (
+        listed_json as f64 / total_decoys as f64,
+        listed_html as f64 / total_decoys as f64,
+    );
+    eprintln!(
+        "decoys listed as outliers over {} seeds: {listed_json} / {total_decoys} ({fj:.3}) in calibration.json, \
+         {listed_html} / {total_decoys} ({fh:.3}) in report.html",
+        SEEDS.len()
+    );
+    assert!(fj >= 0.9 && fh >= 0.9, "listed fractions {fj:.3} / {fh:.3}");
     // The robust start is what makes the difference: k-sigma rejection from the
     // least-squares fit of all points misses a tolerance on some seeds.
     assert!(

@@ -15,7 +15,7 @@ use truscal_pipeline::report::{render_report, ReportOptions};
 use truscal_pipeline::run::{run_calibration, RunOptions, RunOutput, TrackSource};
 use truscal_sim::SimOptions;
 
-const TABLES: [&str; 7] = [
+const TABLES: [&str; 9] = [
     "table-parameters",
     "table-image-to-flange",
     "table-image-to-flange-S",
@@ -23,6 +23,8 @@ const TABLES: [&str; 7] = [
     "table-initial-accuracy",
     "table-motion-fitting",
     "table-system-error",
+    "table-cross-validation",
+    "table-outliers",
 ];
 const TRUTH_TABLES: [&str; 2] = ["table-initial-truth", "table-motion-truth"];
 const PLOTS: [&str; 4] = [
@@ -216,6 +218,57 @@ fn report_shows_every_table_figure_and_the_runs_numbers() {
     let bt = section(&html, "table-motion-truth", "</table>");
     assert!(bt.contains(&format!("<td>{:.3}</td>", t.needle_direction_deg)));
     assert!(bt.contains(&format!("<td>{:.3}</td>", t.rotation_center_mm)));
+
+    // Leave-one-out cross-validation: a row per stage with its LOO RMS / max and fit RMS, and
+    // the LOO error above the fit residual of the same observations in every stage.
+    let cv = section(&html, "table-cross-validation", "</table>");
+    assert_eq!(out.run.cross_validation.len(), out.run.stages.len());
+    for c in &out.run.cross_validation {
+        let needle = format!(
+            "<th scope=\"row\">{}</th><td>{}</td><td>{:.3}</td><td>{:.3}</td>",
+            c.stage, c.left_out, c.rms_mm, c.max_mm
+        );
+        assert!(cv.contains(&needle), "{needle} not in\n{cv}");
+        assert!(
+            c.rms_mm >= c.fit_rms_mm,
+            "{}: LOO {} < fit {}",
+            c.stage,
+            c.rms_mm,
+            c.fit_rms_mm
+        );
+        assert!(!c.spreads.is_empty());
+    }
+    // ... and in calibration.json, under each stage.
+    let json = serde_json::to_value(out.run.to_json()).expect("calibration.json");
+    for c in &out.run.cross_validation {
+        let j = &json["stages"][&c.stage]["cross_validation"];
+        assert_eq!(j["left_out"].as_u64(), Some(c.left_out as u64), "{}", c.stage);
+        assert_eq!(j["rms_mm"].as_f64(), Some(c.rms_mm), "{}", c.stage);
+        assert_eq!(j["errors_mm"].as_array().map(Vec::len), Some(c.left_out));
+    }
+    // Outliers: one row per rejected observation of every stage, with its residual.
+    let outliers = section(&html, "table-outliers", "</table>");
+    let rejected: Vec<(&str, &truscal_pipeline::calibrate::StageObservation)> = out
+        .run
+        .stages
+        .iter()
+        .flat_map(|s| {
+            s.observations
+                .iter()
+                .filter(|o| !o.inlier)
+                .map(move |o| (s.name.as_str(), o))
+        })
+        .collect();
+    assert_eq!(
+        outliers.matches("<tr><th scope=\"row\">").count(),
+        rejected.len(),
+        "{outliers}"
+    );
+    for (stage, o) in rejected {
+        let needle = format!("<th scope=\"row\">{stage}</th><td>{}</td>", o.frame);
+        assert!(outliers.contains(&needle), "{needle} not in\n{outliers}");
+        assert!(outliers.contains(&format!("<td>{:.3}</td>", o.residual_mm)));
+    }
 
     // Parameters with their frames and units.
     let params = section(&html, "table-parameters", "</table>");

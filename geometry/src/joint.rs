@@ -15,6 +15,12 @@
 //!   `(u sx, v sy, 0)`: `r = (p_x - u sx, p_y - v sy) / in_plane_sigma_mm` and
 //!   `p_z / elevation_sigma_mm`. The elevation (off-plane) error of a detection is large (beam
 //!   thickness), the in-plane error small, hence the two sigmas (as PLUS's 2D cost does);
+//! - **Image, [`ImagePoint::TrackTip`]** (the tip seen in the plane while the needle advances
+//!   along one track, e.g. the S frames of the needle translation): as `Tip`, but the track lies
+//!   at one unknown elevation within the beam, so the elevation residuals of a track (same group
+//!   and plane) count relative to their weighted mean (a nuisance offset per track, eliminated
+//!   exactly); only the elevation's change along the track (the needle's tilt out of the plane)
+//!   is information;
 //! - **Image, [`ImagePoint::TipProjection`]** (the tip seen within the beam but off the plane
 //!   by an unknown elevation, e.g. S frames of the probe translation): the in-plane part only;
 //! - **Image, [`ImagePoint::AxisCrossing`]** (where the needle axis crosses the plane, e.g. T
@@ -51,7 +57,7 @@ use crate::joint_model::{put_rows, Layout, MIN_CROSSING_COSINE};
 use crate::kinematics::MotorState;
 use crate::observability::{analyse, Observability};
 use crate::solver::{minimize, SolverReport};
-use crate::uncertainty::{covariance_of, ParameterCovariance};
+use crate::uncertainty::{robust_covariance, ParameterCovariance};
 use crate::GeometryError;
 
 const SOLVER: &str = "refine_joint";
@@ -61,6 +67,10 @@ const SOLVER: &str = "refine_joint";
 pub enum ImagePoint {
     /// The needle tip itself, lying in the plane (S frames; T frames of probe-init).
     Tip,
+    /// The needle tip, one of a track (the observations of one group and plane, e.g. the S
+    /// frames of the needle translation) that lies at one unknown elevation within the beam:
+    /// the track's common elevation is not taken as an error, its change along the track is.
+    TrackTip,
     /// Where the needle axis crosses the plane (T frames with the needle passing through).
     AxisCrossing,
     /// The tip seen within the beam but not necessarily in the plane (e.g. S frames of the
@@ -125,6 +135,33 @@ impl RobustLoss {
             }
             RobustLoss::Cauchy { c } => 1.0 / (1.0 + (e / c).powi(2)),
         }
+    }
+
+    /// `d psi / d r` of a whitened residual block `r` (psi(r) = w(|r|) r, the IRLS weight
+    /// times the residual): `w I + w'(|r|) |r| r^ r^T`, with `r^ = r / |r|`. The influence of
+    /// the block's noise on the estimate (see [`crate::uncertainty`]).
+    pub(crate) fn influence_of(self, r: &DVector<f64>) -> DMatrix<f64> {
+        let d = r.len();
+        let e = r.norm();
+        let w = self.weight(e);
+        let mut out = DMatrix::identity(d, d) * w;
+        // w'(e) e: Huber beyond k: -k / e; Cauchy: -2 (e/c)^2 w^2.
+        let radial = match self {
+            RobustLoss::None => 0.0,
+            RobustLoss::Huber { k } => {
+                if e <= k {
+                    0.0
+                } else {
+                    -k / e
+                }
+            }
+            RobustLoss::Cauchy { c } => -2.0 * (e / c).powi(2) * w * w,
+        };
+        if radial != 0.0 && e > 0.0 {
+            let u = r / e;
+            out += &u * u.transpose() * radial;
+        }
+        out
     }
 
     fn valid(self) -> bool {
@@ -226,11 +263,11 @@ pub struct JointReport {
 }
 
 /// Rows of an observation's residual block.
-fn rows_of(o: &JointObservation) -> usize {
+pub(crate) fn rows_of(o: &JointObservation) -> usize {
     match o {
         JointObservation::Pivot { .. } => 3,
         JointObservation::Image {
-            point: ImagePoint::Tip,
+            point: ImagePoint::Tip | ImagePoint::TrackTip,
             ..
         } => 3,
         JointObservation::Image { .. } => 2,
@@ -260,8 +297,9 @@ fn evaluate(
     let mut r = DVector::zeros(m);
     let mut j = jac.then(|| DMatrix::zeros(m, layout.len()));
     let mut per_obs = Vec::with_capacity(obs.len());
+    let mut tracks = Tracks::default();
     let mut row = 0;
-    for ((_, o), &sw) in obs.iter().zip(sqrt_w) {
+    for ((g, o), &sw) in obs.iter().zip(sqrt_w) {
         match o {
             JointObservation::Pivot { right } => {
                 let (e, je) = layout.pivot_eval(&st, &right.0, jac);
@@ -287,7 +325,7 @@ fn evaluate(
                 let si = sw / opts.in_plane_sigma_mm;
                 let se = sw / opts.elevation_sigma_mm;
                 let (ex, ey, ez, rows) = match point {
-                    ImagePoint::Tip => (ev.p.x - u * sx, ev.p.y - v * sy, ev.p.z, 3),
+                    ImagePoint::Tip | ImagePoint::TrackTip => (ev.p.x - u * sx, ev.p.y - v * sy, ev.p.z, 3),
                     ImagePoint::TipProjection => (ev.p.x - u * sx, ev.p.y - v * sy, 0.0, 2),
                     ImagePoint::AxisCrossing => {
                         let dz = if ev.d.z.abs() < MIN_CROSSING_COSINE {
@@ -306,7 +344,7 @@ fn evaluate(
                 }
                 if let Some(j) = j.as_mut() {
                     match point {
-                        ImagePoint::Tip => put_rows(j, row, &ev.jp, 3, &[si, si, se]),
+                        ImagePoint::Tip | ImagePoint::TrackTip => put_rows(j, row, &ev.jp, 3, &[si, si, se]),
                         ImagePoint::TipProjection => put_rows(j, row, &ev.jp, 2, &[si, si, 0.0]),
                         ImagePoint::AxisCrossing => {
                             let dz = ev.d.z;
@@ -327,15 +365,98 @@ fn evaluate(
                         j[(row + 1, i + 1)] -= v * si;
                     }
                 }
+                if *point == ImagePoint::TrackTip {
+                    let t = tracks.index(g, *plane);
+                    tracks.rows.push(TrackRow {
+                        track: t,
+                        row: row + 2,
+                        obs: per_obs.len(),
+                        weight: sw * sw,
+                        elevation_mm: ez,
+                        jac: jac.then(|| ev.jp.row(2).clone_owned()),
+                    });
+                }
                 let ip = (ex * ex + ey * ey).sqrt();
-                let white =
-                    ((ip / opts.in_plane_sigma_mm).powi(2) + (ez / opts.elevation_sigma_mm).powi(2)).sqrt();
-                per_obs.push((ip, ez.abs(), white));
+                per_obs.push((ip, ez.abs(), white_norm(ip, ez, opts)));
             }
         }
         row += rows_of(o);
     }
+    tracks.remove_means(&mut r, j.as_mut(), &mut per_obs, sqrt_w, opts);
     Some(Evaluation { r, j, per_obs })
+}
+
+/// The whitened norm of an image observation's residual block.
+fn white_norm(in_plane_mm: f64, elevation_mm: f64, opts: &JointOptions) -> f64 {
+    ((in_plane_mm / opts.in_plane_sigma_mm).powi(2) + (elevation_mm / opts.elevation_sigma_mm).powi(2)).sqrt()
+}
+
+/// The elevation row of one [`ImagePoint::TrackTip`] observation before its track's mean
+/// is removed.
+struct TrackRow {
+    track: usize,
+    row: usize,
+    obs: usize,
+    /// IRLS weight.
+    weight: f64,
+    elevation_mm: f64,
+    /// d elevation / d parameters (mm per parameter unit), when the Jacobian is requested.
+    jac: Option<nalgebra::RowDVector<f64>>,
+}
+
+/// The tracks of [`ImagePoint::TrackTip`] observations (one per group and plane).
+#[derive(Default)]
+struct Tracks {
+    keys: Vec<(String, Plane)>,
+    rows: Vec<TrackRow>,
+}
+
+impl Tracks {
+    fn index(&mut self, group: &str, plane: Plane) -> usize {
+        if let Some(i) = self.keys.iter().position(|(g, p)| g == group && *p == plane) {
+            return i;
+        }
+        self.keys.push((group.to_string(), plane));
+        self.keys.len() - 1
+    }
+
+    /// Replaces each track row's elevation residual (and Jacobian row) by its deviation from
+    /// the track's weighted mean: the exact elimination of a per-track elevation offset.
+    fn remove_means(
+        &self,
+        r: &mut DVector<f64>,
+        mut j: Option<&mut DMatrix<f64>>,
+        per_obs: &mut [(f64, f64, f64)],
+        sqrt_w: &[f64],
+        opts: &JointOptions,
+    ) {
+        for t in 0..self.keys.len() {
+            let rows: Vec<&TrackRow> = self.rows.iter().filter(|tr| tr.track == t).collect();
+            let wsum: f64 = rows.iter().map(|tr| tr.weight).sum();
+            if wsum <= 0.0 {
+                continue;
+            }
+            let mean = rows.iter().map(|tr| tr.weight * tr.elevation_mm).sum::<f64>() / wsum;
+            let mean_jac = j.as_ref().and_then(|_| {
+                rows.iter()
+                    .filter_map(|tr| tr.jac.as_ref().map(|jr| jr * (tr.weight / wsum)))
+                    .reduce(|a, b| a + b)
+            });
+            for tr in &rows {
+                let sw = sqrt_w[tr.obs];
+                let se = sw / opts.elevation_sigma_mm;
+                let ez = tr.elevation_mm - mean;
+                r[tr.row] = ez * se;
+                if let (Some(j), Some(jr), Some(mj)) = (j.as_mut(), tr.jac.as_ref(), mean_jac.as_ref()) {
+                    for c in 0..j.ncols() {
+                        j[(tr.row, c)] = (jr[c] - mj[c]) * se;
+                    }
+                }
+                let ip = per_obs[tr.obs].0;
+                per_obs[tr.obs] = (ip, ez.abs(), white_norm(ip, ez, opts));
+            }
+        }
+    }
 }
 
 /// The LM problem of one IRLS round: increments about the round's base calibration.
@@ -610,7 +731,8 @@ pub fn refine_joint(
             break;
         }
         let lf = Layout::new(&cal, pivot, has_pivot, opts.refine_spacing);
-        let Some(e) = evaluate(&lf, &DVector::zeros(lf.len()), obs, opts, &ones, false) else {
+        let sw: Vec<f64> = weights.iter().map(|w| w.sqrt()).collect();
+        let Some(e) = evaluate(&lf, &DVector::zeros(lf.len()), obs, opts, &sw, false) else {
             break;
         };
         let next: Vec<f64> = e.per_obs.iter().map(|&(_, _, w)| opts.loss.weight(w)).collect();
@@ -640,18 +762,7 @@ pub fn refine_joint(
         })?;
     let jw = fin.j.unwrap_or_else(|| DMatrix::zeros(m, layout.len()));
     let observability = analyse(&jw, &layout.params, opts.weak_singular_value_rel);
-    let kinds: Vec<usize> = obs
-        .iter()
-        .flat_map(|(_, o)| match o {
-            JointObservation::Pivot { .. } => vec![2, 2, 2],
-            JointObservation::Image {
-                point: ImagePoint::Tip,
-                ..
-            } => vec![0, 0, 1],
-            JointObservation::Image { .. } => vec![0, 0],
-        })
-        .collect();
-    let covariance = covariance_of(&jw, &fin.r, &kinds, layout.clone());
+    let covariance = robust_covariance(&jw, &fin.r, obs, &sqrt_w, opts, &layout);
     let residuals = fin
         .per_obs
         .iter()

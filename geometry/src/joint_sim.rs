@@ -189,7 +189,7 @@ impl Gen<'_> {
         let ll = LeftFlangeToBase(*left);
         let q = base_to_plane(&ll, &self.truth.probe, &pc.image_to_flange, &m, &tip_b);
         let q = match point {
-            ImagePoint::Tip | ImagePoint::TipProjection => q,
+            ImagePoint::Tip | ImagePoint::TrackTip | ImagePoint::TipProjection => q,
             ImagePoint::AxisCrossing => {
                 let img = self
                     .truth
@@ -312,7 +312,8 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
         let r = gen.plane(Plane::S).image_to_flange.0.rotation;
         left.rotation * (r * Vector3::new(1.0, 0.05, 0.0).normalize())
     };
-    // 3. needle-translation: d_n = 0..40 mm in 2 mm steps, tip tracked in S from u = 100 px.
+    // 3. needle-translation: d_n = 0..40 mm in 2 mm steps, tip tracked in S from u = 100 px; the
+    // whole track lies at one elevation off the plane (N(0, elevation sigma)).
     let target = gen.pixel_point(Plane::S, &left0, &zero, (100.0, 200.0));
     let target = gen.off_plane(Plane::S, &left0, &zero, target);
     let dir = s_u(&gen, &left0);
@@ -323,7 +324,7 @@ pub fn generate(cfg: &SimConfig) -> Dataset {
                 needle_mm: 2.0 * i as f64,
                 ..zero
             };
-            gen.frame(Plane::S, &right, &left0, m, ImagePoint::Tip)
+            gen.frame(Plane::S, &right, &left0, m, ImagePoint::TrackTip)
         })
         .collect();
     // 4. probe-translation: d_p = -20..20 mm in 2 mm steps, needle still at d_n = 20 mm.

@@ -347,19 +347,19 @@ fn joint_lowers_system_error_against_sequential() {
     assert!(fm < 0.9 * sm, "joint {fm:.3} vs sequential {sm:.3} mm");
 }
 
-/// Coverage of the propagated covariance: over 60 seeds, how often the calibration's part of
-/// the mapping error of a held-out pixel (true pixel mapped with the estimate vs the truth)
-/// lies within the predicted 95 % ellipsoid (Mahalanobis^2 <= 7.815, chi^2 with 3 dof), and
-/// likewise the predicted system error (needle tip minus mapped pixel).
-///
-/// KNOWN GAP: the target is 85-100 %; measured 0.80 (pixel mapping) and 0.77 (system error):
-/// the covariance is somewhat optimistic. Suspected causes: the weakly determined axis tilt
-/// (nonlinear, with a mirrored local minimum when the needle is near-parallel to n) and plane
-/// tilts. The assertion below is the measured floor, not the target.
+/// Coverage of the propagated covariance: over 100 seeds and 8 held-out validation states
+/// each (both planes, pixels anywhere in the image), how often the calibration's part of the
+/// mapping error of a pixel (true pixel mapped with the estimate vs the truth) lies within the
+/// predicted 95 % ellipsoid (Mahalanobis^2 <= 7.815, chi^2 with 3 dof), and likewise the
+/// predicted system error (needle tip minus mapped pixel). Target 85-100 %; measured 0.927
+/// (pixel mapping) and 0.920 (system error). The former Foerstner covariance
+/// `(J^T S^-1 J)^-1` measured 0.81 / 0.83 here: it ignored that the estimate is computed
+/// with the a-priori sigmas and Huber weights, not with the estimated variances, and that
+/// the needle-translation track shares one elevation (see [`crate::uncertainty`]).
 #[test]
 fn predicted_95_percent_interval_covers_mapping_error() {
     let (mut inside, mut total, mut inside_sys) = (0, 0, 0);
-    for seed in 0..60 {
+    for seed in 0..100 {
         let ds = generate(&SimConfig::new(500 + seed));
         let (seq, pivot) = sequential(&ds);
         let all = Extras {
@@ -368,44 +368,100 @@ fn predicted_95_percent_interval_covers_mapping_error() {
         };
         let rep =
             refine_joint(&seq, pivot, &joint_obs_with(&ds, all), &JointOptions::default()).expect("joint");
-        let f = &ds.validation[(seed as usize) % ds.validation.len()];
-        let c = pixel_to_base_covariance_mm2(&rep, f.plane, f.uv_true, &f.motors, &f.left_true).expect("cov");
-        let e = mapping_error(&rep.calibration, &ds.truth, f);
-        let m2 = e.dot(&(c.try_inverse().expect("positive definite") * e));
-        let sig = pixel_to_base_sigma_mm(&rep, f.plane, f.uv_true, &f.motors, &f.left_true).expect("sigma");
-        assert!(
-            sig.iter().all(|s| s.is_finite() && *s > 0.0 && *s < 5.0),
-            "{sig:?}"
-        );
-        inside += usize::from(m2 <= 7.815);
-        total += 1;
-        // The system error's calibration part: predicted tip minus mapped pixel, both through
-        // the estimate, against the truth.
-        let right_true = f.right; // recorded pose; the calibration part is the difference below
-        let cs = system_error_covariance_mm2(&rep, f.plane, f.uv_true, &f.motors, &f.left_true, &right_true)
-            .expect("cov");
-        let sys = |cal: &Calibration| {
-            let pc = cal.planes[&f.plane];
-            let seen = crate::kinematics::pixel_to_base(
-                &f.left_true,
-                &cal.probe,
-                &pc.image_to_flange,
-                &pc.spacing,
-                &f.motors,
-                f.uv_true.0,
-                f.uv_true.1,
+        for f in ds.validation.iter().skip((seed as usize) % 5).step_by(5) {
+            let c =
+                pixel_to_base_covariance_mm2(&rep, f.plane, f.uv_true, &f.motors, &f.left_true).expect("cov");
+            let e = mapping_error(&rep.calibration, &ds.truth, f);
+            let m2 = e.dot(&(c.try_inverse().expect("positive definite") * e));
+            let sig =
+                pixel_to_base_sigma_mm(&rep, f.plane, f.uv_true, &f.motors, &f.left_true).expect("sigma");
+            assert!(
+                sig.iter().all(|s| s.is_finite() && *s > 0.0 && *s < 5.0),
+                "{sig:?}"
             );
-            cal.needle.tip_in_base(&right_true, f.motors.needle_mm) - seen
-        };
-        let es = sys(&rep.calibration) - sys(&ds.truth);
-        inside_sys += usize::from(es.dot(&(cs.try_inverse().expect("positive definite") * es)) <= 7.815);
+            inside += usize::from(m2 <= 7.815);
+            total += 1;
+            // The system error's calibration part: predicted tip minus mapped pixel, both
+            // through the estimate, against the truth (recorded B_T_R in both).
+            let right = f.right;
+            let cs = system_error_covariance_mm2(&rep, f.plane, f.uv_true, &f.motors, &f.left_true, &right)
+                .expect("cov");
+            let sys = |cal: &Calibration| {
+                let pc = cal.planes[&f.plane];
+                let seen = crate::kinematics::pixel_to_base(
+                    &f.left_true,
+                    &cal.probe,
+                    &pc.image_to_flange,
+                    &pc.spacing,
+                    &f.motors,
+                    f.uv_true.0,
+                    f.uv_true.1,
+                );
+                cal.needle.tip_in_base(&right, f.motors.needle_mm) - seen
+            };
+            let es = sys(&rep.calibration) - sys(&ds.truth);
+            inside_sys += usize::from(es.dot(&(cs.try_inverse().expect("positive definite") * es)) <= 7.815);
+        }
     }
     let cov = inside as f64 / total as f64;
     let cov_sys = inside_sys as f64 / total as f64;
-    println!("95 % coverage: pixel mapping {cov:.3}, system error {cov_sys:.3} ({total} seeds)");
-    assert!((0.75..=1.0).contains(&cov), "pixel mapping coverage {cov:.3}");
+    println!("95 % coverage: pixel mapping {cov:.3}, system error {cov_sys:.3} ({total} states)");
+    assert_eq!(total, 800);
+    assert!((0.85..=1.0).contains(&cov), "pixel mapping coverage {cov:.3}");
     assert!(
-        (0.7..=1.0).contains(&cov_sys),
+        (0.85..=1.0).contains(&cov_sys),
         "system error coverage {cov_sys:.3}"
+    );
+}
+
+/// A needle-translation track lying 0.8 mm off the S plane (exact data otherwise): as
+/// [`ImagePoint::TrackTip`] observations the offset is a nuisance and the truth is recovered
+/// exactly; taken as plain tips in the plane it biases the calibration.
+#[test]
+fn track_elevation_offset_is_a_nuisance() {
+    let ds = noise_free(6);
+    let normal_l = ds.truth.planes[&Plane::S].image_to_flange.0.rotation * Vector3::z();
+    let extras = Extras {
+        probe_t: true,
+        rotation2: true,
+    };
+    let shifted = |point: ImagePoint| -> Vec<(String, JointObservation)> {
+        joint_obs_with(&ds, extras)
+            .into_iter()
+            .map(|(g, mut o)| {
+                if g == "needle-translation" {
+                    if let JointObservation::Image {
+                        right,
+                        left,
+                        point: p,
+                        ..
+                    } = &mut o
+                    {
+                        // Moving the needle along the plane normal keeps its projection.
+                        let d = left.0.rotation * normal_l * 0.8;
+                        right.0.translation.vector += d;
+                        *p = point;
+                    }
+                }
+                (g, o)
+            })
+            .collect()
+    };
+    let opts = JointOptions::default();
+    let track = refine_joint(&ds.truth, ds.pivot_true, &shifted(ImagePoint::TrackTip), &opts).expect("track");
+    let e = param_errors(&track.calibration, &ds);
+    assert!(e.iter().all(|&v| v < 1e-5), "track tips: errors {e:?}");
+    let needle = track
+        .after
+        .iter()
+        .find(|g| g.group == "needle-translation")
+        .expect("group");
+    assert!(needle.rms_elevation_mm < 1e-6, "{needle:?}");
+    let plain = refine_joint(&ds.truth, ds.pivot_true, &shifted(ImagePoint::Tip), &opts).expect("plain");
+    let e = param_errors(&plain.calibration, &ds);
+    println!("plain tips: parameter errors {e:?}");
+    assert!(
+        e[0] > 0.05 || e[3] > 0.05,
+        "plain tips unexpectedly unbiased: {e:?}"
     );
 }

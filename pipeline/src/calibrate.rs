@@ -22,9 +22,7 @@ use serde::Serialize;
 use serde_json::{json, Value};
 use thiserror::Error;
 
-use truscal_geometry::calibration::{
-    Calibration, CalibrationJson, PlaneCalibration, StageJson, ValidationJson,
-};
+use truscal_geometry::calibration::{Calibration, PlaneCalibration};
 use truscal_geometry::circle_fit::{fit_circle, CircleFitOptions};
 use truscal_geometry::joint::JointOptions;
 use truscal_geometry::kinematics::{base_to_plane, pixel_to_base};
@@ -34,6 +32,7 @@ use truscal_geometry::pivot::{pivot_calibrate, PivotOptions};
 use truscal_geometry::registration::{register_known_spacing, register_unknown_spacing, RegistrationOptions};
 use truscal_geometry::{GeometryError, LeftFlangeToBase, NeedleModel, Plane, ProbeModel, RightFlangeToBase};
 
+use crate::cross_validation::{cross_validate, StageCrossValidation};
 use crate::error::Warning;
 use crate::refine::{run_joint, JointOutcome};
 use crate::session::{PoseRow, Session, Stage, StageKind};
@@ -69,12 +68,15 @@ pub struct CalibrateOptions {
     /// Refine all parameters at once after the sequential procedures (`None`: the paper's
     /// sequential method only).
     pub joint: Option<JointOptions>,
+    /// Leave-one-out cross-validation of every stage (one refit per used observation; see
+    /// [`crate::cross_validation`]).
+    pub cross_validate: bool,
 }
 
 impl Default for CalibrateOptions {
     /// Every solver's defaults, the default sanity limits, the paper's sequential method
     /// (joint refinement off: with biased detections it trades parameter accuracy for
-    /// consistency; see the README).
+    /// consistency; see the README), leave-one-out cross-validation on.
     fn default() -> Self {
         Self {
             pivot: PivotOptions::default(),
@@ -85,6 +87,7 @@ impl Default for CalibrateOptions {
             limits: SanityLimits::default(),
             accept_poor: false,
             joint: None,
+            cross_validate: true,
         }
     }
 }
@@ -273,6 +276,8 @@ pub struct CalibrationRun {
     pub sequential_validation: Vec<ValidationResult>,
     /// The joint refinement, when it ran.
     pub joint: Option<JointOutcome>,
+    /// Leave-one-out cross-validation per stage (in stage order; empty when off).
+    pub cross_validation: Vec<StageCrossValidation>,
     /// Non-fatal problems (states left out, and why).
     pub warnings: Vec<Warning>,
 }
@@ -286,97 +291,6 @@ impl CalibrationRun {
             .flat_map(|v| v.points.iter().map(|p| p.error_mm))
             .collect();
         error_stats(&all)
-    }
-
-    /// `calibration.json` in the spec's schema, with per-stage and per-state extras.
-    pub fn to_json(&self) -> CalibrationJson {
-        let mut j = self.calibration.to_json();
-        for s in &self.stages {
-            let mut extra = BTreeMap::new();
-            extra.insert("max_mm".into(), json!(s.max_mm));
-            extra.insert("outliers".into(), json!(s.outliers()));
-            extra.insert(
-                "residuals_mm".into(),
-                json!(s
-                    .observations
-                    .iter()
-                    .map(|o| json!([o.frame, o.residual_mm]))
-                    .collect::<Vec<_>>()),
-            );
-            extra.insert("detail".into(), s.detail.clone());
-            j.stages.insert(
-                s.name.clone(),
-                StageJson {
-                    frames: s.frames,
-                    used: s.used,
-                    rms_mm: s.rms_mm,
-                    extra,
-                },
-            );
-        }
-        for v in &self.validation {
-            let mut extra = BTreeMap::new();
-            extra.insert("max_mm".into(), json!(v.stats.max_mm));
-            extra.insert("median_mm".into(), json!(v.stats.median_mm));
-            extra.insert("axis_crossing_views".into(), json!(v.axis_crossing_views));
-            extra.insert(
-                "errors_mm".into(),
-                json!(v
-                    .points
-                    .iter()
-                    .map(|p| json!({"frame": p.frame, "plane": p.plane, "error_mm": p.error_mm}))
-                    .collect::<Vec<_>>()),
-            );
-            j.validation.insert(
-                v.stage.clone(),
-                ValidationJson {
-                    n: v.stats.n,
-                    mae_mm: v.stats.mae_mm,
-                    rmse_mm: v.stats.rmse_mm,
-                    sd_mm: v.stats.sd_mm,
-                    extra,
-                },
-            );
-        }
-        let overall = self.overall_validation();
-        j.extra.insert("system_error".into(), json!(overall));
-        let seq: Vec<f64> = self
-            .sequential_validation
-            .iter()
-            .flat_map(|v| v.points.iter().map(|p| p.error_mm))
-            .collect();
-        let mut seq_json = serde_json::to_value(self.sequential.to_json()).unwrap_or(Value::Null);
-        if let Value::Object(m) = &mut seq_json {
-            m.insert("system_error".into(), json!(error_stats(&seq)));
-            m.insert(
-                "validation".into(),
-                json!(self
-                    .sequential_validation
-                    .iter()
-                    .map(|v| (v.stage.clone(), v.stats))
-                    .collect::<BTreeMap<_, _>>()),
-            );
-        }
-        j.extra.insert("sequential".into(), seq_json);
-        if let Some(jo) = &self.joint {
-            let r = &jo.report;
-            j.extra.insert(
-                "joint".into(),
-                json!({
-                    "adopted": jo.adopted,
-                    "note": jo.note,
-                    "before": r.before,
-                    "after": r.after,
-                    "solver": r.solver,
-                    "observability": r.observability,
-                    "pivot_in_base_mm": [r.pivot_in_base_mm.x, r.pivot_in_base_mm.y, r.pivot_in_base_mm.z],
-                    "predicted_mapping_error": jo.uncertainty,
-                    "parameter_sigma": r.covariance.as_ref().map(|c| c.names.iter().enumerate()
-                        .map(|(i, n)| (n.clone(), c.matrix[(i, i)].max(0.0).sqrt())).collect::<BTreeMap<_, _>>()),
-                }),
-            );
-        }
-        j
     }
 }
 
@@ -888,6 +802,11 @@ pub fn calibrate(
             ));
         }
     }
+    let cross_validation = if opts.cross_validate {
+        cross_validate(session, &stages, opts, &mut warnings)
+    } else {
+        Vec::new()
+    };
     let sequential_validation = run_validation(session, tracks, &calibration, &mut Vec::new());
     let mut joint = None;
     let mut final_calibration = calibration.clone();
@@ -926,6 +845,7 @@ pub fn calibrate(
         sequential: calibration,
         sequential_validation,
         joint,
+        cross_validation,
         warnings,
     })
 }

@@ -4,7 +4,9 @@
 
 pub mod atomic;
 pub mod calibrate;
+mod calibrate_json;
 pub mod config;
+pub mod cross_validation;
 mod csv_table;
 pub mod detection;
 pub mod error;

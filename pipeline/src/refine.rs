@@ -92,11 +92,15 @@ pub fn joint_observations(
                     // plane is otherwise unobservable and drifts). In probe-rotation the tip
                     // also drifts off the T plane by less than the beam sigma; keeping its
                     // elevation term avoids the mirror minimum of the n tilt that the axis
-                    // crossings alone allow.
-                    point: if kind == StageKind::ProbeTranslation && t_in_translation {
-                        ImagePoint::TipProjection
-                    } else {
-                        ImagePoint::Tip
+                    // crossings alone allow. In needle-translation the tip advances along one
+                    // track at one unknown elevation within the beam: that common elevation is
+                    // not an error (only its change along the track, the needle's tilt out of
+                    // the plane, is information), and counting it 20 times over made the
+                    // covariance optimistic.
+                    point: match kind {
+                        StageKind::ProbeTranslation if t_in_translation => ImagePoint::TipProjection,
+                        StageKind::NeedleTranslation => ImagePoint::TrackTip,
+                        _ => ImagePoint::Tip,
                     },
                 },
                 _ => continue,

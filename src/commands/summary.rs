@@ -24,6 +24,39 @@ pub fn render(out: &RunOutput) -> String {
             st.max_mm
         );
     }
+    if !out.run.cross_validation.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nleave-one-out cross-validation  left-out  loo_rms_mm  loo_max_mm (frame)  fit_rms_mm  parameter spread over the refits"
+        );
+        for cv in &out.run.cross_validation {
+            let spreads: Vec<String> = cv
+                .spreads
+                .iter()
+                .map(|p| {
+                    format!(
+                        "{} SE {:.3} {u}, max shift {:.3} {u}",
+                        p.parameter,
+                        p.jackknife_se,
+                        p.max,
+                        u = p.unit
+                    )
+                })
+                .collect();
+            let worst = cv.worst_frame.map_or_else(|| "-".to_string(), |f| f.to_string());
+            let _ = writeln!(
+                s,
+                "{:<26} {:>13} {:>11.3} {:>11.3} {:<6} {:>11.3}  {}",
+                cv.stage,
+                cv.left_out,
+                cv.rms_mm,
+                cv.max_mm,
+                format!("({worst})"),
+                cv.fit_rms_mm,
+                spreads.join("; ")
+            );
+        }
+    }
     let _ = writeln!(
         s,
         "\nsystem error (validation)       n   MAE_mm  RMSE_mm    SD_mm   max_mm"

@@ -10,6 +10,9 @@
 //! - the seed paper's tables: (a) `table-initial-accuracy` (and `table-initial-truth` for
 //!   simulated sessions), (b) `table-motion-fitting` (and `table-motion-truth`), (c)
 //!   `table-system-error` (per validation state and "all states");
+//! - robustness: `table-cross-validation` (leave-one-out prediction error and parameter
+//!   spread per stage) and `table-outliers` (every stage's rejected observations: frame,
+//!   pixel, residual in mm and px, and why);
 //! - figures: `plot-needle-translation`, `plot-probe-translation`, `plot-probe-rotation`,
 //!   `plot-validation-errors`; outliers are red crosses;
 //! - `thumbnails`: frames with the detection marked, worst residual first.
@@ -20,6 +23,7 @@
 mod chart;
 mod html;
 mod plots;
+mod robustness;
 mod tables;
 mod thumbs;
 
@@ -49,12 +53,14 @@ impl Default for ReportOptions {
 }
 
 /// The `id`s of the tables every report has.
-pub const TABLE_IDS: [&str; 5] = [
+pub const TABLE_IDS: [&str; 7] = [
     "table-parameters",
     "table-image-to-flange",
     "table-initial-accuracy",
     "table-motion-fitting",
     "table-system-error",
+    "table-cross-validation",
+    "table-outliers",
 ];
 
 /// The `id`s of the figures every report has (a figure whose data is missing holds a note).
@@ -92,6 +98,8 @@ th[scope=row] { white-space: nowrap; }
 #table-initial-accuracy td:last-child, #table-motion-fitting td:last-child,
 #table-initial-truth td:last-child, #table-initial-truth thead th:last-child,
 #table-motion-truth td:last-child, #table-motion-truth thead th:last-child,
+#table-cross-validation td:last-child, #table-cross-validation thead th:last-child,
+#table-outliers td:last-child, #table-outliers thead th:last-child,
 #table-initial-accuracy thead th:last-child, #table-motion-fitting thead th:last-child { text-align: left; }
 .matrices { display: flex; flex-wrap: wrap; gap: 24px; }
 table.matrix { width: auto; font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 13px;
@@ -340,6 +348,9 @@ pub fn render_report(out: &RunOutput, opts: &ReportOptions) -> Result<String, Pi
     tables::initial_accuracy(&mut h, &out.run, out.truth.as_ref());
     tables::motion_fitting(&mut h, &out.run, out.truth.as_ref());
     tables::system_error(&mut h, &out.run);
+    h.push_str("<h2>Cross-validation and outliers</h2>\n");
+    robustness::cross_validation(&mut h, &out.run);
+    robustness::outliers(&mut h, &out.run);
     figures(&mut h, out);
     thumbnails(&mut h, out, opts);
     h.push_str("</main>\n</body>\n</html>\n");
