@@ -89,12 +89,12 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             let err = f
                 .error_px
                 .map_or_else(|| "miss".to_string(), |x| format!("{x:.1}px"));
-            let name = format!(
-                "worst_{}_{rank:02}_{}_{}.png",
-                e.plane,
-                err,
-                f.image.replace('/', "_")
-            );
+            // stage and image name (without its extension) identify the frame
+            // stage and image name (without its extension) identify the frame; stages such
+            // as `validation/needle-translation` hold a path separator
+            let image = f.image.strip_suffix(".png").unwrap_or(&f.image);
+            let name = format!("worst_{}_{rank:02}_{}_{}_{}.png", e.plane, err, f.stage, image)
+                .replace(['/', '\\'], "_");
             let path = out.path(&name)?;
             img.save(&path)
                 .with_context(|| format!("{}: cannot write overlay", path.display()))?;
