@@ -9,7 +9,8 @@
 //! 3. per candidate: ridge points (column-wise subpixel peaks) and the intensity profile along the
 //!    line; the shaft is the bright run found by a change-point split; a robust TLS fit of the shaft's
 //!    ridge points gives the line; an erf (blurred step) fit of the profile along the refined line
-//!    gives the subpixel end point;
+//!    gives the subpixel end point, refitted over a short window at the tip's own step (the
+//!    shaft's level drifts; a needle out of the plane fades before its end);
 //! 4. score from the shaft's brightness over its surroundings, the sharpness of its end, straightness
 //!    and length; the best candidate wins, preferring the topmost of parallel lines ending together
 //!    (reverberations repeat the echo below the needle; compared on the refined lines);
@@ -23,7 +24,7 @@ use image::GrayImage;
 use crate::filters::{downsample2, gaussian_blur, ridge_strength};
 use crate::frame::Plane;
 use crate::hough::{hough_lines, HoughLine, HoughOptions, HoughScratch};
-use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, Line2};
+use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, EdgeFit, Line2};
 use crate::Detection;
 
 /// Options of [`detect_s_tip`].
@@ -302,6 +303,58 @@ fn sat(z: f64, z0: f64) -> f64 {
     }
 }
 
+/// Widest end (erf sigma, pixels) taken as one clean step: the lateral point-spread of the
+/// echo's end; wider fits span several falls.
+const MAX_STEP_WIDTH_PX: f64 = 4.0;
+/// Half-length of the window of the second, local edge fit, pixels.
+const LOCAL_EDGE_HALF_PX: f64 = 10.0;
+
+/// The shaft's echo level drifts along the needle (attenuation, speckle, a needle tilted out
+/// of the plane fading toward its tip), and may fall in stages (bright stretches before the
+/// end). One erf over the whole window averages the high level over the shaft and, over staged
+/// falls, comes out wide and centred between them: short of the tip either way. So the end is
+/// refitted within [`LOCAL_EDGE_HALF_PX`] of a local start: the first fit's position, or, if
+/// that fit is wider than [`MAX_STEP_WIDTH_PX`], the steepest fall inside its transition (means
+/// of 3 samples either side), the tip's own sharp step. `None` keeps the first fit.
+fn refine_local_edge(ts: &[f64], ys: &[f64], first: EdgeFit) -> Option<EdgeFit> {
+    if ts.len() < 8 {
+        return None;
+    }
+    let t0 = if first.width > MAX_STEP_WIDTH_PX {
+        let (lo, hi) = (
+            first.position - 2.0 * first.width,
+            first.position + 2.0 * first.width,
+        );
+        let mut steepest = (f64::NEG_INFINITY, 0.0);
+        for i in 3..ys.len() - 2 {
+            let t = 0.5 * (ts[i - 1] + ts[i]);
+            if t < lo || t > hi {
+                continue;
+            }
+            let drop = (ys[i - 3] + ys[i - 2] + ys[i - 1]) - (ys[i] + ys[i + 1] + ys[i + 2]);
+            if drop > steepest.0 {
+                steepest = (drop, t);
+            }
+        }
+        if !(steepest.0 > 0.0) {
+            return None;
+        }
+        steepest.1
+    } else {
+        first.position
+    };
+    let (mut lt, mut ly) = (Vec::with_capacity(24), Vec::with_capacity(24));
+    for (&t, &y) in ts.iter().zip(ys) {
+        if (t - t0).abs() <= LOCAL_EDGE_HALF_PX {
+            lt.push(t);
+            ly.push(y);
+        }
+    }
+    let local = fit_falling_edge(&lt, &ly, t0, first.width.min(MAX_STEP_WIDTH_PX))?;
+    // a local step that is itself wide, or wandered off, is no better than the first fit
+    (local.width <= MAX_STEP_WIDTH_PX && (local.position - t0).abs() < 5.0).then_some(local)
+}
+
 fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScratch) -> Option<Candidate> {
     let img = &s.smooth;
     let (w, h) = (img.width(), img.height());
@@ -447,6 +500,7 @@ fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScrat
         s.ys.iter_mut().for_each(|y| *y = y.min(cap));
     }
     let edge = fit_falling_edge(&s.ts, &s.ys, t_end0, 2.0)?;
+    let edge = refine_local_edge(&s.ts, &s.ys, edge).unwrap_or(edge);
     let t_tip = edge.position;
     let tip = line.at(t_tip);
     if !(tip.0 >= -0.5 && tip.1 >= -0.5 && tip.0 <= w as f64 - 0.5 && tip.1 <= h as f64 - 0.5) {
@@ -530,7 +584,7 @@ fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScrat
     // tissue reflector ends inside the image).
     let c0 = s.cols[0];
     let t_entry = line.param((c0.u, line.v_at(c0.u).unwrap_or(c0.v)));
-    let entry = if t_first - t_entry < 20.0 { 1.0 } else { 0.6 };
+    let entry = if t_first - t_entry < 20.0 { 1.0 } else { 0.4 };
     // Reverberations: the echo repeats one diameter (2 x axis offset) deeper along the beam.
     let reverb = if opts.axis_offset_px > 0.0 {
         let d = 2.0 * opts.axis_offset_px;
@@ -549,12 +603,17 @@ fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScrat
         } else {
             0.0
         };
-        0.4 + 0.6 * sat(z_rev, 1.5)
+        0.25 + 0.75 * sat(z_rev, 1.5)
     } else {
         1.0
     };
-    let score = sat(z_shaft, 2.0)
-        * sat(z_edge, 2.0)
+    // Brightness saturates early (a weak needle, faded out of the plane or at -16 dB, is still
+    // a needle), while the needle's own signs weigh more: entering from the border and
+    // reverberating below. A straight tissue reflector or a decoy lacks both (scores <= ~0.1
+    // however bright); speckle lines fail straightness. Measured on simulated sessions with
+    // hard cases: needle-free frames' best candidates score <= 0.28, now weak needles >= 0.3.
+    let score = sat(z_shaft, 1.2)
+        * sat(z_edge, 1.2)
         * inlier_frac.min(1.0).powi(2)
         * len_factor
         * sharp
@@ -574,18 +633,20 @@ mod tests {
 
     use crate::test_rng::Rng;
 
-    /// Bright line from the left edge to `tip` at `angle_deg`, over uniform noise.
+    /// Bright line from the left edge to `tip` at `angle_deg`, over uniform noise, with the
+    /// needle's first reverberation (half as bright, 12 px = one diameter deeper along `+v`).
     fn render(tip: (f64, f64), angle_deg: f64, noise: f64, seed: u64) -> GrayImage {
         let mut rng = Rng(seed | 1);
         let (s, c) = angle_deg.to_radians().sin_cos();
         GrayImage::from_fn(400, 300, |x, y| {
-            let (du, dv) = (x as f64 - tip.0, y as f64 - tip.1);
-            let along = du * c + dv * s; // <= 0 on the shaft
-            let across = -du * s + dv * c;
-            let shaft = 0.5 * (1.0 - crate::subpixel::erf(along / (std::f64::consts::SQRT_2 * 1.5)));
-            let val = 40.0
-                + 160.0 * shaft * (-across * across / (2.0 * 1.2 * 1.2)).exp()
-                + noise * (rng.next() - 0.5);
+            let echo = |dv0: f64| {
+                let (du, dv) = (x as f64 - tip.0, y as f64 - dv0 - tip.1);
+                let along = du * c + dv * s; // <= 0 on the shaft
+                let across = -du * s + dv * c;
+                let shaft = 0.5 * (1.0 - crate::subpixel::erf(along / (std::f64::consts::SQRT_2 * 1.5)));
+                shaft * (-across * across / (2.0 * 1.2 * 1.2)).exp()
+            };
+            let val = 40.0 + 160.0 * echo(0.0) + 80.0 * echo(12.0) + noise * (rng.next() - 0.5);
             image::Luma([val.clamp(0.0, 255.0) as u8])
         })
     }
