@@ -29,6 +29,21 @@ pub fn gaussian_kernel(sigma_px: f32) -> Vec<f32> {
 /// for the intermediate result; `dst` is resized to `src`'s size. Borders clamp.
 pub fn convolve_separable(src: &Plane, kx: &[f32], ky: &[f32], tmp: &mut Plane, dst: &mut Plane) {
     let (w, h) = (src.width(), src.height());
+    convolve_rows(w, h, |v, row| row.copy_from_slice(src.row(v)), kx, ky, tmp, dst);
+}
+
+/// [`convolve_separable`] of `height` rows of `width` pixels that `fill_row(v, row)` writes (so
+/// that an 8-bit frame is converted row by row, inside the horizontal pass, instead of into a
+/// whole `f32` plane first).
+fn convolve_rows(
+    w: usize,
+    h: usize,
+    fill_row: impl Fn(usize, &mut [f32]),
+    kx: &[f32],
+    ky: &[f32],
+    tmp: &mut Plane,
+    dst: &mut Plane,
+) {
     tmp.resize(w, h);
     dst.resize(w, h);
     if w == 0 || h == 0 {
@@ -39,10 +54,10 @@ pub fn convolve_separable(src: &Plane, kx: &[f32], ky: &[f32], tmp: &mut Plane, 
     let mut pad = vec![0.0f32; w + 2 * rx];
     let offs_x: Vec<usize> = (0..kx.len()).collect();
     for v in 0..h {
-        let row = src.row(v);
-        pad[..rx].fill(row[0]);
-        pad[rx..rx + w].copy_from_slice(row);
-        pad[rx + w..].fill(row[w - 1]);
+        fill_row(v, &mut pad[rx..rx + w]);
+        let (first, last) = (pad[rx], pad[rx + w - 1]);
+        pad[..rx].fill(first);
+        pad[rx + w..].fill(last);
         taps_x.apply(&pad, &offs_x, tmp.row_mut(v));
     }
     let ry = ky.len() / 2;
@@ -182,6 +197,20 @@ impl<'a> Taps<'a> {
 pub fn gaussian_blur(src: &Plane, sigma_px: f32, tmp: &mut Plane, dst: &mut Plane) {
     let k = gaussian_kernel(sigma_px);
     convolve_separable(src, &k, &k, tmp, dst);
+}
+
+/// [`gaussian_blur`] of an 8-bit frame (gray levels as `f32`; the same result as blurring
+/// [`Plane::load_gray`]'s plane, without that plane).
+pub fn gaussian_blur_gray(src: &image::GrayImage, sigma_px: f32, tmp: &mut Plane, dst: &mut Plane) {
+    let k = gaussian_kernel(sigma_px);
+    let (w, h) = (src.width() as usize, src.height() as usize);
+    let raw = src.as_raw();
+    let fill = |v: usize, row: &mut [f32]| {
+        for (o, &x) in row.iter_mut().zip(&raw[v * w..(v + 1) * w]) {
+            *o = f32::from(x);
+        }
+    };
+    convolve_rows(w, h, fill, &k, &k, tmp, dst);
 }
 
 /// Mean over a `(2 rx + 1) x (2 ry + 1)` box (running sums, O(1) per pixel) into `dst`. Borders clamp.
@@ -380,6 +409,66 @@ mod tests {
         gaussian_blur(&c, 2.0, &mut t, &mut g);
         box_blur(&c, 4, 4, &mut t, &mut b);
         assert!(g.data().iter().chain(b.data()).all(|&x| (x - 9.0).abs() < 1e-4));
+    }
+
+    #[test]
+    fn blurring_an_8_bit_frame_equals_blurring_its_plane() {
+        let img = image::GrayImage::from_fn(37, 23, |x, y| {
+            image::Luma([((x * 29 + y * 53 + x * y) % 256) as u8])
+        });
+        let mut p = Plane::default();
+        p.load_gray(&img);
+        let (mut t, mut a, mut b) = (Plane::default(), Plane::default(), Plane::default());
+        for sigma in [0.0f32, 0.8, 1.5, 2.6, 9.0] {
+            gaussian_blur(&p, sigma, &mut t, &mut a);
+            gaussian_blur_gray(&img, sigma, &mut t, &mut b);
+            assert_eq!(a.data()[..37 * 23], b.data()[..37 * 23], "sigma {sigma}");
+        }
+    }
+
+    /// The AVX2 path (when the CPU has it) sums in the same order as the portable one: equal
+    /// bits for symmetric kernels of every unrolled radius and a general kernel, every row length.
+    #[test]
+    fn vector_paths_agree_bit_for_bit() {
+        let base: Vec<f32> = (0..600)
+            .map(|i| ((i * 37 % 101) as f32).sin() * 50.0 + 60.0)
+            .collect();
+        let mut kernels: Vec<Vec<f32>> = (1..=9).map(|r| gaussian_kernel(r as f32 / 3.0 + 0.2)).collect();
+        kernels.push(vec![0.1, -0.3, 0.9, 0.25, 0.05]);
+        for k in &kernels {
+            let offs: Vec<usize> = (0..k.len()).map(|j| j * 13).collect();
+            for w in [1usize, 7, 8, 15, 16, 17, 33, 250] {
+                let (mut a, mut b) = (vec![0.0f32; w], vec![0.0f32; w]);
+                let mut t = Taps::new(k);
+                t.apply(&base, &offs, &mut a);
+                #[cfg(target_arch = "x86_64")]
+                {
+                    t.avx2 = false;
+                }
+                t.apply(&base, &offs, &mut b);
+                assert_eq!(a, b, "kernel {k:?} width {w}");
+                // and against the plain sum
+                for u in 0..w {
+                    let want: f32 = offs.iter().zip(k.iter()).map(|(&o, &kj)| kj * base[o + u]).sum();
+                    assert!((a[u] - want).abs() < 1e-3, "{u}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn downsample2_averages_blocks_and_drops_odd_edges() {
+        let p = plane_from(7, 5, |u, v| (u + 10 * v) as f32);
+        let mut d = Plane::default();
+        downsample2(&p, &mut d);
+        assert_eq!((d.width(), d.height()), (3, 2));
+        for j in 0..2 {
+            for i in 0..3 {
+                // mean of (2i, 2j), (2i+1, 2j), (2i, 2j+1), (2i+1, 2j+1): centre (2i + 0.5, 2j + 0.5)
+                let want = (2 * i) as f32 + 0.5 + 10.0 * ((2 * j) as f32 + 0.5);
+                assert!((d.get(i as isize, j as isize).expect("in") - want).abs() < 1e-5);
+            }
+        }
     }
 
     #[test]

@@ -21,7 +21,7 @@
 
 use image::GrayImage;
 
-use crate::filters::{downsample2, gaussian_blur, ridge_strength};
+use crate::filters::{downsample2, gaussian_blur, gaussian_blur_gray, ridge_strength};
 use crate::frame::Plane;
 use crate::hough::{hough_lines, HoughLine, HoughOptions, HoughScratch};
 use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, EdgeFit, Line2};
@@ -80,7 +80,6 @@ impl Default for STipOptions {
 /// Reusable buffers of [`detect_s_tip`] (grown on demand).
 #[derive(Debug, Clone, Default)]
 pub struct SScratch {
-    img: Plane,
     tmp: Plane,
     smooth: Plane,
     half: Plane,
@@ -135,7 +134,6 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
     if w < 16 || h < 16 || !(opts.axis_offset_px.abs() <= crate::MAX_AXIS_OFFSET_PX) {
         return None;
     }
-    scratch.img.load_gray(frame);
     let k = opts.display_range_db.max(0.0) / 255.0 / 20.0;
     // the gray-to-amplitude table only changes with the display range
     if scratch.lut.len() != 256 || scratch.lut_k.to_bits() != k.to_bits() {
@@ -149,12 +147,7 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
         }));
         scratch.lut_k = k;
     }
-    gaussian_blur(
-        &scratch.img,
-        opts.smooth_sigma_px,
-        &mut scratch.tmp,
-        &mut scratch.smooth,
-    );
+    gaussian_blur_gray(frame, opts.smooth_sigma_px, &mut scratch.tmp, &mut scratch.smooth);
     let max_abs = opts.angle_range_deg.0.abs().max(opts.angle_range_deg.1.abs());
     let cos2 = ((max_abs + 10.0).min(80.0).to_radians().cos().powi(2)) as f32;
     // The line search runs at half resolution: the ridge filter works at the echo's scale
@@ -192,7 +185,7 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
         // both readings of a line in automatic mode: keep the better one
         let mut best: Option<Candidate> = None;
         for &pos in dirs {
-            if let Some(c) = evaluate(l, pos, opts, scratch) {
+            if let Some(c) = evaluate(frame, l, pos, opts, scratch) {
                 if best.is_none_or(|b| c.score > b.score) {
                     best = Some(c);
                 }
@@ -250,21 +243,23 @@ fn vote_threshold(ridge: &Plane) -> f32 {
 
 /// Linear amplitude of the raw frame at `(u, v)` (bilinear over the amplitudes of the four
 /// neighbouring pixels).
-fn sample_lin(raw: &Plane, lut: &[f32], u: f64, v: f64) -> Option<f64> {
-    if !(u >= 0.0 && v >= 0.0) || u > (raw.width() - 1) as f64 || v > (raw.height() - 1) as f64 {
+fn sample_lin(raw: &GrayImage, lut: &[f32], u: f64, v: f64) -> Option<f64> {
+    let (w, h) = (raw.width() as usize, raw.height() as usize);
+    if !(u >= 0.0 && v >= 0.0) || u > (w - 1) as f64 || v > (h - 1) as f64 {
         return None;
     }
     let (u0, v0) = (u.floor() as usize, v.floor() as usize);
-    let (u1, v1) = ((u0 + 1).min(raw.width() - 1), (v0 + 1).min(raw.height() - 1));
+    let (u1, v1) = ((u0 + 1).min(w - 1), (v0 + 1).min(h - 1));
     let (fu, fv) = (u - u0 as f64, v - v0 as f64);
-    let a = |uu: usize, vv: usize| f64::from(lut[raw.row(vv)[uu].clamp(0.0, 255.0) as usize]);
+    let px = raw.as_raw();
+    let a = |uu: usize, vv: usize| f64::from(lut[usize::from(px[vv * w + uu])]);
     let top = a(u0, v0) + (a(u1, v0) - a(u0, v0)) * fu;
     let bot = a(u0, v1) + (a(u1, v1) - a(u0, v1)) * fu;
     Some(top + (bot - top) * fv)
 }
 
 /// Linear amplitude profile across the echo (perpendicular offsets -2..2 px) at arc length `t`.
-fn profile_lin(raw: &Plane, lut: &[f32], line: &Line2, t: f64) -> Option<f64> {
+fn profile_lin(raw: &GrayImage, lut: &[f32], line: &Line2, t: f64) -> Option<f64> {
     let (nu, nv) = (-line.dir.1, line.dir.0);
     let (u, v) = line.at(t);
     let mut s = 0.0;
@@ -355,7 +350,13 @@ fn refine_local_edge(ts: &[f64], ys: &[f64], first: EdgeFit) -> Option<EdgeFit> 
     (local.width <= MAX_STEP_WIDTH_PX && (local.position - t0).abs() < 5.0).then_some(local)
 }
 
-fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScratch) -> Option<Candidate> {
+fn evaluate(
+    frame: &GrayImage,
+    hl: &HoughLine,
+    toward_pos: bool,
+    opts: &STipOptions,
+    s: &mut SScratch,
+) -> Option<Candidate> {
     let img = &s.smooth;
     let (w, h) = (img.width(), img.height());
     // 1. column-wise ridge peaks near the Hough line, ordered from the entry side to the tip side
@@ -481,7 +482,7 @@ fn evaluate(hl: &HoughLine, toward_pos: bool, opts: &STipOptions, s: &mut SScrat
     s.ys.clear();
     let mut t = t_end0 - EDGE_HALF_PX;
     while t <= t_end0 + EDGE_HALF_PX {
-        if let Some(y) = profile_lin(&s.img, &s.lut, &line, t) {
+        if let Some(y) = profile_lin(frame, &s.lut, &line, t) {
             s.ts.push(t);
             s.ys.push(y);
         }
