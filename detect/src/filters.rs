@@ -26,7 +26,7 @@ pub fn gaussian_kernel(sigma_px: f32) -> Vec<f32> {
 }
 
 /// Convolves `src` with `kx` along rows and `ky` along columns (odd lengths, centred), using `tmp`
-/// for the intermediate result; `dst` is resized to `src`'s size. Borders clamp.
+/// for the rows of the intermediate result the vertical pass needs; `dst` is resized to `src`'s size. Borders clamp.
 pub fn convolve_separable(src: &Plane, kx: &[f32], ky: &[f32], tmp: &mut Plane, dst: &mut Plane) {
     let (w, h) = (src.width(), src.height());
     convolve_rows(w, h, |v, row| row.copy_from_slice(src.row(v)), kx, ky, tmp, dst);
@@ -44,28 +44,35 @@ fn convolve_rows(
     tmp: &mut Plane,
     dst: &mut Plane,
 ) {
-    tmp.resize(w, h);
     dst.resize(w, h);
     if w == 0 || h == 0 {
         return;
     }
     let rx = kx.len() / 2;
+    let ry = ky.len() / 2;
+    // The horizontal pass fills a ring of the `2 ry + 1` rows the vertical pass needs (a few
+    // tens of kilobytes that stay in cache), not a whole intermediate plane.
+    let ring = (2 * ry + 1).min(h);
+    tmp.resize(w, ring);
     let taps_x = Taps::new(kx);
+    let taps_y = Taps::new(ky);
     let mut pad = vec![0.0f32; w + 2 * rx];
     let offs_x: Vec<usize> = (0..kx.len()).collect();
-    for v in 0..h {
-        fill_row(v, &mut pad[rx..rx + w]);
-        let (first, last) = (pad[rx], pad[rx + w - 1]);
-        pad[..rx].fill(first);
-        pad[rx + w..].fill(last);
-        taps_x.apply(&pad, &offs_x, tmp.row_mut(v));
-    }
-    let ry = ky.len() / 2;
-    let taps_y = Taps::new(ky);
     let mut offs_y = vec![0usize; ky.len()];
+    let mut next = 0; // the next source row to filter horizontally
     for v in 0..h {
+        // rows up to v + ry (clamped) must be in the ring; rows are filtered once, in order
+        let need = (v + ry).min(h - 1);
+        while next <= need {
+            fill_row(next, &mut pad[rx..rx + w]);
+            let (first, last) = (pad[rx], pad[rx + w - 1]);
+            pad[..rx].fill(first);
+            pad[rx + w..].fill(last);
+            taps_x.apply(&pad, &offs_x, tmp.row_mut(next % ring));
+            next += 1;
+        }
         for (j, o) in offs_y.iter_mut().enumerate() {
-            *o = (v + j).saturating_sub(ry).min(h - 1) * w;
+            *o = ((v + j).saturating_sub(ry).min(h - 1) % ring) * w;
         }
         taps_y.apply(tmp.data(), &offs_y, dst.row_mut(v));
     }

@@ -10,7 +10,11 @@
 //!    (regions running out of a window, i.e. long boundaries, are rejected), its elongation, its
 //!    intensity-weighted centroid (the subpixel centre), the contrast against a ring around it (the
 //!    ring leaves out the tail sector; neighbouring structures such as screen text raise the ring),
-//!    and the comet tail's brightness as extra evidence;
+//!    and the comet tail's brightness as extra evidence (reverberations one and two diameters
+//!    below: their brightness and their modulation over the troughs between them, which stays
+//!    visible for weak echoes inside the needle's own shadow); the contrast blends the peak over
+//!    the ring with the peak over the box-mean background, and clutter only counts above a few
+//!    noise levels (around weak echoes half the spot's height is reached by speckle);
 //!    compact, clean, unshadowed spots keep a floor on the tail factor (weak echoes in speckle
 //!    show no reverberations; calcifications cast a shadow and do not get it);
 //! 4. scores, non-maximum suppression by `min_separation_px`, best first;
@@ -23,6 +27,10 @@ use crate::filters::gaussian_blur;
 use crate::frame::Plane;
 use crate::integral::{integral_image, IntegralImage};
 use crate::Detection;
+
+/// Largest gain of the contrast over the box-mean background over the contrast over the ring,
+/// noise levels (see [`TSpotOptions::background_contrast_weight`]).
+pub const BACKGROUND_CONTRAST_CAP: f64 = 1.5;
 
 /// Options of [`detect_t_spots`].
 #[derive(Debug, Clone, PartialEq)]
@@ -79,6 +87,19 @@ pub struct TSpotOptions {
     /// Largest major standard deviation of a spot's low-level region for the weak-tail floor,
     /// pixels (default 2.4: a needle echo after the spot-scale blur; larger blobs are tissue).
     pub compact_radius_px: f64,
+    /// Clutter (annulus samples around the spot above half its height, outside the tail sector)
+    /// beyond this fraction zeroes the score, linearly from 0 (default 0.1).
+    pub max_clutter: f64,
+    /// Clutter samples must also exceed the background by this many noise levels (default 3):
+    /// around a weak echo, half its height is reached by plain speckle.
+    pub clutter_noise_levels: f64,
+    /// Weight of the contrast over the box-mean background against the contrast over the ring
+    /// around the spot, in `[0, 1]` (default 0.5; the former is capped at the latter plus
+    /// [`BACKGROUND_CONTRAST_CAP`]).
+    pub background_contrast_weight: f64,
+    /// Contrast (noise levels) at which the contrast factor of the score is 0.5; it rises
+    /// toward 1 as `z^2 / (z^2 + this^2)` (default 4.8).
+    pub half_score_contrast: f64,
 }
 
 impl Default for TSpotOptions {
@@ -100,6 +121,10 @@ impl Default for TSpotOptions {
             arc_correction: 1.0,
             weak_tail_floor: 0.8,
             compact_radius_px: 2.4,
+            max_clutter: 0.1,
+            clutter_noise_levels: 3.0,
+            background_contrast_weight: 0.5,
+            half_score_contrast: 4.8,
         }
     }
 }
@@ -330,6 +355,43 @@ fn flood(
     })
 }
 
+/// Comet-tail evidence one and two diameters (`step`, pixels) below the echo centre `c` along the
+/// unit beam direction `d`: `(z_rev, z_mod)`, the mean brightness of the two reverberation peaks
+/// over the ring's mean, and their mean modulation (peak over the trough half a step before
+/// it, at most the peak over the background `base`), both in noise levels. The modulation keeps
+/// weak echoes' reverberations visible inside the needle's own shadow; a peak brighter than the
+/// spot itself belongs to another structure and counts as nothing.
+fn reverberations(
+    g: &Plane,
+    c: (f64, f64),
+    d: (f64, f64),
+    step: f64,
+    (peak, base, ring_mean): (f64, f64, f64),
+    noise: f64,
+) -> (f64, f64) {
+    let at = |t: f64| g.sample(c.0 + t * d.0, c.1 + t * d.1).map(f64::from);
+    let (mut z_rev, mut z_mod) = (0.0, 0.0);
+    for k in 1..=2 {
+        let kf = f64::from(k);
+        let m = (-3..=3)
+            .filter_map(|j| at(kf * step + 0.5 * f64::from(j)))
+            .fold(f64::NEG_INFINITY, f64::max);
+        if !m.is_finite() || m > peak {
+            continue;
+        }
+        z_rev += 0.5 * (m - ring_mean) / noise;
+        let trough = (-2..=2)
+            .filter_map(|j| at((kf - 0.5) * step + 0.5 * f64::from(j)))
+            .fold(f64::INFINITY, f64::min);
+        if trough.is_finite() {
+            // (and not more than the peak's height over the background: a dark trough next to a
+            // speck on black is no reverberation)
+            z_mod += 0.5 * (m - trough).min(m - base) / noise;
+        }
+    }
+    (z_rev, z_mod)
+}
+
 fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScratch) -> Option<Detection> {
     let g = std::mem::take(&mut s.smooth);
     let d = evaluate_in(&g, u0, v0, noise, opts, s);
@@ -406,6 +468,9 @@ fn evaluate_in(
     let n_ring = 32;
     let (mut clutter, mut n_ann) = (0usize, 0usize);
     let half = (base + 0.5 * (peak - base)) as f32;
+    // (clutter is counted above half the spot's height, but at least `clutter_noise_levels` noise
+    // levels over the background: around a weak spot, half its height is within the speckle)
+    let clutter_level = half.max((base + opts.clutter_noise_levels * noise) as f32);
     for k in 0..n_ring {
         let a = k as f64 * std::f64::consts::TAU / n_ring as f64;
         let (ru, rv) = (a.cos(), a.sin());
@@ -418,7 +483,7 @@ fn evaluate_in(
         for f in [1.5, 2.0, 2.5, 3.0] {
             if let Some(x) = g.sample(cu + f * ring_r * ru, cv + f * ring_r * rv) {
                 n_ann += 1;
-                if x > half {
+                if x > clutter_level {
                     clutter += 1;
                 }
             }
@@ -431,7 +496,13 @@ fn evaluate_in(
     let ring_mean = s.ring.iter().sum::<f64>() / s.ring.len() as f64;
     s.ring.sort_unstable_by(f64::total_cmp);
     let ring_p90 = s.ring[(s.ring.len() * 9 / 10).min(s.ring.len() - 1)];
+    // contrast: over the ring's 90th percentile (neighbouring structures raise it) and over the
+    // box-mean background (a weak echo stands out from the mean speckle more than from the ring)
     let z = (peak - ring_p90) / noise;
+    // (at most `BACKGROUND_CONTRAST_CAP` over the ring's: glyphs on the black outside the fan
+    // would gain a lot)
+    let z_back = ((peak - base) / noise).min(z + BACKGROUND_CONTRAST_CAP);
+    let z_contrast = (1.0 - opts.background_contrast_weight) * z + opts.background_contrast_weight * z_back;
     // comet tail (radially away from the apex) is evidence for the needle
     let t0 = 2.0 * outer.eig.0.sqrt().min(3.0 * outer.eig.1.sqrt()) + 2.0;
     let seg = |sign: f64| {
@@ -502,27 +573,15 @@ fn evaluate_in(
     } else {
         1.0 - 0.6 * (elong - 0.6 * opts.max_elongation) / (0.4 * opts.max_elongation)
     };
-    let clear = (1.0 - clutter / 0.05).clamp(0.0, 1.0);
+    let clear = (1.0 - clutter / opts.max_clutter.max(1e-6)).clamp(0.0, 1.0);
     let tail = if tail_cont > 0.6 {
         0.3
     } else if opts.axis_offset_px > 0.0 {
         // the needle's comet tail: reverberations one diameter (2 x radius) apart along the beam;
         // calcifications and other compact reflectors cast a shadow there instead
         let step = 2.0 * opts.axis_offset_px;
-        let mut z_rev = 0.0;
-        for k in 1..=2 {
-            let mut m = f64::NEG_INFINITY;
-            for j in -3..=3 {
-                let t = k as f64 * step + 0.5 * j as f64;
-                if let Some(x) = g.sample(cu + t * du, cv + t * dv) {
-                    m = m.max(f64::from(x));
-                }
-            }
-            if m.is_finite() {
-                z_rev += 0.5 * (m - ring_mean) / noise;
-            }
-        }
-        0.2 + 0.8 * sat(z_rev, 2.0)
+        let (z_rev, z_mod) = reverberations(g, (cu, cv), (du, dv), step, (peak, base, ring_mean), noise);
+        0.2 + 0.8 * sat(z_rev.max(z_mod), 2.0)
     } else {
         0.75 + 0.25 * sat(z_tail, 1.5)
     };
@@ -540,7 +599,7 @@ fn evaluate_in(
         tail
     };
     let crisp = ((smooth_ratio - opts.min_blur_ratio) / 0.15 + 1.0).clamp(0.0, 1.0);
-    let score = sat(z, 4.5) * shape * clear * reverb * tail * crisp;
+    let score = sat(z_contrast, opts.half_score_contrast) * shape * clear * reverb * tail * crisp;
     Some(Detection {
         u: cu + (opts.axis_offset_px - arc_depth) * du,
         v: cv + (opts.axis_offset_px - arc_depth) * dv,
@@ -644,6 +703,86 @@ mod tests {
         let (e, e0) = ((d[0].v - c.1).abs(), (plain[0].v - c.1).abs());
         assert!(e < 0.2 && (d[0].u - c.0).abs() < 0.2, "{d:?} vs {c:?}");
         assert!(e0 > e + 0.05, "without the correction {e0} px, with {e} px");
+    }
+
+    /// Reverberation evidence: peaks one and two steps below the echo count, over the ring
+    /// mean and over the trough before them; a "reverberation" brighter than the spot belongs to
+    /// another structure and counts as nothing; a speck next to black is capped at its height
+    /// over the background.
+    #[test]
+    fn reverberation_evidence() {
+        let (w, h) = (64usize, 96usize);
+        let mut p = Plane::new(w, h);
+        let paint = |p: &mut Plane, f: &dyn Fn(usize) -> f32| {
+            for v in 0..h {
+                let x = f(v);
+                p.row_mut(v).iter_mut().for_each(|px| *px = x);
+            }
+        };
+        // echo at v = 20, reverberations 10 px apart (step 10) at 30 and 40, dark troughs between
+        let comb = |v: usize| match v {
+            29..=31 | 39..=41 => 80.0,
+            _ => 40.0,
+        };
+        paint(&mut p, &comb);
+        let (z_rev, z_mod) = reverberations(&p, (32.0, 20.0), (0.0, 1.0), 10.0, (200.0, 50.0, 50.0), 10.0);
+        assert!((z_rev - 3.0).abs() < 1e-6, "{z_rev}");
+        assert!((z_mod - 3.0).abs() < 1e-6, "{z_mod}");
+        // the same comb brighter than the spot: nothing
+        let (z_rev, z_mod) = reverberations(&p, (32.0, 20.0), (0.0, 1.0), 10.0, (70.0, 50.0, 50.0), 10.0);
+        assert_eq!((z_rev, z_mod), (0.0, 0.0));
+        // a faint speck over black (background 55): the modulation is capped at 80 - 55
+        let (_, z_mod) = reverberations(&p, (32.0, 20.0), (0.0, 1.0), 10.0, (200.0, 75.0, 50.0), 10.0);
+        assert!((z_mod - 0.5).abs() < 1e-6, "{z_mod}");
+        // flat: no evidence of modulation
+        paint(&mut p, &|_| 40.0);
+        let (_, z_mod) = reverberations(&p, (32.0, 20.0), (0.0, 1.0), 10.0, (200.0, 40.0, 40.0), 10.0);
+        assert_eq!(z_mod, 0.0);
+    }
+
+    /// Bright blobs around a spot (above half its height) are clutter and lower its score, but
+    /// only when they also exceed the background by `clutter_noise_levels` noise levels (the
+    /// rule that keeps speckle around weak echoes from counting as clutter).
+    #[test]
+    fn clutter_counts_only_above_the_noise_level() {
+        let tip = (160.0, 100.0);
+        let mut f = render(&[tip], 30.0, 11);
+        // isolated blobs in the annulus around the spot (not in the tail sector below)
+        for (bu, bv) in [
+            (-14.0, -6.0),
+            (14.0, -6.0),
+            (0.0, -15.0),
+            (-15.0, 4.0),
+            (15.0, 4.0),
+        ] {
+            for v in 0..240u32 {
+                for u in 0..320u32 {
+                    let (du, dv) = (u as f64 - tip.0 - bu, v as f64 - tip.1 - bv);
+                    let add = 170.0 * (-(du * du + dv * dv) / (2.0 * 2.0 * 2.0)).exp();
+                    let px = f.get_pixel_mut(u, v);
+                    px[0] = (f64::from(px[0]) + add).min(255.0) as u8;
+                }
+            }
+        }
+        let score = |levels: f64| {
+            let opts = TSpotOptions {
+                axis_offset_px: 5.0,
+                apex_px: Some((160.0, -300.0)),
+                clutter_noise_levels: levels,
+                ..Default::default()
+            };
+            let mut sc = TScratch::default();
+            let d = t_spot_candidates(&f, &opts, &mut sc);
+            d.iter()
+                .find(|d| (d.u - tip.0).hypot(d.v - tip.1 - 5.0) < 1.5)
+                .map_or(0.0, |d| d.score)
+        };
+        let (counted, ignored) = (score(3.0), score(1e6));
+        assert!(ignored > 0.2, "{ignored}");
+        assert!(
+            counted < 0.5 * ignored,
+            "clutter counted {counted}, ignored {ignored}"
+        );
     }
 
     #[test]

@@ -200,15 +200,17 @@ fn t_plane_synthetic_accuracy() {
     for (l, d) in results {
         t.add(l, d);
     }
-    // Measured shortfall (documented, not hidden): 2 of 60 needles lose to calcification decoys
-    // whose strong scatterer cluster extends a diameter radially (it mimics the comet tail), and
-    // 3 of 50 needle-free frames report a calcification or a blob-like synthetic text glyph.
+    // Measured: median 0.20 px, p95 0.53 px (asserted with margin: 0.3 and 0.7 px).
+    // Shortfall (documented, not hidden): 2 of 60 needles lose to calcification decoys whose
+    // strong scatterer cluster extends a diameter radially (it mimics the comet tail), and 3 of
+    // 50 needle-free frames report a calcification or a blob-like synthetic text glyph.
     t.check_with(
         "T synthetic",
         Targets {
-            found: 0.95,
-            false_pos: 0.08,
-            ..SPEC
+            found: 0.96,
+            median_px: 0.3,
+            p95_px: 0.7,
+            false_pos: 0.06,
         },
     );
 }
@@ -350,21 +352,24 @@ fn sim_fixture_accuracy() {
         bu.abs() <= 0.3 && bv.abs() <= 0.3,
         "T sim fixtures: bias ({bu}, {bv}) px"
     );
-    // T: in most fixtures the tip lies in the plane and the needle is tilted up to ~15 deg from
+    // T: in most fixtures the tip lies in the plane and the needle is tilted up to ~17 deg from
     // the plane normal. The elevation beam (sigma 1 mm) then sees only the shaft behind the tip,
-    // whose cross-sections smear toward the shaft by about 0.8 sigma tan(tilt) (1-2 px): a bias a
-    // single frame cannot resolve. Crossing needles (out-of-plane cases) are within 0.7 px.
-    // Found: 14 of 17 (measured; 11 before the weak-tail floor for compact, clean spots without
-    // a shadow). Still missed: two low-contrast spots (scores 0.27, 0.28) and one decoy frame
-    // whose needle echo is not a candidate at all (the best candidate there, a calcification with
-    // a shadow, scores 0.14 and is rejected).
+    // whose cross-sections smear toward the shaft by sqrt(2/pi) sigma tan(tilt) / spacing
+    // (0.5-1.9 px; measured error per frame: all of it along the needle's in-plane direction,
+    // < 0.4 px across it). The spot's shape does not show it (skewness ~0, the lateral
+    // point-spread function is wider than the smear): a bias a single frame cannot resolve.
+    // Crossing needles (out-of-plane cases) are within 0.6 px.
+    // Found: 16 of 17 (measured; 14 before the noise-relative clutter level, the background
+    // contrast and the reverberation modulation; 11 before the weak-tail floor). Still missed:
+    // one decoy frame whose needle echo merges with the end of a straight reflector (its region
+    // runs out of the window, so it is not a candidate). Measured median 1.42 px, p95 1.86 px.
     if tt.needles + tt.empty > 0 {
         tt.check_with(
             "T sim fixtures",
             Targets {
-                found: 0.8,
-                median_px: 1.6,
-                p95_px: 2.0,
+                found: 0.94,
+                median_px: 1.5,
+                p95_px: 1.9,
                 ..SPEC
             },
         );
