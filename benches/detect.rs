@@ -17,10 +17,12 @@ use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Samp
 use image::GrayImage;
 use nalgebra::Vector3;
 use rayon::prelude::*;
-use truscal_detect::filters::{box_blur, gaussian_blur, ridge_strength};
+use truscal_detect::filters::{box_blur, downsample2, gaussian_blur, gaussian_blur_gray, ridge_strength};
 use truscal_detect::frame::Plane;
 use truscal_detect::hough::{hough_lines, HoughOptions, HoughScratch};
+use truscal_detect::integral::{integral_image, IntegralImage};
 use truscal_detect::{detect_s_tip, detect_t_spots, SScratch, STipOptions, TScratch, TSpotOptions};
+use truscal_pipeline::frame_io::{load_frame, load_frame_with, FrameBuffers};
 use truscal_sim::{
     render_s_frame, render_t_frame, ConvexPlane, FrameSpec, LinearPlane, PlaneNeedle, RenderOptions,
 };
@@ -183,15 +185,23 @@ fn vote_threshold(ridge: &Plane) -> f32 {
     (m + 3.0 * (s2 / n.max(1) as f64 - m * m).max(0.0).sqrt()) as f32
 }
 
-/// (b) each stage alone, with the parameters the detectors use.
+/// (b) each stage alone, with the parameters and at the resolutions the detectors use: S blurs
+/// the 8-bit frame at full resolution (`smooth_sigma_px`), searches lines at half resolution
+/// (2x2 block mean, the rest of `ridge_sigma_px`, ridge filter, Hough); T blurs at full
+/// resolution and takes box-mean backgrounds from an integral image.
 fn stages(c: &mut Criterion) {
     let f = frames();
     let s_img = &f.s[0];
     let t_img = &f.t[0];
-    let mut sp = Plane::default();
-    sp.load_gray(s_img);
-    let (mut tmp, mut smooth, mut ridge) = (Plane::default(), Plane::default(), Plane::default());
-    gaussian_blur(&sp, f.s_opts.smooth_sigma_px, &mut tmp, &mut smooth);
+    let (mut tmp, mut smooth, mut half) = (Plane::default(), Plane::default(), Plane::default());
+    let (mut coarse, mut ridge) = (Plane::default(), Plane::default());
+    gaussian_blur_gray(s_img, f.s_opts.smooth_sigma_px, &mut tmp, &mut smooth);
+    downsample2(&smooth, &mut half);
+    let extra = 0.5
+        * (f.s_opts.ridge_sigma_px.powi(2) - f.s_opts.smooth_sigma_px.powi(2) - 0.25)
+            .max(0.0)
+            .sqrt();
+    gaussian_blur(&half, extra, &mut tmp, &mut coarse);
     // as detect_s_tip: ridge normals within (max |angle| + 10) deg of the v axis
     let max_abs = f
         .s_opts
@@ -200,7 +210,7 @@ fn stages(c: &mut Criterion) {
         .abs()
         .max(f.s_opts.angle_range_deg.1.abs());
     let cos2 = ((max_abs + 10.0).min(80.0).to_radians().cos().powi(2)) as f32;
-    ridge_strength(&smooth, cos2, &mut ridge);
+    ridge_strength(&coarse, cos2, &mut ridge);
     let hopts = HoughOptions {
         angle_range_deg: f.s_opts.angle_range_deg,
         vote_threshold: vote_threshold(&ridge),
@@ -212,16 +222,26 @@ fn stages(c: &mut Criterion) {
         let mut p = Plane::default();
         b.iter(|| p.load_gray(black_box(s_img)))
     });
-    g.bench_function("gaussian_blur_sigma1.5", |b| {
+    g.bench_function("gaussian_blur_u8_sigma1.5", |b| {
         let (mut t, mut d) = (Plane::default(), Plane::default());
-        b.iter(|| gaussian_blur(black_box(&sp), f.s_opts.smooth_sigma_px, &mut t, &mut d))
+        b.iter(|| gaussian_blur_gray(black_box(s_img), f.s_opts.smooth_sigma_px, &mut t, &mut d))
     });
-    g.bench_function("ridge_strength", |b| {
+    g.bench_function("downsample2", |b| {
         let mut d = Plane::default();
-        b.iter(|| ridge_strength(black_box(&smooth), cos2, &mut d))
+        b.iter(|| downsample2(black_box(&smooth), &mut d))
     });
-    g.bench_function("vote_threshold", |b| b.iter(|| vote_threshold(black_box(&ridge))));
-    g.bench_function("hough_lines_15deg", |b| {
+    g.bench_function("half_res_gaussian_blur", |b| {
+        let (mut t, mut d) = (Plane::default(), Plane::default());
+        b.iter(|| gaussian_blur(black_box(&half), extra, &mut t, &mut d))
+    });
+    g.bench_function("half_res_ridge_strength", |b| {
+        let mut d = Plane::default();
+        b.iter(|| ridge_strength(black_box(&coarse), cos2, &mut d))
+    });
+    g.bench_function("half_res_vote_threshold", |b| {
+        b.iter(|| vote_threshold(black_box(&ridge)))
+    });
+    g.bench_function("half_res_hough_lines_15deg", |b| {
         let mut hs = HoughScratch::default();
         b.iter(|| black_box(hough_lines(black_box(&ridge), &hopts, &mut hs)))
     });
@@ -229,18 +249,18 @@ fn stages(c: &mut Criterion) {
     cv::s_stages(&mut g, s_img);
     g.finish();
 
-    let mut tpl = Plane::default();
-    tpl.load_gray(t_img);
     let mut g = configure(c, "stages_t_640x480", 1, SamplingMode::Auto);
-    g.bench_function("load_gray_u8_to_f32", |b| {
-        let mut p = Plane::default();
-        b.iter(|| p.load_gray(black_box(t_img)))
-    });
-    g.bench_function("gaussian_blur_sigma1.5", |b| {
+    g.bench_function("gaussian_blur_u8_sigma1.5", |b| {
         let (mut t, mut d) = (Plane::default(), Plane::default());
-        b.iter(|| gaussian_blur(black_box(&tpl), f.t_opts.spot_sigma_px, &mut t, &mut d))
+        b.iter(|| gaussian_blur_gray(black_box(t_img), f.t_opts.spot_sigma_px, &mut t, &mut d))
     });
-    g.bench_function("box_blur_r12", |b| {
+    g.bench_function("integral_image", |b| {
+        let mut ii = IntegralImage::default();
+        b.iter(|| integral_image(black_box(t_img), &mut ii))
+    });
+    g.bench_function("box_blur_r12_whole_frame", |b| {
+        let mut tpl = Plane::default();
+        tpl.load_gray(t_img);
         let (mut t, mut d) = (Plane::default(), Plane::default());
         let r = f.t_opts.background_radius_px;
         b.iter(|| box_blur(black_box(&tpl), r, r, &mut t, &mut d))
@@ -258,6 +278,21 @@ fn io(c: &mut Criterion) {
     let mut g = configure(c, "io_800x600", 1, SamplingMode::Auto);
     g.bench_function("png_decode_image_crate", |b| {
         b.iter(|| black_box(image::load_from_memory(black_box(&png)).expect("decode")))
+    });
+    // what `truscal detect` does per frame: read the file and decode, with fresh or reused buffers
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("s.png");
+    std::fs::write(&path, &png).expect("write PNG");
+    g.bench_function("png_read_decode_fresh_buffers", |b| {
+        b.iter(|| black_box(load_frame(black_box(&path)).expect("decode")))
+    });
+    g.bench_function("png_read_decode_reused_buffers", |b| {
+        let mut bufs = FrameBuffers::default();
+        b.iter(|| {
+            let frame = load_frame_with(black_box(&path), &mut bufs).expect("decode");
+            black_box(frame.as_raw()[0]);
+            bufs.recycle(frame);
+        })
     });
     g.bench_function("copy_u8_frame", |b| {
         let mut dst = vec![0u8; img.as_raw().len()];

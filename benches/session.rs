@@ -15,7 +15,8 @@ use std::time::Duration;
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throughput};
 use rayon::prelude::*;
 use truscal_pipeline::detection::{detect_jobs, session_jobs, DetectJob, DetectOptions, NoProgress};
-use truscal_pipeline::session::{load_frame, load_session};
+use truscal_pipeline::frame_io::{load_frame_with, FrameBuffers};
+use truscal_pipeline::session::load_session;
 use truscal_sim::{SimOptions, StageOptions, Sweep};
 
 const THREADS: [usize; 2] = [1, 2];
@@ -96,12 +97,17 @@ fn session(c: &mut Criterion) {
         g.bench_function(format!("ours_decode+detect/{n}t"), |b| {
             b.iter(|| p.install(|| black_box(detect_jobs(&fx.jobs, &fx.opts, &NoProgress))))
         });
+        // as detect_jobs: each worker reads and decodes into its own reused buffers
         g.bench_function(format!("ours_decode_only/{n}t"), |b| {
             b.iter(|| {
                 p.install(|| {
-                    fx.jobs.par_iter().for_each(|j| {
-                        black_box(load_frame(&j.path).expect("decode"));
-                    })
+                    fx.jobs
+                        .par_iter()
+                        .for_each_init(FrameBuffers::default, |bufs, j| {
+                            let frame = load_frame_with(&j.path, bufs).expect("decode");
+                            black_box(frame.as_raw()[0]);
+                            bufs.recycle(frame);
+                        })
                 })
             })
         });

@@ -13,7 +13,8 @@ use truscal_detect::{
 use truscal_geometry::Plane;
 
 use crate::error::Warning;
-use crate::session::{load_frame, Session, SessionConfig};
+use crate::frame_io::{load_frame_with, FrameBuffers};
+use crate::session::{Session, SessionConfig};
 use crate::tracks::{image_key, TrackPoint, Tracks};
 
 /// Progress of a long run, reported from worker threads.
@@ -174,6 +175,11 @@ fn nanos(d: Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
+thread_local! {
+    /// Each worker's file and pixel buffers, reused from frame to frame.
+    static FRAME_BUFFERS: std::cell::RefCell<FrameBuffers> = std::cell::RefCell::default();
+}
+
 /// One frame's detections `(u, v, score)` (pixels) with the plane's detector: at most one tip in
 /// S, up to `max_spots` spots in T, best first.
 fn detect_frame(
@@ -218,7 +224,7 @@ pub fn detect_jobs(
         .map(|job| {
             with_thread_scratch(|ss, ts| {
                 let t0 = Instant::now();
-                let frame = load_frame(&job.path);
+                let frame = FRAME_BUFFERS.with_borrow_mut(|b| load_frame_with(&job.path, b));
                 decode_ns.fetch_add(nanos(t0.elapsed()), Ordering::Relaxed);
                 let point = |uv: Option<(f64, f64)>, score: Option<f64>| TrackPoint {
                     stage: job.stage.clone(),
@@ -253,10 +259,12 @@ pub fn detect_jobs(
                                 .map(|(u, v, s)| point(Some((u, v)), Some(s)))
                                 .collect()
                         };
+                        let dims = Some(img.dimensions());
+                        FRAME_BUFFERS.with_borrow_mut(|b| b.recycle(img));
                         JobOutcome {
                             points,
                             warning: None,
-                            dims: Some(img.dimensions()),
+                            dims,
                         }
                     }
                 };

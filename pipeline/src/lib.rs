@@ -11,6 +11,7 @@ mod csv_table;
 pub mod detection;
 pub mod error;
 pub mod evaluate;
+pub mod frame_io;
 pub mod mha;
 pub mod overlay;
 pub mod refine;

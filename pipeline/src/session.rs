@@ -13,12 +13,12 @@ use std::collections::HashMap;
 use std::fs;
 use std::path::{Component, Path, PathBuf};
 
-use image::{DynamicImage, GrayImage};
 use truscal_geometry::{LeftFlangeToBase, MotorState, Plane, RightFlangeToBase};
 
 pub use crate::config::{NeedleConfig, PlaneConfig, RoiPx, SessionConfig, SESSION_FORMAT};
 pub(crate) use crate::csv_table::{read_csv, relative_path, CsvRow, CsvTable};
 use crate::error::{PipelineError, Warning};
+pub use crate::frame_io::load_frame;
 use crate::tracks::{parse_labels, Labels};
 
 /// The stages of a session.
@@ -416,30 +416,6 @@ pub fn parse_poses(
     Ok((rows, warnings))
 }
 
-/// Reads a frame: 8- or 16-bit grayscale PNG (16-bit scaled to 8-bit, RGB converted to luma).
-pub fn load_frame(path: &Path) -> Result<GrayImage, PipelineError> {
-    let bytes = read_file(path)?;
-    let img = image::load_from_memory(&bytes).map_err(|e| PipelineError::Image {
-        path: path.to_path_buf(),
-        message: format!("not a readable image (truncated or not a PNG?): {e}"),
-    })?;
-    Ok(match img {
-        DynamicImage::ImageLuma8(g) => g,
-        DynamicImage::ImageLuma16(g) => GrayImage::from_fn(g.width(), g.height(), |x, y| {
-            image::Luma([scale16(g.get_pixel(x, y)[0])])
-        }),
-        DynamicImage::ImageLumaA16(g) => GrayImage::from_fn(g.width(), g.height(), |x, y| {
-            image::Luma([scale16(g.get_pixel(x, y)[0])])
-        }),
-        other => other.to_luma8(),
-    })
-}
-
-/// A 16-bit intensity scaled to 8 bits, rounded (65535 -> 255, 257 k -> k).
-fn scale16(v: u16) -> u8 {
-    ((u32::from(v) * 255 + 32767) / 65535) as u8
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -824,44 +800,6 @@ left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,s_image\n";
         assert!(s.warnings.iter().any(|w| w
             .to_string()
             .contains("probe-rotation/poses.csv: stage probe-rotation has no poses.csv")));
-    }
-
-    #[test]
-    fn load_frame_reads_8_and_16_bit_gray_and_rgb_and_names_bad_files() {
-        let tmp = tempfile::tempdir().expect("tempdir");
-        let g8 = GrayImage::from_fn(5, 3, |x, y| image::Luma([(10 * x + 50 * y) as u8]));
-        let p8 = tmp.path().join("g8.png");
-        g8.save(&p8).expect("save");
-        assert_eq!(load_frame(&p8).expect("8-bit"), g8);
-
-        let g16 = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(4, 2, |x, _| {
-            image::Luma([[0u16, 257, 65535, 32896][x as usize]])
-        });
-        let p16 = tmp.path().join("g16.png");
-        g16.save(&p16).expect("save");
-        let back = load_frame(&p16).expect("16-bit");
-        assert_eq!(back.as_raw()[..4], [0, 1, 255, 128]);
-
-        let rgb = image::RgbImage::from_pixel(2, 2, image::Rgb([200, 200, 200]));
-        let prgb = tmp.path().join("rgb.png");
-        rgb.save(&prgb).expect("save");
-        assert_eq!(load_frame(&prgb).expect("rgb").get_pixel(1, 1)[0], 200);
-
-        let e = load_frame(&tmp.path().join("missing.png"))
-            .expect_err("missing")
-            .to_string();
-        assert_has(&e, &["missing.png: cannot read"]);
-        let bytes = fs::read(&p8).expect("read");
-        let cut = tmp.path().join("cut.png");
-        fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
-        let e = load_frame(&cut).expect_err("truncated").to_string();
-        assert_has(&e, &["cut.png: not a readable image"]);
-        let text = tmp.path().join("text.png");
-        fs::write(&text, "hello").expect("write");
-        assert_has(
-            &load_frame(&text).expect_err("text").to_string(),
-            &["text.png: not a readable image"],
-        );
     }
 
     #[test]
