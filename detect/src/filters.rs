@@ -120,10 +120,31 @@ impl<'a> Taps<'a> {
         self.apply_lanes::<LANES>(base, offs, out);
     }
 
-    /// [`Taps::apply`] compiled for AVX2 (the same code; the compiler vectorises it 8-wide).
+    /// [`Taps::apply`] with AVX2: symmetric kernels of the unrolled radii with explicit vectors
+    /// (the same products and sums in the same order as [`Taps::symmetric_fixed`], so the same
+    /// bits), others through the portable code compiled for AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn apply_avx2(&self, base: &[f32], offs: &[usize], out: &mut [f32]) {
+        let (k, w) = (self.k, out.len());
+        let fits = offs.len() == k.len() && offs.iter().all(|&o| o + w <= base.len());
+        if self.symmetric && fits {
+            // SAFETY (all arms): AVX2 is enabled here, and every row `offs[j]..offs[j] + w` lies
+            // within `base` (checked just above).
+            unsafe {
+                match k.len() / 2 {
+                    1 => return symmetric_avx2::<1>(k, base, offs, out),
+                    2 => return symmetric_avx2::<2>(k, base, offs, out),
+                    3 => return symmetric_avx2::<3>(k, base, offs, out),
+                    4 => return symmetric_avx2::<4>(k, base, offs, out),
+                    5 => return symmetric_avx2::<5>(k, base, offs, out),
+                    6 => return symmetric_avx2::<6>(k, base, offs, out),
+                    7 => return symmetric_avx2::<7>(k, base, offs, out),
+                    8 => return symmetric_avx2::<8>(k, base, offs, out),
+                    _ => {}
+                }
+            }
+        }
         self.apply_lanes::<LANES_AVX2>(base, offs, out);
     }
 
@@ -197,6 +218,61 @@ impl<'a> Taps<'a> {
             }
             out[u] = s;
         }
+    }
+}
+
+/// A symmetric kernel `k` of radius `R` over rows of `base` at `offs` into `out`, 16 pixels
+/// (two 8-wide vectors) at a time: `k0 c + sum_j k_j (lo_j + hi_j)`, the pair nearest the centre
+/// first, as [`Taps::symmetric_fixed`].
+///
+/// # Safety
+/// AVX2 must be available, `k.len() == offs.len() == 2 R + 1`, and every
+/// `offs[j] + out.len() <= base.len()`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn symmetric_avx2<const R: usize>(k: &[f32], base: &[f32], offs: &[usize], out: &mut [f32]) {
+    use std::arch::x86_64::{
+        __m256, _mm256_add_ps, _mm256_loadu_ps, _mm256_mul_ps, _mm256_set1_ps, _mm256_storeu_ps,
+    };
+    let w = out.len();
+    let p = base.as_ptr();
+    let k0 = _mm256_set1_ps(k[R]);
+    let kv: [__m256; R] = std::array::from_fn(|j| _mm256_set1_ps(k[R + 1 + j]));
+    // SAFETY: the row starts are within `base` (caller's contract).
+    let (c, lo, hi) = unsafe {
+        let lo: [*const f32; R] = std::array::from_fn(|j| p.add(offs[R - 1 - j]));
+        let hi: [*const f32; R] = std::array::from_fn(|j| p.add(offs[R + 1 + j]));
+        (p.add(offs[R]), lo, hi)
+    };
+    let o = out.as_mut_ptr();
+    let nb = w - w % 16;
+    let mut u = 0;
+    while u < nb {
+        // SAFETY: `u + 16 <= w`, and every row holds `w` values from its start (caller's
+        // contract); unaligned loads and stores.
+        unsafe {
+            let mut a0 = _mm256_mul_ps(k0, _mm256_loadu_ps(c.add(u)));
+            let mut a1 = _mm256_mul_ps(k0, _mm256_loadu_ps(c.add(u + 8)));
+            for j in 0..R {
+                let s0 = _mm256_add_ps(_mm256_loadu_ps(lo[j].add(u)), _mm256_loadu_ps(hi[j].add(u)));
+                let s1 = _mm256_add_ps(
+                    _mm256_loadu_ps(lo[j].add(u + 8)),
+                    _mm256_loadu_ps(hi[j].add(u + 8)),
+                );
+                a0 = _mm256_add_ps(a0, _mm256_mul_ps(kv[j], s0));
+                a1 = _mm256_add_ps(a1, _mm256_mul_ps(kv[j], s1));
+            }
+            _mm256_storeu_ps(o.add(u), a0);
+            _mm256_storeu_ps(o.add(u + 8), a1);
+        }
+        u += 16;
+    }
+    for u in nb..w {
+        let mut acc = k[R] * base[offs[R] + u];
+        for j in 0..R {
+            acc += k[R + 1 + j] * (base[offs[R - 1 - j] + u] + base[offs[R + 1 + j] + u]);
+        }
+        out[u] = acc;
     }
 }
 
