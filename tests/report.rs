@@ -15,7 +15,7 @@ use truscal_pipeline::report::{render_report, ReportOptions};
 use truscal_pipeline::run::{run_calibration, RunOptions, RunOutput, TrackSource};
 use truscal_sim::SimOptions;
 
-const TABLES: [&str; 9] = [
+const TABLES: [&str; 11] = [
     "table-parameters",
     "table-image-to-flange",
     "table-image-to-flange-S",
@@ -25,6 +25,8 @@ const TABLES: [&str; 9] = [
     "table-system-error",
     "table-cross-validation",
     "table-outliers",
+    "table-uncertainty",
+    "table-uncertainty-parameters",
 ];
 const TRUTH_TABLES: [&str; 2] = ["table-initial-truth", "table-motion-truth"];
 const PLOTS: [&str; 4] = [
@@ -270,6 +272,12 @@ fn report_shows_every_table_figure_and_the_runs_numbers() {
         assert!(outliers.contains(&format!("<td>{:.3}</td>", o.residual_mm)));
     }
 
+    // Predicted uncertainty at the sequential solution (the default path): the tables show
+    // what calibration.json holds under uncertainty.at_sequential_solution.
+    assert!(out.run.joint.is_none());
+    check_uncertainty(&html, &json, &["at_sequential_solution"]);
+    assert!(json["uncertainty"].get("after_joint_refinement").is_none());
+
     // Parameters with their frames and units.
     let params = section(&html, "table-parameters", "</table>");
     let tip = out.run.calibration.needle.tip_mm;
@@ -293,6 +301,143 @@ fn report_shows_every_table_figure_and_the_runs_numbers() {
     assert!(pngs(&html).is_empty());
     let skipped = section(&html, "thumbnails-skipped", "</details>");
     assert!(skipped.contains("could not be read"), "{skipped}");
+}
+
+/// The uncertainty tables against calibration.json's `uncertainty.<basis>` for each of `bases`
+/// (one column each, in order): every plane's centre and corners with the 95 % radius and the
+/// principal 1-sigma (mm, 3 decimals), every main parameter's 1-sigma in its unit, every
+/// variance factor; the captions name the bases.
+fn check_uncertainty(html: &str, json: &serde_json::Value, bases: &[&str]) {
+    let table = section(html, "table-uncertainty", "</table>");
+    let params = section(html, "table-uncertainty-parameters", "</table>");
+    let f3 = |v: &serde_json::Value| format!("{:.3}", v.as_f64().expect("a number"));
+    let entries: Vec<&serde_json::Value> = bases.iter().map(|b| &json["uncertainty"][*b]).collect();
+    for e in &entries {
+        let label = e["basis"].as_str().expect("basis label");
+        assert!(table.contains(&format!("95 % radius, {label} (mm)")), "{label}");
+        assert!(params.contains(&format!("1σ {label}")), "{label}");
+    }
+    assert_eq!(
+        entries[0]["basis"].as_str(),
+        Some(if bases[0] == "at_sequential_solution" {
+            "at the sequential solution"
+        } else {
+            "after joint refinement"
+        })
+    );
+    let first = entries[0]["predicted_mapping_error"].as_array().expect("pixels");
+    assert_eq!(first.len(), 10, "centre and 4 corners of S and T");
+    assert_eq!(
+        table.matches("<tr><th scope=\"row\">").count(),
+        first.len(),
+        "{table}"
+    );
+    for p in first {
+        let (plane, place, extent) = (
+            p["plane"].as_str().expect("plane"),
+            p["place"].as_str().expect("place"),
+            p["extent"].as_str().expect("extent"),
+        );
+        let mut needle = format!("<th scope=\"row\">{plane} {place} ({extent})</th><td>(");
+        let start = table
+            .find(&needle)
+            .unwrap_or_else(|| panic!("{needle} not in\n{table}"));
+        let line = &table[start..table[start..].find("</tr>").expect("row end") + start];
+        needle.clear();
+        for e in &entries {
+            let q = e["predicted_mapping_error"]
+                .as_array()
+                .expect("pixels")
+                .iter()
+                .find(|q| q["plane"] == p["plane"] && q["place"] == p["place"])
+                .expect("same places in every basis");
+            let r = q["radius95_mm"].as_f64().expect("radius");
+            assert!(r.is_finite() && r > 0.0 && r < 5.0, "{plane} {place}: radius {r}");
+            let s = q["sigma_mm"].as_array().expect("sigmas");
+            let _ = std::fmt::Write::write_fmt(
+                &mut needle,
+                format_args!(
+                    "<td>{}</td><td>{}, {}, {}</td>",
+                    f3(&q["radius95_mm"]),
+                    f3(&s[0]),
+                    f3(&s[1]),
+                    f3(&s[2])
+                ),
+            );
+        }
+        assert!(
+            line.ends_with(&needle),
+            "{plane} {place}: {needle} not at the end of\n{line}"
+        );
+    }
+    let main = entries[0]["main_parameter_sigma"]
+        .as_array()
+        .expect("main sigmas");
+    for name in [
+        "needle tip P_t(0)",
+        "needle direction v_n",
+        "S image-to-flange rotation",
+        "T image-to-flange translation",
+        "probe direction v_p",
+        "rotation axis n",
+        "rotation centre c0 (across n)",
+    ] {
+        assert!(main.iter().any(|m| m["parameter"] == name), "{name} missing");
+    }
+    for m in main {
+        let mut needle = format!(
+            "<th scope=\"row\">{}</th><td>{}</td>",
+            m["parameter"].as_str().expect("name"),
+            m["unit"].as_str().expect("unit")
+        );
+        for e in &entries {
+            let q = e["main_parameter_sigma"]
+                .as_array()
+                .expect("main sigmas")
+                .iter()
+                .find(|q| q["parameter"] == m["parameter"])
+                .expect("same parameters in every basis");
+            let v = q["sigma"].as_f64().expect("sigma");
+            assert!(v.is_finite() && v > 0.0, "{}: {v}", m["parameter"]);
+            needle.push_str(&format!("<td>{}</td>", f3(&q["sigma"])));
+        }
+        assert!(params.contains(&needle), "{needle} not in\n{params}");
+    }
+    for kind in ["in-plane S", "in-plane T", "elevation", "pivot"] {
+        let mut needle =
+            format!("<th scope=\"row\">variance factor, {kind}</th><td>estimated / assumed variance</td>");
+        for e in &entries {
+            needle.push_str(&format!("<td>{}</td>", f3(&e["variance_factors"][kind])));
+        }
+        assert!(params.contains(&needle), "{needle} not in\n{params}");
+    }
+}
+
+/// With `--joint`: both bases side by side, as in calibration.json, and the sequential
+/// column equal to the default run's (the same sequential solution).
+#[test]
+fn uncertainty_tables_show_both_bases_with_joint() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let session = tmp.path().join("session");
+    simulate(33, false, &session);
+    let mut opts = label_opts();
+    opts.calibrate.joint = Some(truscal_geometry::joint::JointOptions::default());
+    opts.calibrate.cross_validate = false;
+    let out = run_calibration(&session, &tmp.path().join("joint"), &opts, &NoProgress).expect("calibrate");
+    assert!(out.run.joint.is_some(), "the joint refinement ran");
+    let html = render_report(&out, &ReportOptions::default()).expect("a report");
+    let json = serde_json::to_value(out.run.to_json()).expect("calibration.json");
+    check_uncertainty(
+        &html,
+        &json,
+        &["at_sequential_solution", "after_joint_refinement"],
+    );
+    let (_t, default) = calibrate(&session);
+    let plain = serde_json::to_value(default.run.to_json()).expect("calibration.json");
+    assert_eq!(
+        plain["uncertainty"]["at_sequential_solution"]["predicted_mapping_error"],
+        json["uncertainty"]["at_sequential_solution"]["predicted_mapping_error"]
+    );
 }
 
 /// With frames: the default 12 thumbnails as PNG data URIs of 160x160 px, worst first, the

@@ -36,7 +36,7 @@ mod test_rng;
 use image::GrayImage;
 use rayon::prelude::*;
 
-pub use s_tip::{detect_s_tip, s_tip_candidate, SScratch, STipOptions};
+pub use s_tip::{detect_s_tip, s_tip_candidate, s_tip_candidates, SScratch, STipOptions};
 pub use t_spot::{detect_t_spots, t_spot_candidates, TScratch, TSpotOptions};
 
 /// Largest accepted echo-to-axis shift, pixels: a needle radius is a few pixels; options

@@ -126,13 +126,13 @@ pub fn detect_s_tip(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratc
     s_tip_candidate(frame, opts, scratch).filter(|d| d.score >= opts.min_score)
 }
 
-/// The best tip candidate whatever its score (for reporting the score of "not found" frames).
-pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Option<Detection> {
+/// Every candidate line's better reading (before the axis shift), in Hough order.
+fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Vec<Candidate> {
     let (w, h) = (frame.width() as usize, frame.height() as usize);
     // A non-finite or absurd axis shift (more than any frame is wide) can only give
     // meaningless pixels: nothing is found.
     if w < 16 || h < 16 || !(opts.axis_offset_px.abs() <= crate::MAX_AXIS_OFFSET_PX) {
-        return None;
+        return Vec::new();
     }
     let k = opts.display_range_db.max(0.0) / 255.0 / 20.0;
     // the gray-to-amplitude table only changes with the display range
@@ -193,11 +193,37 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
         }
         cands.extend(best);
     }
+    cands
+}
+
+/// The best tip candidate whatever its score (for reporting the score of "not found" frames).
+pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Option<Detection> {
+    let cands = line_candidates(frame, opts, scratch);
+    let chosen = choose(&cands)?;
+    Some(axis_point(&chosen, opts))
+}
+
+/// Every candidate line's tip whatever its score, the one [`s_tip_candidate`] picks first and
+/// the others by decreasing score (e.g. for a search near a position predicted from the
+/// neighbouring frames of a sweep).
+pub fn s_tip_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Vec<Detection> {
+    let mut cands = line_candidates(frame, opts, scratch);
+    let Some(chosen) = choose(&cands) else {
+        return Vec::new();
+    };
+    cands.sort_by(|a, b| b.score.total_cmp(&a.score));
+    std::iter::once(chosen)
+        .chain(cands.into_iter().filter(|c| c.tip != chosen.tip))
+        .map(|c| axis_point(&c, opts))
+        .collect()
+}
+
+/// The best-scoring candidate, or the topmost parallel line with a comparable score ending at
+/// about the same place (reverberations repeat the echo below the needle).
+fn choose(cands: &[Candidate]) -> Option<Candidate> {
     let best = cands.iter().copied().max_by(|a, b| a.score.total_cmp(&b.score))?;
-    // Reverberations repeat the echo below the needle: prefer the topmost parallel line with a
-    // comparable score ending at about the same place.
     let mut chosen = best;
-    for c in &cands {
+    for c in cands {
         let parallel = (c.angle_deg - best.angle_deg).abs() < 2.0;
         // measured on the refined lines at the candidate's tip: two Hough peaks on one echo
         // refine to the same line and must not count as a reverberation pair
@@ -208,17 +234,21 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
             chosen = *c;
         }
     }
-    // The echo is the wall nearest the transducer: the axis lies one radius further along the
-    // line's normal that points away from the transducer (+v).
-    let (mut nu, mut nv) = (-chosen.line.dir.1, chosen.line.dir.0);
+    Some(chosen)
+}
+
+/// The echo is the wall nearest the transducer: the axis lies one radius further along the
+/// line's normal that points away from the transducer (+v).
+fn axis_point(c: &Candidate, opts: &STipOptions) -> Detection {
+    let (mut nu, mut nv) = (-c.line.dir.1, c.line.dir.0);
     if nv < 0.0 {
         (nu, nv) = (-nu, -nv);
     }
-    Some(Detection {
-        u: chosen.tip.0 + opts.axis_offset_px * nu,
-        v: chosen.tip.1 + opts.axis_offset_px * nv,
-        score: chosen.score.clamp(0.0, 1.0),
-    })
+    Detection {
+        u: c.tip.0 + opts.axis_offset_px * nu,
+        v: c.tip.1 + opts.axis_offset_px * nv,
+        score: c.score.clamp(0.0, 1.0),
+    }
 }
 
 /// Ridge pixels above `mean + 3 std` (of the non-zero ridge values) vote in the Hough transform.

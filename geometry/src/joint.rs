@@ -44,7 +44,8 @@
 //!
 //! At the solution the report gives the per-group residuals before and after, the parameter
 //! covariance (see [`crate::uncertainty`]) and which directions the data cannot determine
-//! (see [`crate::observability`]).
+//! (see [`crate::observability`]); [`crate::uncertainty::evaluate_joint`] builds the same
+//! report at given parameters (e.g. the sequential solution) without refining them.
 
 use nalgebra::{DMatrix, DVector, Dyn, Isometry3, Owned, Point3};
 use serde::Serialize;
@@ -123,7 +124,7 @@ pub enum RobustLoss {
 
 impl RobustLoss {
     /// The IRLS weight of a whitened residual norm `e`.
-    fn weight(self, e: f64) -> f64 {
+    pub(crate) fn weight(self, e: f64) -> f64 {
         match self {
             RobustLoss::None => 1.0,
             RobustLoss::Huber { k } => {
@@ -135,33 +136,6 @@ impl RobustLoss {
             }
             RobustLoss::Cauchy { c } => 1.0 / (1.0 + (e / c).powi(2)),
         }
-    }
-
-    /// `d psi / d r` of a whitened residual block `r` (psi(r) = w(|r|) r, the IRLS weight
-    /// times the residual): `w I + w'(|r|) |r| r^ r^T`, with `r^ = r / |r|`. The influence of
-    /// the block's noise on the estimate (see [`crate::uncertainty`]).
-    pub(crate) fn influence_of(self, r: &DVector<f64>) -> DMatrix<f64> {
-        let d = r.len();
-        let e = r.norm();
-        let w = self.weight(e);
-        let mut out = DMatrix::identity(d, d) * w;
-        // w'(e) e: Huber beyond k: -k / e; Cauchy: -2 (e/c)^2 w^2.
-        let radial = match self {
-            RobustLoss::None => 0.0,
-            RobustLoss::Huber { k } => {
-                if e <= k {
-                    0.0
-                } else {
-                    -k / e
-                }
-            }
-            RobustLoss::Cauchy { c } => -2.0 * (e / c).powi(2) * w * w,
-        };
-        if radial != 0.0 && e > 0.0 {
-            let u = r / e;
-            out += &u * u.transpose() * radial;
-        }
-        out
     }
 
     fn valid(self) -> bool {
@@ -275,16 +249,16 @@ pub(crate) fn rows_of(o: &JointObservation) -> usize {
 }
 
 /// Per observation: residual block in mm (rows as [`rows_of`]) and whitening divisors.
-struct Evaluation {
+pub(crate) struct Evaluation {
     /// Whitened, weighted residuals.
-    r: DVector<f64>,
+    pub r: DVector<f64>,
     /// Whitened, weighted Jacobian (when requested).
     j: Option<DMatrix<f64>>,
     /// Per observation: (in-plane mm, elevation mm, whitened norm without weight).
     per_obs: Vec<(f64, f64, f64)>,
 }
 
-fn evaluate(
+pub(crate) fn evaluate(
     layout: &Layout,
     x: &DVector<f64>,
     obs: &[(String, JointObservation)],
@@ -640,21 +614,20 @@ fn groups(obs: &[(String, JointObservation)], per_obs: &[(f64, f64, f64)]) -> Ve
         .collect()
 }
 
-/// Refines every parameter of `initial` (and the pivot point `pivot_in_base_mm`, mm in `B`)
-/// on all observations at once; `obs` pairs each observation with a group name for the
-/// residual summaries. See the module docs.
-///
-/// # Errors
-/// [`GeometryError::NotFinite`] (poses, motors, pixels, initial values), [`GeometryError::TooFew`]
-/// (fewer residuals than parameters) and [`GeometryError::Degenerate`] (bad options, an
-/// observation in a plane the calibration lacks, a needle lying in the plane of an axis-crossing
-/// observation, or the model not evaluable at the start).
-pub fn refine_joint(
+/// What [`refine_joint`] and [`evaluate_joint`] check and evaluate before anything else.
+pub(crate) struct Start {
+    pub has_pivot: bool,
+    pub before: Vec<GroupResiduals>,
+}
+
+/// Validates the inputs, checks the residual count and that every axis crossing exists, and
+/// evaluates the residuals at `initial` (unit weights).
+pub(crate) fn start(
     initial: &Calibration,
     pivot_in_base_mm: Point3<f64>,
     obs: &[(String, JointObservation)],
     opts: &JointOptions,
-) -> Result<JointReport, GeometryError> {
+) -> Result<Start, GeometryError> {
     validate(initial, &pivot_in_base_mm, obs, opts)?;
     let has_pivot = obs
         .iter()
@@ -668,13 +641,13 @@ pub fn refine_joint(
             need: layout0.len() + 1,
         });
     }
-    let ones = vec![1.0; obs.len()];
     let zero = DVector::zeros(layout0.len());
-    let start =
-        evaluate(&layout0, &zero, obs, opts, &ones, false).ok_or_else(|| GeometryError::Degenerate {
+    let start = evaluate(&layout0, &zero, obs, opts, &vec![1.0; obs.len()], false).ok_or_else(|| {
+        GeometryError::Degenerate {
             solver: SOLVER,
             why: "the model cannot be evaluated at the initial calibration".into(),
-        })?;
+        }
+    })?;
     // A needle lying (nearly) in the plane of an axis-crossing observation has no crossing.
     let st0 = layout0.state(&zero);
     for (g, o) in obs {
@@ -701,11 +674,102 @@ pub fn refine_joint(
             }
         }
     }
-    let before = groups(obs, &start.per_obs);
+    Ok(Start {
+        has_pivot,
+        before: groups(obs, &start.per_obs),
+    })
+}
 
+/// The IRLS weights after one reweighting at `cal` (residuals evaluated with the weights
+/// `weights`, which enter the tracks' weighted means) and their largest change; `None` when
+/// the model cannot be evaluated.
+pub(crate) fn reweight(
+    cal: &Calibration,
+    pivot: Point3<f64>,
+    has_pivot: bool,
+    obs: &[(String, JointObservation)],
+    opts: &JointOptions,
+    weights: &[f64],
+) -> Option<(Vec<f64>, f64)> {
+    let lf = Layout::new(cal, pivot, has_pivot, opts.refine_spacing);
+    let sw: Vec<f64> = weights.iter().map(|w| w.sqrt()).collect();
+    let e = evaluate(&lf, &DVector::zeros(lf.len()), obs, opts, &sw, false)?;
+    let next: Vec<f64> = e.per_obs.iter().map(|&(_, _, w)| opts.loss.weight(w)).collect();
+    let change = next
+        .iter()
+        .zip(weights)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    Some((next, change))
+}
+
+/// The report at `cal` (increments zero there) with the IRLS `weights`: residuals,
+/// covariance, observability.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn report_at(
+    cal: Calibration,
+    pivot: Point3<f64>,
+    has_pivot: bool,
+    obs: &[(String, JointObservation)],
+    opts: &JointOptions,
+    weights: &[f64],
+    before: Vec<GroupResiduals>,
+    solver: SolverReport,
+) -> Result<JointReport, GeometryError> {
+    let layout = Layout::new(&cal, pivot, has_pivot, opts.refine_spacing);
+    let sqrt_w: Vec<f64> = weights.iter().map(|w| w.sqrt()).collect();
+    let fin =
+        evaluate(&layout, &DVector::zeros(layout.len()), obs, opts, &sqrt_w, true).ok_or_else(|| {
+            GeometryError::Degenerate {
+                solver: SOLVER,
+                why: "the model cannot be evaluated at the solution".into(),
+            }
+        })?;
+    let jw = fin.j.unwrap_or_else(|| DMatrix::zeros(fin.r.len(), layout.len()));
+    let observability = analyse(&jw, &layout.params, opts.weak_singular_value_rel);
+    let covariance = robust_covariance(&jw, &fin.r, obs, &sqrt_w, opts, &layout);
+    let residuals = fin
+        .per_obs
+        .iter()
+        .zip(weights)
+        .map(|(&(ip, el, _), &w)| ObservationResidual {
+            in_plane_mm: ip,
+            elevation_mm: el,
+            weight: w,
+        })
+        .collect();
+    let after = groups(obs, &fin.per_obs);
+    Ok(JointReport {
+        calibration: cal,
+        pivot_in_base_mm: pivot,
+        before,
+        after,
+        residuals,
+        solver,
+        covariance,
+        observability,
+    })
+}
+
+/// Refines every parameter of `initial` (and the pivot point `pivot_in_base_mm`, mm in `B`)
+/// on all observations at once; `obs` pairs each observation with a group name for the
+/// residual summaries. See the module docs.
+///
+/// # Errors
+/// [`GeometryError::NotFinite`] (poses, motors, pixels, initial values), [`GeometryError::TooFew`]
+/// (fewer residuals than parameters) and [`GeometryError::Degenerate`] (bad options, an
+/// observation in a plane the calibration lacks, a needle lying in the plane of an axis-crossing
+/// observation, or the model not evaluable at the start).
+pub fn refine_joint(
+    initial: &Calibration,
+    pivot_in_base_mm: Point3<f64>,
+    obs: &[(String, JointObservation)],
+    opts: &JointOptions,
+) -> Result<JointReport, GeometryError> {
+    let Start { has_pivot, before } = start(initial, pivot_in_base_mm, obs, opts)?;
     let mut cal = initial.clone();
     let mut pivot = pivot_in_base_mm;
-    let mut weights = ones.clone();
+    let mut weights: Vec<f64> = vec![1.0; obs.len()];
     let mut evaluations = 0;
     let mut initial_cost = f64::NAN;
     let mut last = None;
@@ -730,17 +794,9 @@ pub fn refine_joint(
         if opts.loss == RobustLoss::None {
             break;
         }
-        let lf = Layout::new(&cal, pivot, has_pivot, opts.refine_spacing);
-        let sw: Vec<f64> = weights.iter().map(|w| w.sqrt()).collect();
-        let Some(e) = evaluate(&lf, &DVector::zeros(lf.len()), obs, opts, &sw, false) else {
+        let Some((next, change)) = reweight(&cal, pivot, has_pivot, obs, opts, &weights) else {
             break;
         };
-        let next: Vec<f64> = e.per_obs.iter().map(|&(_, _, w)| opts.loss.weight(w)).collect();
-        let change = next
-            .iter()
-            .zip(&weights)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
         weights = next;
         if change < 1e-3 {
             break;
@@ -750,46 +806,14 @@ pub fn refine_joint(
         solver: SOLVER,
         why: "no refinement round ran".into(),
     })?;
-    // Covariance and observability about the solution (increments zero there).
-    let layout = Layout::new(&cal, pivot, has_pivot, opts.refine_spacing);
-    let sqrt_w: Vec<f64> = weights.iter().map(|w| w.sqrt()).collect();
-    let fin =
-        evaluate(&layout, &DVector::zeros(layout.len()), obs, opts, &sqrt_w, true).ok_or_else(|| {
-            GeometryError::Degenerate {
-                solver: SOLVER,
-                why: "the model cannot be evaluated at the solution".into(),
-            }
-        })?;
-    let jw = fin.j.unwrap_or_else(|| DMatrix::zeros(m, layout.len()));
-    let observability = analyse(&jw, &layout.params, opts.weak_singular_value_rel);
-    let covariance = robust_covariance(&jw, &fin.r, obs, &sqrt_w, opts, &layout);
-    let residuals = fin
-        .per_obs
-        .iter()
-        .zip(&weights)
-        .map(|(&(ip, el, _), &w)| ObservationResidual {
-            in_plane_mm: ip,
-            elevation_mm: el,
-            weight: w,
-        })
-        .collect();
-    let after = groups(obs, &fin.per_obs);
-    Ok(JointReport {
-        calibration: cal,
-        pivot_in_base_mm: pivot,
-        before,
-        after,
-        residuals,
-        solver: SolverReport {
-            termination: last.termination,
-            evaluations,
-            initial_cost,
-            final_cost: last.final_cost,
-            converged: last.converged,
-        },
-        covariance,
-        observability,
-    })
+    let solver = SolverReport {
+        termination: last.termination,
+        evaluations,
+        initial_cost,
+        final_cost: last.final_cost,
+        converged: last.converged,
+    };
+    report_at(cal, pivot, has_pivot, obs, opts, &weights, before, solver)
 }
 
 #[cfg(test)]

@@ -7,7 +7,9 @@ use crate::joint_sim::{
 };
 use crate::metrics::error_stats;
 use crate::testutil::{angle_deg, rng};
-use crate::uncertainty::{pixel_to_base_covariance_mm2, pixel_to_base_sigma_mm, system_error_covariance_mm2};
+use crate::uncertainty::{
+    evaluate_joint, pixel_to_base_covariance_mm2, pixel_to_base_sigma_mm, system_error_covariance_mm2,
+};
 use levenberg_marquardt::differentiate_numerically;
 use nalgebra::Vector3;
 use rand::Rng;
@@ -464,4 +466,106 @@ fn track_elevation_offset_is_a_nuisance() {
         e[0] > 0.05 || e[3] > 0.05,
         "plain tips unexpectedly unbiased: {e:?}"
     );
+}
+
+/// [`evaluate_joint`] at [`refine_joint`]'s solution rebuilds its report: with plain least
+/// squares (unit weights) the covariance is the same to rounding; with Huber's loss the
+/// weights are re-iterated from unit weights at the solution and settle at the refinement's
+/// (measured max |dC| / max |C| = 7e-11; allowed 1e-6). The calibration is returned
+/// unchanged and the solver says it did not refine.
+#[test]
+fn evaluate_joint_at_the_optimum_gives_refine_joints_covariance() {
+    let ds = generate(&SimConfig::new(41));
+    let (seq, pivot) = sequential(&ds);
+    let obs = joint_obs(&ds, true);
+    for (loss, tol) in [(RobustLoss::None, 1e-9), (RobustLoss::Huber { k: 1.345 }, 1e-6)] {
+        let opts = JointOptions {
+            loss,
+            ..JointOptions::default()
+        };
+        let refined = refine_joint(&seq, pivot, &obs, &opts).expect("joint");
+        let at =
+            evaluate_joint(&refined.calibration, refined.pivot_in_base_mm, &obs, &opts).expect("evaluate");
+        assert_eq!(at.calibration, refined.calibration);
+        assert_eq!(at.solver.initial_cost, at.solver.final_cost);
+        assert!(at.solver.termination.starts_with("not refined"));
+        assert!(at.solver.converged, "{loss:?}: weights did not settle");
+        let (a, b) = (
+            at.covariance.as_ref().expect("covariance at"),
+            refined.covariance.as_ref().expect("covariance refined"),
+        );
+        assert_eq!(a.names, b.names);
+        let scale = b.matrix.abs().max();
+        let diff = (&a.matrix - &b.matrix).abs().max();
+        println!("{loss:?}: max |dC| / max |C| = {:.2e}", diff / scale);
+        assert!(diff <= tol * scale, "{loss:?}: {diff:e} vs {scale:e}");
+        for (i, name) in b.names.iter().enumerate() {
+            let (sa, sb) = (a.matrix[(i, i)].sqrt(), b.matrix[(i, i)].sqrt());
+            assert!(
+                (sa / sb - 1.0).abs() <= tol.max(1e-9),
+                "{loss:?} {name}: {sa} vs {sb}"
+            );
+        }
+        for (fa, fb) in a.variance_factors.iter().zip(&b.variance_factors) {
+            assert!((fa - fb).abs() <= tol * fb.max(1.0), "{loss:?}: {fa} vs {fb}");
+        }
+    }
+}
+
+/// The observations as the pipeline builds them for a session without (`probe_t` false) or
+/// with T frames in the probe translation: without, the probe translation's S tips keep their
+/// elevation term (what keeps `v_p` near the S plane; as projections only it is unobservable).
+fn pipeline_obs(ds: &Dataset, probe_t: bool) -> Vec<(String, JointObservation)> {
+    let mut obs = joint_obs(ds, probe_t);
+    if !probe_t {
+        for (g, o) in &mut obs {
+            if let (true, JointObservation::Image { point, .. }) = (g == "probe-translation", o) {
+                *point = ImagePoint::Tip;
+            }
+        }
+    }
+    obs
+}
+
+/// Coverage of the covariance evaluated at the *sequential* solution ([`evaluate_joint`],
+/// no refinement; the default calibration path), measured on the sequential solution's own
+/// mapping error: over 100 seeds and 8 held-out states each, how often the calibration's
+/// part of the mapping error lies within the predicted 95 % ellipsoid (Mahalanobis^2 <=
+/// 7.815). Observations as the pipeline builds them ([`pipeline_obs`]), without and with T
+/// frames in the probe translation. Measured (seeds 500-599): 0.871 without (mean predicted
+/// 95 % radius 4.21 mm) and 0.922 with (5.61 mm: the T crossings' residuals at the sequential
+/// `v_p`, which ignored them, raise the in-plane T variance factor). Within the 85-100 %
+/// target, the first near its lower end (the joint optimum's own covariance: 0.927, see
+/// [`predicted_95_percent_interval_covers_mapping_error`]). Run with `--nocapture`.
+#[test]
+fn covariance_at_sequential_solution_covers_its_mapping_error() {
+    for probe_t in [false, true] {
+        let (mut inside, mut total, mut radius) = (0, 0, 0.0);
+        for seed in 0..100 {
+            let ds = generate(&SimConfig::new(500 + seed));
+            let (seq, pivot) = sequential(&ds);
+            let obs = pipeline_obs(&ds, probe_t);
+            let at = evaluate_joint(&seq, pivot, &obs, &JointOptions::default()).expect("evaluate");
+            for f in ds.validation.iter().skip((seed as usize) % 5).step_by(5) {
+                let c = pixel_to_base_covariance_mm2(&at, f.plane, f.uv_true, &f.motors, &f.left_true)
+                    .expect("cov");
+                let e = mapping_error(&seq, &ds.truth, f);
+                let m2 = e.dot(&(c.try_inverse().expect("positive definite") * e));
+                inside += usize::from(m2 <= 7.815);
+                radius += 2.7955 * (c.trace() / 3.0).sqrt();
+                total += 1;
+            }
+        }
+        let cov = inside as f64 / total as f64;
+        println!(
+            "T frames in probe translation {probe_t}: 95 % coverage at the sequential solution {cov:.3}, \
+             mean predicted 95 % radius {:.3} mm ({total} states)",
+            radius / total as f64
+        );
+        assert_eq!(total, 800);
+        assert!(
+            (0.85..=1.0).contains(&cov),
+            "probe_t {probe_t}: coverage {cov:.3}"
+        );
+    }
 }

@@ -32,6 +32,13 @@
 //! Units: mm^2 for lengths, rad^2 for angles (and the tangent increments of unit vectors),
 //! (mm/px)^2 for spacings; names as in [`ParameterCovariance::names`].
 //!
+//! [`evaluate_joint`] builds the same report (residuals, covariance, observability) at a given
+//! calibration without refining it, e.g. at the sequential solution, so that a calibration
+//! that skips the joint refinement still has a predicted uncertainty. There the sandwich is
+//! the joint estimator's linearised about the given parameters (they do not solve its
+//! estimating equation, so the residuals, and with them the variance factors, are larger
+//! than at the joint optimum).
+//!
 //! A mapped point `f(x)` (a pixel mapped to the base `B` through the probe kinematics, or the
 //! needle tip through the needle kinematics) gets the covariance `F C F^T` (mm^2, along the axes
 //! of `B`), with `F = df/dx` by central differences (step 1e-6 in each parameter's unit).
@@ -39,10 +46,16 @@
 use nalgebra::{DMatrix, DVector, Matrix3, Point3};
 use serde::{Serialize, Serializer};
 
+use crate::calibration::Calibration;
 use crate::frames::{LeftFlangeToBase, Plane, RightFlangeToBase};
-use crate::joint::{rows_of, ImagePoint, JointObservation, JointOptions, JointReport};
+use crate::joint::{
+    evaluate, report_at, reweight, rows_of, start, ImagePoint, JointObservation, JointOptions, JointReport,
+    RobustLoss, Start,
+};
 use crate::joint_model::Layout;
 use crate::kinematics::{pixel_to_base, MotorState};
+use crate::solver::SolverReport;
+use crate::GeometryError;
 
 /// Number of row kinds with their own variance component.
 pub const KINDS: usize = 4;
@@ -117,6 +130,98 @@ impl ParameterCovariance {
         let c = &jac * &self.matrix * jac.transpose();
         let m = Matrix3::from_fn(|i, j| 0.5 * (c[(i, j)] + c[(j, i)]));
         m.iter().all(|v| v.is_finite()).then_some(m)
+    }
+}
+
+/// The joint problem of [`crate::joint::refine_joint`] evaluated at `cal` (and the pivot
+/// point `pivot_in_base_mm`, mm in `B`) without refining it, e.g. at the sequential solution.
+///
+/// The IRLS weights are iterated at the fixed parameters (as in the refinement's rounds, at
+/// most [`JointOptions::max_irls_rounds`], until they change by less than 1e-3), then the
+/// report is built as the refinement builds it at its solution: `calibration` is `cal`,
+/// `before` / `after` the residuals at unit / at the final weights, `covariance` the sandwich
+/// of this module at `cal` (the joint estimator's, linearised about `cal`: away from the
+/// joint optimum the residuals are larger, and so are the variance factors), `observability`
+/// of the Jacobian at `cal`. The solver report says `not refined`, with `initial_cost ==
+/// final_cost` (`0.5 sum w |r|^2` at the final weights), `evaluations` the model
+/// evaluations and `converged` whether the weights settled. At the refinement's solution
+/// this gives its covariance (to rounding with plain least squares; with Huber's loss the
+/// weights settle at the refinement's, see the tests).
+///
+/// # Errors
+/// As [`crate::joint::refine_joint`].
+pub fn evaluate_joint(
+    cal: &Calibration,
+    pivot_in_base_mm: Point3<f64>,
+    obs: &[(String, JointObservation)],
+    opts: &JointOptions,
+) -> Result<JointReport, GeometryError> {
+    let Start { has_pivot, before } = start(cal, pivot_in_base_mm, obs, opts)?;
+    let mut weights: Vec<f64> = vec![1.0; obs.len()];
+    let (mut evaluations, mut settled) = (1, opts.loss == RobustLoss::None);
+    if !settled {
+        for _ in 0..opts.max_irls_rounds.max(1) {
+            let Some((next, change)) = reweight(cal, pivot_in_base_mm, has_pivot, obs, opts, &weights) else {
+                break;
+            };
+            evaluations += 1;
+            weights = next;
+            if change < 1e-3 {
+                settled = true;
+                break;
+            }
+        }
+    }
+    let layout = Layout::new(cal, pivot_in_base_mm, has_pivot, opts.refine_spacing);
+    let sw: Vec<f64> = weights.iter().map(|w| w.sqrt()).collect();
+    let cost = evaluate(&layout, &DVector::zeros(layout.len()), obs, opts, &sw, false)
+        .map_or(f64::NAN, |e| 0.5 * e.r.norm_squared());
+    let solver = SolverReport {
+        termination: "not refined (evaluated at the given calibration)".into(),
+        // The start, the reweightings, the cost and the final (Jacobian) evaluation.
+        evaluations: evaluations + 2,
+        initial_cost: cost,
+        final_cost: cost,
+        converged: settled,
+    };
+    report_at(
+        cal.clone(),
+        pivot_in_base_mm,
+        has_pivot,
+        obs,
+        opts,
+        &weights,
+        before,
+        solver,
+    )
+}
+
+impl RobustLoss {
+    /// `d psi / d r` of a whitened residual block `r` (psi(r) = w(|r|) r, the IRLS weight
+    /// times the residual): `w I + w'(|r|) |r| r^ r^T`, with `r^ = r / |r|`. The influence of
+    /// the block's noise on the estimate (see [`crate::uncertainty`]).
+    pub(crate) fn influence_of(self, r: &DVector<f64>) -> DMatrix<f64> {
+        let d = r.len();
+        let e = r.norm();
+        let w = self.weight(e);
+        let mut out = DMatrix::identity(d, d) * w;
+        // w'(e) e: Huber beyond k: -k / e; Cauchy: -2 (e/c)^2 w^2.
+        let radial = match self {
+            RobustLoss::None => 0.0,
+            RobustLoss::Huber { k } => {
+                if e <= k {
+                    0.0
+                } else {
+                    -k / e
+                }
+            }
+            RobustLoss::Cauchy { c } => -2.0 * (e / c).powi(2) * w * w,
+        };
+        if radial != 0.0 && e > 0.0 {
+            let u = r / e;
+            out += &u * u.transpose() * radial;
+        }
+        out
     }
 }
 

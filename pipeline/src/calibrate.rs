@@ -34,7 +34,7 @@ use truscal_geometry::{GeometryError, LeftFlangeToBase, NeedleModel, Plane, Prob
 
 use crate::cross_validation::{cross_validate, StageCrossValidation};
 use crate::error::Warning;
-use crate::refine::{run_joint, JointOutcome};
+use crate::refine::{plane_extents, run_joint, sequential_uncertainty, JointOutcome, SequentialUncertainty};
 use crate::session::{PoseRow, Session, Stage, StageKind};
 use crate::tracks::Tracks;
 
@@ -276,6 +276,9 @@ pub struct CalibrationRun {
     pub sequential_validation: Vec<ValidationResult>,
     /// The joint refinement, when it ran.
     pub joint: Option<JointOutcome>,
+    /// The predicted uncertainty at the sequential solution (the joint model evaluated there,
+    /// not refined; `None` when it could not be evaluated, with a warning).
+    pub sequential_uncertainty: Option<SequentialUncertainty>,
     /// Leave-one-out cross-validation per stage (in stage order; empty when off).
     pub cross_validation: Vec<StageCrossValidation>,
     /// Non-fatal problems (states left out, and why).
@@ -808,10 +811,22 @@ pub fn calibrate(
         Vec::new()
     };
     let sequential_validation = run_validation(session, tracks, &calibration, &mut Vec::new());
+    let sizes = plane_extents(session, tracks, &crate::run::plane_sizes(session));
+    // The joint model's options (its defaults without `--joint`).
+    let model_opts = opts.joint.unwrap_or_default();
+    let sequential_uncertainty = sequential_uncertainty(
+        session,
+        tracks,
+        &stages,
+        &calibration,
+        pivot_in_base_mm,
+        &model_opts,
+        &sizes,
+        &mut warnings,
+    );
     let mut joint = None;
     let mut final_calibration = calibration.clone();
     if let Some(jopts) = &opts.joint {
-        let sizes: Vec<(Plane, (u32, u32))> = crate::run::plane_sizes(session).into_iter().collect();
         match run_joint(
             session,
             tracks,
@@ -845,6 +860,7 @@ pub fn calibrate(
         sequential: calibration,
         sequential_validation,
         joint,
+        sequential_uncertainty,
         cross_validation,
         warnings,
     })

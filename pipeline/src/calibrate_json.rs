@@ -1,6 +1,8 @@
 //! `calibration.json` of a calibration run: the spec's schema with per-stage (residuals,
 //! outliers, solver details, leave-one-out cross-validation) and per-state extras, the
-//! sequential solution and the joint refinement.
+//! sequential solution, the joint refinement, and the predicted uncertainty (`uncertainty`:
+//! `at_sequential_solution` always, `after_joint_refinement` when the joint refinement ran;
+//! parameter sigmas in mm and rad, `main_parameter_sigma` in mm and deg).
 
 use std::collections::BTreeMap;
 
@@ -9,6 +11,23 @@ use truscal_geometry::calibration::{CalibrationJson, StageJson, ValidationJson};
 use truscal_geometry::metrics::error_stats;
 
 use crate::calibrate::CalibrationRun;
+use crate::refine::{main_sigmas, variance_factors, PixelUncertainty, UncertaintyBasis};
+use truscal_geometry::joint::JointReport;
+
+/// One entry of the `uncertainty` object: the basis, the predicted mapping errors, the main
+/// parameters' and every component's 1-sigma, and the variance factors.
+fn uncertainty_json(basis: UncertaintyBasis, report: &JointReport, pixels: &[PixelUncertainty]) -> Value {
+    let cov = report.covariance.as_ref();
+    json!({
+        "basis": basis.label(),
+        "solver": report.solver,
+        "predicted_mapping_error": pixels,
+        "main_parameter_sigma": cov.map(main_sigmas),
+        "parameter_sigma": cov.map(|c| c.names.iter().enumerate()
+            .map(|(i, n)| (n.clone(), c.matrix[(i, i)].max(0.0).sqrt())).collect::<BTreeMap<_, _>>()),
+        "variance_factors": cov.map(|c| variance_factors(c).into_iter().collect::<BTreeMap<_, _>>()),
+    })
+}
 
 impl CalibrationRun {
     /// `calibration.json` in the spec's schema, with per-stage and per-state extras.
@@ -84,6 +103,16 @@ impl CalibrationRun {
             );
         }
         j.extra.insert("sequential".into(), seq_json);
+        let mut unc = serde_json::Map::new();
+        if let Some(su) = &self.sequential_uncertainty {
+            let b = UncertaintyBasis::Sequential;
+            unc.insert(b.key().into(), uncertainty_json(b, &su.report, &su.uncertainty));
+        }
+        if let Some(jo) = &self.joint {
+            let b = UncertaintyBasis::Joint;
+            unc.insert(b.key().into(), uncertainty_json(b, &jo.report, &jo.uncertainty));
+        }
+        j.extra.insert("uncertainty".into(), Value::Object(unc));
         if let Some(jo) = &self.joint {
             let r = &jo.report;
             j.extra.insert(

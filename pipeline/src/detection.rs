@@ -8,13 +8,15 @@ use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
 use truscal_detect::{
-    detect_s_tip, detect_t_spots, with_thread_scratch, SScratch, STipOptions, TScratch, TSpotOptions,
+    detect_s_tip, detect_t_spots, s_tip_candidates, t_spot_candidates, with_thread_scratch, SScratch,
+    STipOptions, TScratch, TSpotOptions,
 };
 use truscal_geometry::Plane;
 
 use crate::error::Warning;
 use crate::frame_io::{load_frame_with, FrameBuffers};
 use crate::session::{Session, SessionConfig};
+use crate::sweep::{gap_searches, pick_near, GapSearch, SweepFrame, SweepOptions};
 use crate::tracks::{image_key, TrackPoint, Tracks};
 
 /// Progress of a long run, reported from worker threads.
@@ -46,6 +48,8 @@ pub struct DetectOptions {
     pub t: TSpotOptions,
     /// Detect in this plane only (`None`: both).
     pub plane: Option<Plane>,
+    /// Filling a sweep's gaps from its neighbouring frames (see [`crate::sweep`]).
+    pub sweep: SweepOptions,
 }
 
 impl DetectOptions {
@@ -121,6 +125,9 @@ pub struct DetectStats {
     pub unreadable: usize,
     /// Frames left out because their size differs from their plane's (see [`detect_jobs`]).
     pub wrong_size: usize,
+    /// Frames found only by searching near the position their sweep neighbours predict (see
+    /// [`crate::sweep`]; counted in `found`).
+    pub recovered: usize,
     /// Wall time of the whole run, seconds.
     pub wall_s: f64,
     /// Time spent reading and decoding frames, summed over workers, seconds.
@@ -145,6 +152,55 @@ struct JobOutcome {
     warning: Option<Warning>,
     /// (width, height) of the decoded frame; `None` when unreadable.
     dims: Option<(u32, u32)>,
+}
+
+/// Searches the gaps of every sweep near the position their neighbours predict (see
+/// [`crate::sweep`]) and puts what is found into `outcomes`; returns how many frames were filled.
+/// Frames are read again (only the gaps); multi-spot T detection is left alone.
+fn fill_sweep_gaps(jobs: &[DetectJob], outcomes: &mut [JobOutcome], opts: &DetectOptions) -> usize {
+    let frames: Vec<SweepFrame<'_>> = jobs
+        .iter()
+        .zip(outcomes.iter())
+        .map(|(j, o)| SweepFrame {
+            stage: &j.stage,
+            plane: j.plane,
+            frame: j.frame,
+            found: o.points.iter().find_map(|p| p.uv),
+            readable: o.dims.is_some(),
+        })
+        .collect();
+    let searches: Vec<GapSearch> = gap_searches(&frames, &opts.sweep)
+        .into_iter()
+        .filter(|g| jobs[g.index].plane == Plane::S || opts.t.max_spots <= 1)
+        .collect();
+    let hits: Vec<(usize, (f64, f64, f64))> = searches
+        .par_iter()
+        .filter_map(|g| {
+            let job = &jobs[g.index];
+            let img = FRAME_BUFFERS
+                .with_borrow_mut(|b| load_frame_with(&job.path, b))
+                .ok()?;
+            let cands: Vec<(f64, f64, f64)> = with_thread_scratch(|ss, ts| match job.plane {
+                Plane::S => s_tip_candidates(&img, &opts.s, ss)
+                    .iter()
+                    .map(|d| (d.u, d.v, d.score))
+                    .collect(),
+                Plane::T => t_spot_candidates(&img, &opts.t, ts)
+                    .iter()
+                    .map(|d| (d.u, d.v, d.score))
+                    .collect(),
+            });
+            FRAME_BUFFERS.with_borrow_mut(|b| b.recycle(img));
+            pick_near(&cands, g, opts.sweep.min_score).map(|c| (g.index, c))
+        })
+        .collect();
+    for &(i, (u, v, score)) in &hits {
+        for p in &mut outcomes[i].points {
+            p.uv = Some((u, v));
+            p.score = Some(score);
+        }
+    }
+    hits.len()
 }
 
 /// The expected frame size of each plane: the most common size among the readable frames of
@@ -219,7 +275,7 @@ pub fn detect_jobs(
     let decode_ns = AtomicU64::new(0);
     let detect_ns = AtomicU64::new(0);
     let unreadable = AtomicUsize::new(0);
-    let outcomes: Vec<JobOutcome> = jobs
+    let mut outcomes: Vec<JobOutcome> = jobs
         .par_iter()
         .map(|job| {
             with_thread_scratch(|ss, ts| {
@@ -274,6 +330,7 @@ pub fn detect_jobs(
         })
         .collect();
     progress.finish();
+    let recovered = fill_sweep_gaps(jobs, &mut outcomes, opts);
     let sizes = plane_sizes(jobs, &outcomes);
     let mut wrong_size = 0;
     let mut tracks = Tracks::new();
@@ -321,6 +378,7 @@ pub fn detect_jobs(
         found,
         unreadable: unreadable.into_inner(),
         wrong_size,
+        recovered,
         wall_s: started.elapsed().as_secs_f64(),
         decode_s: decode_ns.into_inner() as f64 * 1e-9,
         detect_s: detect_ns.into_inner() as f64 * 1e-9,

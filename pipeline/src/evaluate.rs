@@ -23,12 +23,18 @@ pub struct LabelledSet {
     pub config: SessionConfig,
     /// Problems found while reading.
     pub warnings: Vec<Warning>,
+    /// Whether the frames come from a session's stages (sweeps whose gaps the neighbouring
+    /// frames may fill, see [`crate::sweep`]); a folder of images has no order to go by.
+    pub sweeps: bool,
 }
 
 impl LabelledSet {
-    /// Detector options for the set (see [`DetectOptions::for_session`]).
+    /// Detector options for the set (see [`DetectOptions::for_session`]); sweep gap filling
+    /// only for a session's frames.
     pub fn detect_options(&self) -> DetectOptions {
-        DetectOptions::for_session(&self.config)
+        let mut o = DetectOptions::for_session(&self.config);
+        o.sweep.enabled = self.sweeps;
+        o
     }
 }
 
@@ -56,6 +62,7 @@ pub fn labelled_folder(dir: &Path) -> Result<LabelledSet, PipelineError> {
         labels: Vec::new(),
         config,
         warnings,
+        sweeps: false,
     };
     for (i, l) in labels.labels.iter().enumerate() {
         set.jobs.push(DetectJob {
@@ -78,6 +85,7 @@ pub fn labelled_session(session: &Session) -> LabelledSet {
         labels: Vec::new(),
         config: session.config.clone(),
         warnings: Vec::new(),
+        sweeps: true,
     };
     for stage in &session.stages {
         let Some(labels) = &stage.labels else { continue };

@@ -78,7 +78,7 @@ fn decode_gray8_png(bytes: &[u8], pixels: &mut Vec<u8>) -> Result<Option<GrayIma
         return Ok(None);
     };
     let mut buf = std::mem::take(pixels);
-    buf.clear();
+    // (no clearing pass: the decoder writes every byte)
     buf.resize(size, 0);
     reader.next_frame(&mut buf)?;
     buf.truncate(w as usize * h as usize);

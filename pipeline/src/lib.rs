@@ -18,5 +18,6 @@ pub mod refine;
 pub mod report;
 pub mod run;
 pub mod session;
+pub mod sweep;
 pub mod tracks;
 pub mod truth;

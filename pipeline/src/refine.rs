@@ -1,13 +1,20 @@
 //! Joint refinement stage: after the sequential procedures, all parameters are refined at once
 //! over every calibration stage's observations (robust loss, in-plane / elevation weighting),
-//! with the parameter covariance propagated to the predicted error of mapped pixels.
+//! with the parameter covariance propagated to the predicted error of mapped pixels. The same
+//! joint model, evaluated at the sequential solution without refining it, gives every
+//! calibration (also without `--joint`) its predicted uncertainty.
+
+use std::collections::BTreeMap;
 
 use serde::Serialize;
 use truscal_geometry::joint::{refine_joint, ImagePoint, JointObservation, JointOptions, JointReport};
-use truscal_geometry::uncertainty::pixel_to_base_covariance_mm2;
+use truscal_geometry::uncertainty::{
+    evaluate_joint, pixel_to_base_covariance_mm2, ParameterCovariance, VARIANCE_KINDS,
+};
 use truscal_geometry::{LeftFlangeToBase, MotorState, Plane};
 
 use crate::calibrate::StageResult;
+use crate::error::Warning;
 use crate::session::{Session, StageKind};
 use crate::tracks::Tracks;
 
@@ -24,6 +31,10 @@ pub struct PixelUncertainty {
     pub place: &'static str,
     /// The pixel, `(u, v)`.
     pub uv_px: (f64, f64),
+    /// Whose corners `place` names: `image` (the frames' size), `roi` (`roi_px` of
+    /// `session.toml`) or `tracked pixels` (from pixel (0, 0) to the largest tracked `u`, `v`,
+    /// when the frames cannot be read).
+    pub extent: &'static str,
     /// 1-sigma along the principal axes of the covariance, mm (largest first).
     pub sigma_mm: [f64; 3],
     /// Radius containing 95 % of the predicted error, mm (`CHI3_95` times the RMS sigma).
@@ -138,10 +149,15 @@ pub fn joint_observations(
 
 /// The predicted mapping error at the centre and the four corners of each calibrated plane
 /// (motors at zero; the norm does not depend on `B_T_L`).
-pub fn pixel_uncertainties(report: &JointReport, sizes: &[(Plane, (u32, u32))]) -> Vec<PixelUncertainty> {
+pub fn pixel_uncertainties(report: &JointReport, sizes: &[PlaneExtent]) -> Vec<PixelUncertainty> {
     let mut out = Vec::new();
     let left = LeftFlangeToBase(nalgebra::Isometry3::identity());
-    for &(plane, (w, h)) in sizes {
+    for &PlaneExtent {
+        plane,
+        size_px: (w, h),
+        extent,
+    } in sizes
+    {
         let (w, h) = (f64::from(w.max(1) - 1), f64::from(h.max(1) - 1));
         let places = [
             ("centre", (0.5 * w, 0.5 * h)),
@@ -166,6 +182,7 @@ pub fn pixel_uncertainties(report: &JointReport, sizes: &[(Plane, (u32, u32))]) 
                 plane,
                 place,
                 uv_px,
+                extent,
                 sigma_mm: [ev[0], ev[1], ev[2]],
                 radius95_mm: CHI3_95 * rms,
             });
@@ -182,7 +199,7 @@ pub fn run_joint(
     sequential: &truscal_geometry::calibration::Calibration,
     pivot_in_base_mm: nalgebra::Point3<f64>,
     opts: &JointOptions,
-    sizes: &[(Plane, (u32, u32))],
+    sizes: &[PlaneExtent],
 ) -> Result<JointOutcome, String> {
     let obs = joint_observations(session, tracks, stages);
     let report = refine_joint(sequential, pivot_in_base_mm, &obs, opts).map_err(|e| e.to_string())?;
@@ -200,4 +217,208 @@ pub fn run_joint(
         uncertainty,
         note,
     })
+}
+
+/// The region of a plane whose centre and corners [`pixel_uncertainties`] evaluates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlaneExtent {
+    /// The plane.
+    pub plane: Plane,
+    /// Width and height, px.
+    pub size_px: (u32, u32),
+    /// Where the size comes from (see [`PixelUncertainty::extent`]).
+    pub extent: &'static str,
+}
+
+/// Each plane's extent for the predicted mapping error: the frames' size (`image_sizes`, from
+/// [`crate::run::plane_sizes`]), else `roi_px` of `session.toml`, else from pixel (0, 0) to
+/// the largest tracked `u`, `v` of the plane (sessions without readable frames).
+pub fn plane_extents(
+    session: &Session,
+    tracks: &Tracks,
+    image_sizes: &BTreeMap<Plane, (u32, u32)>,
+) -> Vec<PlaneExtent> {
+    Plane::ALL
+        .into_iter()
+        .filter_map(|plane| {
+            if let Some(&size_px) = image_sizes.get(&plane) {
+                return Some(PlaneExtent {
+                    plane,
+                    size_px,
+                    extent: "image",
+                });
+            }
+            if let Some(roi) = session.config.plane(plane).roi_px {
+                return Some(PlaneExtent {
+                    plane,
+                    size_px: (roi.width, roi.height),
+                    extent: "roi",
+                });
+            }
+            let (u, v) = tracks
+                .points()
+                .iter()
+                .filter(|p| p.plane == plane)
+                .filter_map(|p| p.uv)
+                .filter(|(u, v)| u.is_finite() && v.is_finite())
+                .fold((f64::NAN, f64::NAN), |(a, b), (u, v)| (a.max(u), b.max(v)));
+            // Sizes as the frames' would be: the largest pixel index plus one (NaN: none).
+            let px = |x: f64| (x >= 0.0).then(|| (x.ceil() as u32).saturating_add(1));
+            Some(PlaneExtent {
+                plane,
+                size_px: (px(u)?, px(v)?),
+                extent: "tracked pixels",
+            })
+        })
+        .collect()
+}
+
+/// Where a predicted uncertainty was evaluated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum UncertaintyBasis {
+    /// The joint model's covariance at the sequential solution (not refined).
+    Sequential,
+    /// The joint model's covariance at the joint refinement's solution.
+    Joint,
+}
+
+impl UncertaintyBasis {
+    /// The label of report captions and the summary.
+    pub fn label(self) -> &'static str {
+        match self {
+            UncertaintyBasis::Sequential => "at the sequential solution",
+            UncertaintyBasis::Joint => "after joint refinement",
+        }
+    }
+
+    /// The key under `uncertainty` in `calibration.json`.
+    pub fn key(self) -> &'static str {
+        match self {
+            UncertaintyBasis::Sequential => "at_sequential_solution",
+            UncertaintyBasis::Joint => "after_joint_refinement",
+        }
+    }
+}
+
+/// The predicted uncertainty of the sequential solution: the joint problem evaluated there.
+///
+/// This is the joint estimator's sandwich covariance linearised about the sequential
+/// parameters, with variance factors from the residuals there (larger than at the joint
+/// optimum); it does not model how the sequential procedures pass one stage's error into
+/// the next. On seeded synthetic sessions its 95 % ellipsoid covered the sequential
+/// solution's own mapping error in 87 % of held-out states (geometry's
+/// `covariance_at_sequential_solution_covers_its_mapping_error`; 93 % for the joint solution's
+/// covariance on the joint error).
+#[derive(Debug, Clone)]
+pub struct SequentialUncertainty {
+    /// [`evaluate_joint`]'s report at the sequential solution (its `calibration` is the
+    /// sequential one; `covariance` the sandwich there).
+    pub report: JointReport,
+    /// Predicted mapping error at the centre and corners of each plane (motors at zero).
+    pub uncertainty: Vec<PixelUncertainty>,
+}
+
+/// Evaluates the joint problem at the sequential solution (no refinement) for its covariance
+/// and predicted mapping errors; `None` (with a warning) when it cannot be evaluated.
+#[allow(clippy::too_many_arguments)]
+pub fn sequential_uncertainty(
+    session: &Session,
+    tracks: &Tracks,
+    stages: &[StageResult],
+    sequential: &truscal_geometry::calibration::Calibration,
+    pivot_in_base_mm: nalgebra::Point3<f64>,
+    opts: &JointOptions,
+    sizes: &[PlaneExtent],
+    warnings: &mut Vec<Warning>,
+) -> Option<SequentialUncertainty> {
+    let obs = joint_observations(session, tracks, stages);
+    match evaluate_joint(sequential, pivot_in_base_mm, &obs, opts) {
+        Ok(report) => {
+            if report.covariance.is_none() {
+                warnings.push(Warning::new(
+                    &session.root,
+                    None,
+                    "no parameter covariance at the sequential solution (singular normal matrix)",
+                ));
+            }
+            let uncertainty = pixel_uncertainties(&report, sizes);
+            Some(SequentialUncertainty { report, uncertainty })
+        }
+        Err(e) => {
+            warnings.push(Warning::new(
+                &session.root,
+                None,
+                format!("no predicted uncertainty at the sequential solution: {e}"),
+            ));
+            None
+        }
+    }
+}
+
+/// The 1-sigma of one of the main parameters (a block of the covariance).
+#[derive(Debug, Clone, Serialize)]
+pub struct MainSigma {
+    /// What it is, e.g. `needle tip P_t(0)`, `S image-to-flange rotation`.
+    pub parameter: String,
+    /// `mm`, `deg` or `mm/px`.
+    pub unit: &'static str,
+    /// The square root of the summed variances of the block's components (for a point: the
+    /// RMS length of its error; for a direction or rotation: of its angle), in `unit`.
+    pub sigma: f64,
+    /// The components' 1-sigma in `unit`, by covariance name (`P_t.x`, `v_p.out_of_S`, ...).
+    pub components: Vec<(String, f64)>,
+}
+
+/// The main parameters' 1-sigma from the covariance: needle tip (mm), `v_n` (deg), pivot
+/// point (mm), per plane the image-to-flange rotation (deg), translation (mm) and spacing
+/// (mm/px, when refined), `v_p` (deg), `n` (deg), `c0` across `n` (mm). Angles from rad.
+pub fn main_sigmas(cov: &ParameterCovariance) -> Vec<MainSigma> {
+    let blocks: Vec<(String, String, &'static str)> = {
+        let mut b: Vec<(String, String, &'static str)> = vec![
+            ("P_t.".into(), "needle tip P_t(0)".into(), "mm"),
+            ("v_n.".into(), "needle direction v_n".into(), "deg"),
+            ("pivot.".into(), "pivot point".into(), "mm"),
+        ];
+        for p in Plane::ALL {
+            b.push((
+                format!("{p}.rot_"),
+                format!("{p} image-to-flange rotation"),
+                "deg",
+            ));
+            b.push((
+                format!("{p}.t_"),
+                format!("{p} image-to-flange translation"),
+                "mm",
+            ));
+            b.push((format!("{p}.s"), format!("{p} pixel spacing"), "mm/px"));
+        }
+        b.push(("v_p.".into(), "probe direction v_p".into(), "deg"));
+        b.push(("n.".into(), "rotation axis n".into(), "deg"));
+        b.push(("c0.".into(), "rotation centre c0 (across n)".into(), "mm"));
+        b
+    };
+    blocks
+        .into_iter()
+        .filter_map(|(prefix, parameter, unit)| {
+            let factor = if unit == "deg" { 1f64.to_degrees() } else { 1.0 };
+            let components: Vec<(String, f64)> = cov
+                .names
+                .iter()
+                .enumerate()
+                .filter(|(_, n)| n.starts_with(&prefix))
+                .map(|(i, n)| (n.clone(), cov.matrix[(i, i)].max(0.0).sqrt() * factor))
+                .collect();
+            (!components.is_empty()).then(|| MainSigma {
+                parameter,
+                unit,
+                sigma: components.iter().map(|(_, s)| s * s).sum::<f64>().sqrt(),
+                components,
+            })
+        })
+        .collect()
+}
+
+/// The variance factors by kind name ([`VARIANCE_KINDS`]).
+pub fn variance_factors(cov: &ParameterCovariance) -> Vec<(&'static str, f64)> {
+    VARIANCE_KINDS.iter().copied().zip(cov.variance_factors).collect()
 }

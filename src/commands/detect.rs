@@ -42,6 +42,10 @@ pub struct Args {
     /// Also write each frame with its detection drawn to OUT/overlays/.
     #[arg(long)]
     pub overlays: bool,
+    /// Detect every frame on its own: do not search a sweep's gaps near the position the
+    /// neighbouring frames predict.
+    #[arg(long)]
+    pub independent_frames: bool,
     /// Print frames/s and the decode/detect time shares.
     #[arg(long)]
     pub stats: bool,
@@ -84,6 +88,7 @@ impl Args {
     fn apply(&self, mut o: DetectOptions) -> DetectOptions {
         o.plane = self.plane;
         o.t.max_spots = self.max_spots.max(1);
+        o.sweep.enabled &= !self.independent_frames;
         if let Some(a) = self.apex {
             o.t.apex_px = Some(a);
         }

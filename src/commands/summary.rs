@@ -2,8 +2,63 @@
 
 use std::fmt::Write as _;
 
+use truscal_geometry::joint::JointReport;
 use truscal_pipeline::detection::DetectStats;
+use truscal_pipeline::refine::{main_sigmas, variance_factors, PixelUncertainty, UncertaintyBasis};
 use truscal_pipeline::run::RunOutput;
+
+/// The predicted uncertainty of one basis: per plane the 95 % radius at the centre and the
+/// largest at a corner, the main parameters' 1-sigma and the variance factors.
+fn uncertainty(s: &mut String, basis: UncertaintyBasis, report: &JointReport, pixels: &[PixelUncertainty]) {
+    let _ = writeln!(
+        s,
+        "\npredicted uncertainty {} (95% radius of a pixel mapped to the base)",
+        basis.label()
+    );
+    let Some(cov) = report.covariance.as_ref() else {
+        let _ = writeln!(s, "  no parameter covariance (singular normal matrix)");
+        return;
+    };
+    let mut planes: Vec<_> = pixels.iter().map(|u| u.plane).collect();
+    planes.dedup();
+    for plane in planes {
+        let of: Vec<&PixelUncertainty> = pixels.iter().filter(|u| u.plane == plane).collect();
+        let centre = of
+            .iter()
+            .find(|u| u.place == "centre")
+            .map_or(f64::NAN, |u| u.radius95_mm);
+        let (corner, at) = of
+            .iter()
+            .filter(|u| u.place != "centre")
+            .map(|u| (u.radius95_mm, u.place))
+            .fold(
+                (f64::NAN, "-"),
+                |a, b| if a.0.is_nan() || b.0 > a.0 { b } else { a },
+            );
+        let _ = writeln!(
+            s,
+            "  {plane} plane ({}): centre {centre:.3} mm, corners up to {corner:.3} mm ({at})",
+            of.first().map_or("-", |u| u.extent)
+        );
+    }
+    let sig: Vec<String> = main_sigmas(cov)
+        .iter()
+        .map(|m| {
+            let d = if m.unit == "mm/px" { 6 } else { 3 };
+            format!("{} {:.d$} {}", m.parameter, m.sigma, m.unit)
+        })
+        .collect();
+    let _ = writeln!(s, "  1-sigma: {}", sig.join(", "));
+    let f: Vec<String> = variance_factors(cov)
+        .iter()
+        .map(|(k, v)| format!("{k} {v:.3}"))
+        .collect();
+    let _ = writeln!(
+        s,
+        "  variance factors (estimated / assumed variance): {}",
+        f.join(", ")
+    );
+}
 
 /// The per-stage, per-state and (for simulated sessions) against-truth tables.
 pub fn render(out: &RunOutput) -> String {
@@ -105,17 +160,12 @@ pub fn render(out: &RunOutput) -> String {
                 w.description, w.singular_value_rel
             );
         }
-        for u in j
-            .uncertainty
-            .iter()
-            .filter(|u| u.place == "centre" || u.place == "bottom-right")
-        {
-            let _ = writeln!(
-                s,
-                "  predicted mapping error, {} plane {:<12} 95% radius {:.3} mm",
-                u.plane, u.place, u.radius95_mm
-            );
-        }
+    }
+    if let Some(u) = &out.run.sequential_uncertainty {
+        uncertainty(&mut s, UncertaintyBasis::Sequential, &u.report, &u.uncertainty);
+    }
+    if let Some(j) = &out.run.joint {
+        uncertainty(&mut s, UncertaintyBasis::Joint, &j.report, &j.uncertainty);
     }
     if let Some(t) = &out.truth {
         let _ = writeln!(s, "\nagainst the simulator's truth");
@@ -173,9 +223,10 @@ pub fn print_warnings(out: &RunOutput, limit: usize) {
 pub fn detect_stats(st: &DetectStats) -> String {
     let busy = (st.decode_s + st.detect_s).max(1e-12);
     format!(
-        "detected in {} frames ({} found, {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect {:.0}%",
+        "detected in {} frames ({} found, {} of them near their sweep neighbours' prediction; {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect {:.0}%",
         st.frames,
         st.found,
+        st.recovered,
         st.unreadable,
         st.wall_s,
         st.frames_per_s(),

@@ -13,6 +13,10 @@
 //! - robustness: `table-cross-validation` (leave-one-out prediction error and parameter
 //!   spread per stage) and `table-outliers` (every stage's rejected observations: frame,
 //!   pixel, residual in mm and px, and why);
+//! - predicted uncertainty: `table-uncertainty` (95 % radius and principal 1-sigma of a pixel
+//!   mapped to the base at the centre and corners of each plane) and
+//!   `table-uncertainty-parameters` (the main parameters' 1-sigma, the variance factors), each
+//!   "at the sequential solution" and, when the joint refinement ran, "after joint refinement";
 //! - figures: `plot-needle-translation`, `plot-probe-translation`, `plot-probe-rotation`,
 //!   `plot-validation-errors`; outliers are red crosses;
 //! - `thumbnails`: frames with the detection marked, worst residual first.
@@ -26,6 +30,7 @@ mod plots;
 mod robustness;
 mod tables;
 mod thumbs;
+mod uncertainty;
 
 use std::fmt::Write as _;
 
@@ -53,7 +58,7 @@ impl Default for ReportOptions {
 }
 
 /// The `id`s of the tables every report has.
-pub const TABLE_IDS: [&str; 7] = [
+pub const TABLE_IDS: [&str; 9] = [
     "table-parameters",
     "table-image-to-flange",
     "table-initial-accuracy",
@@ -61,6 +66,8 @@ pub const TABLE_IDS: [&str; 7] = [
     "table-system-error",
     "table-cross-validation",
     "table-outliers",
+    "table-uncertainty",
+    "table-uncertainty-parameters",
 ];
 
 /// The `id`s of the figures every report has (a figure whose data is missing holds a note).
@@ -100,6 +107,7 @@ th[scope=row] { white-space: nowrap; }
 #table-motion-truth td:last-child, #table-motion-truth thead th:last-child,
 #table-cross-validation td:last-child, #table-cross-validation thead th:last-child,
 #table-outliers td:last-child, #table-outliers thead th:last-child,
+#table-uncertainty-parameters td:last-child, #table-uncertainty-parameters thead th:last-child,
 #table-initial-accuracy thead th:last-child, #table-motion-fitting thead th:last-child { text-align: left; }
 .matrices { display: flex; flex-wrap: wrap; gap: 24px; }
 table.matrix { width: auto; font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 13px;
@@ -351,6 +359,8 @@ pub fn render_report(out: &RunOutput, opts: &ReportOptions) -> Result<String, Pi
     h.push_str("<h2>Cross-validation and outliers</h2>\n");
     robustness::cross_validation(&mut h, &out.run);
     robustness::outliers(&mut h, &out.run);
+    h.push_str("<h2>Predicted uncertainty</h2>\n");
+    uncertainty::uncertainty(&mut h, &out.run);
     figures(&mut h, out);
     thumbnails(&mut h, out, opts);
     h.push_str("</main>\n</body>\n</html>\n");
