@@ -23,7 +23,7 @@
 
 use image::GrayImage;
 
-use crate::filters::gaussian_blur;
+use crate::filters::gaussian_blur_gray;
 use crate::frame::Plane;
 use crate::integral::{integral_image, IntegralImage};
 use crate::Detection;
@@ -132,11 +132,10 @@ impl Default for TSpotOptions {
 /// Reusable buffers of [`detect_t_spots`] (grown on demand).
 #[derive(Debug, Clone, Default)]
 pub struct TScratch {
-    img: Plane,
     tmp: Plane,
     smooth: Plane,
     integral: IntegralImage,
-    flags: Vec<u8>,
+    flags: Vec<u32>,
     peaks: Vec<(f32, usize, usize)>,
     stack: Vec<(usize, usize)>,
     mark: Vec<u32>,
@@ -167,8 +166,7 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
         return Vec::new();
     }
     let s = scratch;
-    s.img.load_gray(frame);
-    gaussian_blur(&s.img, opts.spot_sigma_px, &mut s.tmp, &mut s.smooth);
+    gaussian_blur_gray(frame, opts.spot_sigma_px, &mut s.tmp, &mut s.smooth);
     // the local background: box means of the frame at the points that need one
     integral_image(frame, &mut s.integral);
     let rb = opts.background_radius_px.max(2);
@@ -191,15 +189,8 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
         let (up, mid, dn) = (s.smooth.row(v - 1), s.smooth.row(v), s.smooth.row(v + 1));
         // strict local maxima (ties resolved toward the first in scan order), branch-free over
         // equal-length slices (vectorised); then the height over the background at those few
-        let (m0, m1, m2) = (&mid[..n], &mid[1..n + 1], &mid[2..n + 2]);
-        let (a0, a1, a2) = (&up[..n], &up[1..n + 1], &up[2..n + 2]);
-        let (b0, b1, b2) = (&dn[..n], &dn[1..n + 1], &dn[2..n + 2]);
-        for (i, f) in s.flags.iter_mut().enumerate() {
-            let c = m1[i];
-            let above = (c > m0[i]) & (c > a0[i]) & (c > a1[i]) & (c > a2[i]);
-            let below = (c >= m2[i]) & (c >= b0[i]) & (c >= b1[i]) & (c >= b2[i]);
-            *f = u8::from(above & below);
-        }
+        local_max_flags(up, mid, dn, &mut s.flags[..n]);
+        let m1 = &mid[1..n + 1];
         for (i, _) in s.flags.iter().enumerate().filter(|(_, &f)| f != 0) {
             let u = i + 1;
             let r = m1[i] - back(u, v);
@@ -218,7 +209,7 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
     let mut found: Vec<Detection> = Vec::new();
     let peaks = std::mem::take(&mut s.peaks);
     for &(_, u, v) in &peaks {
-        if let Some(d) = evaluate(u, v, noise, opts, s) {
+        if let Some(d) = evaluate(frame, u, v, noise, opts, s) {
             found.push(d);
         }
     }
@@ -240,6 +231,44 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
         }
     }
     out
+}
+
+/// `flags[i] = 1` where `mid[i + 1]` is a strict local maximum of its 3x3 neighbourhood in the
+/// rows `up`, `mid`, `dn` (ties resolved toward the first in scan order: strictly above the
+/// left and upper neighbours, at least the right and lower ones), else 0; `flags.len() + 2`
+/// pixels per row.
+fn local_max_flags(up: &[f32], mid: &[f32], dn: &[f32], flags: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        unsafe { local_max_flags_avx2(up, mid, dn, flags) };
+        return;
+    }
+    local_max_flags_portable(up, mid, dn, flags);
+}
+
+/// [`local_max_flags`] compiled for AVX2 (the same code; 8 pixels per compare).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn local_max_flags_avx2(up: &[f32], mid: &[f32], dn: &[f32], flags: &mut [u32]) {
+    local_max_flags_portable(up, mid, dn, flags);
+}
+
+#[inline(always)]
+fn local_max_flags_portable(up: &[f32], mid: &[f32], dn: &[f32], flags: &mut [u32]) {
+    let n = flags.len();
+    let (m0, m1, m2) = (&mid[..n], &mid[1..n + 1], &mid[2..n + 2]);
+    let (a0, a1, a2) = (&up[..n], &up[1..n + 1], &up[2..n + 2]);
+    let (b0, b1, b2) = (&dn[..n], &dn[1..n + 1], &dn[2..n + 2]);
+    for i in 0..n {
+        let c = m1[i];
+        // (32-bit 0/1 arithmetic rather than `&&`: no branches and no narrowing of the compare
+        // masks, so the loop vectorises)
+        let above = u32::from(c > m0[i]) & u32::from(c > a0[i]) & u32::from(c > a1[i]) & u32::from(c > a2[i]);
+        let below =
+            u32::from(c >= m2[i]) & u32::from(c >= b0[i]) & u32::from(c >= b1[i]) & u32::from(c >= b2[i]);
+        flags[i] = above & below;
+    }
 }
 
 /// Unit vector radially away from the apex at `(u, v)` (or `+v` without an apex).
@@ -392,14 +421,22 @@ fn reverberations(
     (z_rev, z_mod)
 }
 
-fn evaluate(u0: usize, v0: usize, noise: f64, opts: &TSpotOptions, s: &mut TScratch) -> Option<Detection> {
+fn evaluate(
+    frame: &GrayImage,
+    u0: usize,
+    v0: usize,
+    noise: f64,
+    opts: &TSpotOptions,
+    s: &mut TScratch,
+) -> Option<Detection> {
     let g = std::mem::take(&mut s.smooth);
-    let d = evaluate_in(&g, u0, v0, noise, opts, s);
+    let d = evaluate_in(frame, &g, u0, v0, noise, opts, s);
     s.smooth = g;
     d
 }
 
 fn evaluate_in(
+    frame: &GrayImage,
     g: &Plane,
     u0: usize,
     v0: usize,
@@ -541,9 +578,11 @@ fn evaluate_in(
     // echoes are blurred by the point-spread function (and widened by log compression); screen
     // graphics are crisp: compare the peak after the spot-scale blur with the raw peak
     let raw_peak = {
-        let mut m = 0.0f32;
-        for v in v0.saturating_sub(1)..=(v0 + 1).min(s.img.height() - 1) {
-            for &x in &s.img.row(v)[u0.saturating_sub(1)..=(u0 + 1).min(s.img.width() - 1)] {
+        let (w, h) = (frame.width() as usize, frame.height() as usize);
+        let raw = frame.as_raw();
+        let mut m = 0u8;
+        for v in v0.saturating_sub(1)..=(v0 + 1).min(h - 1) {
+            for &x in &raw[v * w + u0.saturating_sub(1)..=v * w + (u0 + 1).min(w - 1)] {
                 m = m.max(x);
             }
         }
