@@ -275,10 +275,16 @@ pub fn detect_jobs(
     let decode_ns = AtomicU64::new(0);
     let detect_ns = AtomicU64::new(0);
     let unreadable = AtomicUsize::new(0);
-    let mut outcomes: Vec<JobOutcome> = jobs
+    // The costlier S frames go first and the cheaper T frames last, so that the last frames
+    // the workers share out are short ones (less idle time at the end); results are put back
+    // in job order.
+    let mut order: Vec<usize> = (0..jobs.len()).collect();
+    order.sort_by_key(|&i| jobs[i].plane != Plane::S);
+    let mut indexed: Vec<(usize, JobOutcome)> = order
         .par_iter()
-        .map(|job| {
-            with_thread_scratch(|ss, ts| {
+        .map(|&i| (i, &jobs[i]))
+        .map(|(i, job)| {
+            let outcome = with_thread_scratch(|ss, ts| {
                 let t0 = Instant::now();
                 let frame = FRAME_BUFFERS.with_borrow_mut(|b| load_frame_with(&job.path, b));
                 decode_ns.fetch_add(nanos(t0.elapsed()), Ordering::Relaxed);
@@ -326,9 +332,12 @@ pub fn detect_jobs(
                 };
                 progress.tick();
                 outcome
-            })
+            });
+            (i, outcome)
         })
         .collect();
+    indexed.sort_by_key(|(i, _)| *i);
+    let mut outcomes: Vec<JobOutcome> = indexed.into_iter().map(|(_, o)| o).collect();
     progress.finish();
     let recovered = fill_sweep_gaps(jobs, &mut outcomes, opts);
     let sizes = plane_sizes(jobs, &outcomes);
