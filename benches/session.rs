@@ -27,7 +27,8 @@ struct Fixture {
     opts: DetectOptions,
 }
 
-/// A small session: a few frames per stage, both planes, no validation sweeps.
+/// A session of 55 frames (30 S, 25 T): a dozen probe-init poses per plane and the three sweeps at
+/// the paper's steps over part of their range, no validation sweeps (a full session holds ~200).
 fn fixture() -> Fixture {
     let dir = tempfile::tempdir().expect("temp dir");
     let sweep = |start: f64, end: f64, step: f64| Sweep { start, end, step };
@@ -35,11 +36,11 @@ fn fixture() -> Fixture {
         seed: 11,
         stages: StageOptions {
             pivot_poses: 6,
-            probe_init_s: 6,
-            probe_init_t: 6,
-            needle_sweep_mm: sweep(0.0, 20.0, 5.0),
-            probe_sweep_mm: sweep(0.0, 20.0, 5.0),
-            rotation_sweep_deg: sweep(-12.0, 12.0, 4.0),
+            probe_init_s: 12,
+            probe_init_t: 12,
+            needle_sweep_mm: sweep(0.0, 40.0, 5.0),
+            probe_sweep_mm: sweep(0.0, 40.0, 5.0),
+            rotation_sweep_deg: sweep(-24.0, 24.0, 4.0),
             validation: false,
             ..StageOptions::default()
         },

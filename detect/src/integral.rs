@@ -39,7 +39,11 @@ impl IntegralImage {
             return None;
         }
         let (u0, v0) = (u.saturating_sub(r), v.saturating_sub(r));
-        let (u1, v1) = ((u + r + 1).min(self.width), (v + r + 1).min(self.height));
+        // (saturating: any radius, however large, is the whole frame)
+        let (u1, v1) = (
+            u.saturating_add(r).saturating_add(1).min(self.width),
+            v.saturating_add(r).saturating_add(1).min(self.height),
+        );
         let stride = self.width + 1;
         let at = |x: usize, y: usize| u64::from(self.sums[y * stride + x]);
         let total = at(u1, v1) + at(u0, v0) - at(u0, v1) - at(u1, v0);
@@ -110,6 +114,10 @@ mod tests {
             }
         }
         assert_eq!(ii.box_mean(23, 0, 1), None);
+        // a radius beyond any frame is the whole frame (no overflow)
+        let all = img.as_raw().iter().map(|&x| f64::from(x)).sum::<f64>() / f64::from(w * h);
+        let got = f64::from(ii.box_mean(5, 5, usize::MAX).expect("inside"));
+        assert!((got - all).abs() < 1e-3 * all, "{got} vs {all}");
         assert_eq!(ii.box_mean(0, 17, 1), None);
     }
 
