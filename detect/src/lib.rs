@@ -12,7 +12,8 @@
 //! beam away from the transducer (S: `+v`; T: radially away from the apex).
 //!
 //! One module per algorithm: [`filters`] (blurs, ridge filter), [`integral`] (box means at
-//! points), [`hough`] (angle-restricted line Hough), [`subpixel`] (peak, line and edge fits), [`s_tip`], [`t_spot`]; [`frame`] holds the
+//! points), [`peaks`] (3x3 local maxima), [`region`] (flood fill with moments), [`hough`]
+//! (angle-restricted line Hough), [`subpixel`] (peak, line and edge fits), [`s_tip`], [`t_spot`]; [`frame`] holds the
 //! reusable `f32` buffers. Every detector takes a plain options struct with a documented `Default`
 //! and a scratch struct whose buffers are reused across frames; [`detect_batch_s`] /
 //! [`detect_batch_t`] run frames in parallel (rayon) with one scratch per worker thread, with results
@@ -27,6 +28,8 @@ pub mod hough;
 pub mod integral;
 #[cfg(feature = "opencv")]
 pub mod opencv_ref;
+pub mod peaks;
+pub mod region;
 pub mod s_tip;
 pub mod subpixel;
 pub mod t_spot;

@@ -26,6 +26,8 @@ use image::GrayImage;
 use crate::filters::gaussian_blur_gray;
 use crate::frame::Plane;
 use crate::integral::{integral_image, IntegralImage};
+use crate::peaks::local_max_flags;
+use crate::region::{flood, FloodScratch};
 use crate::Detection;
 
 /// Largest gain of the contrast over the box-mean background over the contrast over the ring,
@@ -137,9 +139,7 @@ pub struct TScratch {
     integral: IntegralImage,
     flags: Vec<u32>,
     peaks: Vec<(f32, usize, usize)>,
-    stack: Vec<(usize, usize)>,
-    mark: Vec<u32>,
-    epoch: u32,
+    flood: FloodScratch,
     ring: Vec<f64>,
 }
 
@@ -202,10 +202,7 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
     s.peaks
         .sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then((a.2, a.1).cmp(&(b.2, b.1))));
     s.peaks.truncate(opts.max_candidates.max(1));
-    if s.mark.len() < w * h {
-        s.mark = vec![0; w * h];
-        s.epoch = 0;
-    }
+    s.flood.prepare(w * h);
     let mut found: Vec<Detection> = Vec::new();
     let peaks = std::mem::take(&mut s.peaks);
     for &(_, u, v) in &peaks {
@@ -233,44 +230,6 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
     out
 }
 
-/// `flags[i] = 1` where `mid[i + 1]` is a strict local maximum of its 3x3 neighbourhood in the
-/// rows `up`, `mid`, `dn` (ties resolved toward the first in scan order: strictly above the
-/// left and upper neighbours, at least the right and lower ones), else 0; `flags.len() + 2`
-/// pixels per row.
-fn local_max_flags(up: &[f32], mid: &[f32], dn: &[f32], flags: &mut [u32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2 (checked just above).
-        unsafe { local_max_flags_avx2(up, mid, dn, flags) };
-        return;
-    }
-    local_max_flags_portable(up, mid, dn, flags);
-}
-
-/// [`local_max_flags`] compiled for AVX2 (the same code; 8 pixels per compare).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn local_max_flags_avx2(up: &[f32], mid: &[f32], dn: &[f32], flags: &mut [u32]) {
-    local_max_flags_portable(up, mid, dn, flags);
-}
-
-#[inline(always)]
-fn local_max_flags_portable(up: &[f32], mid: &[f32], dn: &[f32], flags: &mut [u32]) {
-    let n = flags.len();
-    let (m0, m1, m2) = (&mid[..n], &mid[1..n + 1], &mid[2..n + 2]);
-    let (a0, a1, a2) = (&up[..n], &up[1..n + 1], &up[2..n + 2]);
-    let (b0, b1, b2) = (&dn[..n], &dn[1..n + 1], &dn[2..n + 2]);
-    for i in 0..n {
-        let c = m1[i];
-        // (32-bit 0/1 arithmetic rather than `&&`: no branches and no narrowing of the compare
-        // masks, so the loop vectorises)
-        let above = u32::from(c > m0[i]) & u32::from(c > a0[i]) & u32::from(c > a1[i]) & u32::from(c > a2[i]);
-        let below =
-            u32::from(c >= m2[i]) & u32::from(c >= b0[i]) & u32::from(c >= b1[i]) & u32::from(c >= b2[i]);
-        flags[i] = above & below;
-    }
-}
-
 /// Unit vector radially away from the apex at `(u, v)` (or `+v` without an apex).
 fn radial(opts: &TSpotOptions, u: f64, v: f64) -> (f64, f64) {
     match opts.apex_px {
@@ -293,95 +252,6 @@ fn sat(z: f64, z0: f64) -> f64 {
     } else {
         0.0
     }
-}
-
-/// Weighted moments of a 4-connected region above a level inside a window.
-#[derive(Debug, Clone, Copy)]
-struct Region {
-    /// Weighted centroid offset from the seed, pixels.
-    mean: (f64, f64),
-    /// Weighted covariance eigenvalues (major, minor), pixels^2.
-    eig: (f64, f64),
-    /// Weighted covariance `(cuu, cvv, cuv)`, pixels^2.
-    cov: (f64, f64, f64),
-    /// The region reached the window's border.
-    touches: bool,
-}
-
-/// Flood fill from `(u0, v0)` over pixels of `g` above `level` within `r` pixels (Chebyshev) and,
-/// if `slab = Some((d, half))`, within `half` pixels of the seed along the unit direction `d`.
-fn flood(
-    g: &Plane,
-    u0: usize,
-    v0: usize,
-    level: f32,
-    r: usize,
-    slab: Option<((f64, f64), f64)>,
-    s: &mut TScratch,
-) -> Option<Region> {
-    let (w, h) = (g.width(), g.height());
-    let (ulo, uhi) = (u0.saturating_sub(r), u0.saturating_add(r).min(w - 1));
-    let (vlo, vhi) = (v0.saturating_sub(r), v0.saturating_add(r).min(h - 1));
-    s.epoch = s.epoch.wrapping_add(1);
-    if s.epoch == 0 {
-        s.mark.iter_mut().for_each(|m| *m = 0);
-        s.epoch = 1;
-    }
-    let epoch = s.epoch;
-    s.stack.clear();
-    s.stack.push((u0, v0));
-    s.mark[v0 * w + u0] = epoch;
-    let (mut sw, mut su, mut sv, mut suu, mut svv, mut suv) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
-    let mut touches = false;
-    while let Some((u, v)) = s.stack.pop() {
-        let wt = f64::from(g.row(v)[u] - level);
-        let (fu, fv) = ((u as f64) - u0 as f64, (v as f64) - v0 as f64);
-        sw += wt;
-        su += wt * fu;
-        sv += wt * fv;
-        suu += wt * fu * fu;
-        svv += wt * fv * fv;
-        suv += wt * fu * fv;
-        if u == ulo || u == uhi || v == vlo || v == vhi {
-            touches = true;
-        }
-        for (nu, nv) in [
-            (u.wrapping_sub(1), v),
-            (u + 1, v),
-            (u, v.wrapping_sub(1)),
-            (u, v + 1),
-        ] {
-            if nu < ulo || nu > uhi || nv < vlo || nv > vhi {
-                continue;
-            }
-            if let Some(((du, dv), half)) = slab {
-                let along = (nu as f64 - u0 as f64) * du + (nv as f64 - v0 as f64) * dv;
-                if along.abs() > half {
-                    continue;
-                }
-            }
-            let i = nv * w + nu;
-            if s.mark[i] != epoch && g.row(nv)[nu] > level {
-                s.mark[i] = epoch;
-                s.stack.push((nu, nv));
-            }
-        }
-    }
-    if !(sw > 0.0) {
-        return None;
-    }
-    let (mu, mv) = (su / sw, sv / sw);
-    let cuu = suu / sw - mu * mu;
-    let cvv = svv / sw - mv * mv;
-    let cuv = suv / sw - mu * mv;
-    let half_tr = 0.5 * (cuu + cvv);
-    let disc = (0.25 * (cuu - cvv).powi(2) + cuv * cuv).sqrt();
-    Some(Region {
-        mean: (mu, mv),
-        eig: ((half_tr + disc).max(0.05), (half_tr - disc).max(0.05)),
-        cov: (cuu, cvv, cuv),
-        touches,
-    })
 }
 
 /// Comet-tail evidence one and two diameters (`step`, pixels) below the echo centre `c` along the
@@ -466,7 +336,7 @@ fn evaluate_in(
         lo as f32,
         r,
         Some(((du, dv), opts.core_half_depth_px + 2.0)),
-        s,
+        &mut s.flood,
     )?;
     if outer.touches {
         return None;
@@ -485,7 +355,7 @@ fn evaluate_in(
         (base + opts.core_level * (peak - base)) as f32,
         r,
         slab,
-        s,
+        &mut s.flood,
     )?;
     let (cu, cv) = (u0 as f64 + core.mean.0, v0 as f64 + core.mean.1);
     // The echo is an arc of the near wall (radius `axis_offset_px`) curving away from the apex:
