@@ -100,7 +100,7 @@ pub fn gap_searches(frames: &[SweepFrame<'_>], opts: &SweepOptions) -> Vec<GapSe
                 .iter()
                 .rev()
                 .find(|&&j| frames[j].found.is_some());
-            let after = g[(k + 1).min(g.len())..(k + 1 + opts.max_gap_frames).min(g.len())]
+            let after = g[(k + 1).min(g.len())..(k + 1).saturating_add(opts.max_gap_frames).min(g.len())]
                 .iter()
                 .find(|&&j| frames[j].found.is_some());
             let (Some(&a), Some(&b)) = (before, after) else {
@@ -133,7 +133,7 @@ pub fn gap_searches(frames: &[SweepFrame<'_>], opts: &SweepOptions) -> Vec<GapSe
             let third = g[ka.saturating_sub(opts.max_gap_frames)..ka]
                 .iter()
                 .rev()
-                .chain(&g[(kb + 1).min(g.len())..(kb + 1 + opts.max_gap_frames).min(g.len())])
+                .chain(&g[(kb + 1).min(g.len())..(kb + 1).saturating_add(opts.max_gap_frames).min(g.len())])
                 .find_map(|&j| frames[j].found.map(|p| (frames[j].frame, p)));
             let Some((f3, p3)) = third else {
                 continue;
