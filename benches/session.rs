@@ -98,7 +98,8 @@ fn session(c: &mut Criterion) {
         g.bench_function(format!("ours_decode+detect/{n}t"), |b| {
             b.iter(|| p.install(|| black_box(detect_jobs(&fx.jobs, &fx.opts, &NoProgress))))
         });
-        // as detect_jobs: each worker reads and decodes into its own reused buffers
+        // read and decode into reused buffers (one set per rayon split here; detect_jobs keeps one
+        // per worker thread)
         g.bench_function(format!("ours_decode_only/{n}t"), |b| {
             b.iter(|| {
                 p.install(|| {

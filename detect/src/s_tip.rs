@@ -368,14 +368,12 @@ fn refine_local_edge(ts: &[f64], ys: &[f64], first: EdgeFit) -> Option<EdgeFit> 
     } else {
         first.position
     };
-    let (mut lt, mut ly) = (Vec::with_capacity(24), Vec::with_capacity(24));
-    for (&t, &y) in ts.iter().zip(ys) {
-        if (t - t0).abs() <= LOCAL_EDGE_HALF_PX {
-            lt.push(t);
-            ly.push(y);
-        }
-    }
-    let local = fit_falling_edge(&lt, &ly, t0, first.width.min(MAX_STEP_WIDTH_PX))?;
+    // the samples are in increasing `t` (one `y` each): those within the window, `|t - t0| <=
+    // LOCAL_EDGE_HALF_PX`, are a run of them
+    let near = |t: f64| (t - t0).abs() <= LOCAL_EDGE_HALF_PX;
+    let lo = ts.partition_point(|&t| t < t0 && !near(t));
+    let hi = ts.partition_point(|&t| t <= t0 || near(t)).min(ys.len());
+    let local = fit_falling_edge(&ts[lo..hi], &ys[lo..hi], t0, first.width.min(MAX_STEP_WIDTH_PX))?;
     // a local step that is itself wide, or wandered off, is no better than the first fit
     (local.width <= MAX_STEP_WIDTH_PX && (local.position - t0).abs() < 5.0).then_some(local)
 }

@@ -34,7 +34,9 @@ use truscal_geometry::{GeometryError, LeftFlangeToBase, NeedleModel, Plane, Prob
 
 use crate::cross_validation::{cross_validate, StageCrossValidation};
 use crate::error::Warning;
-use crate::refine::{plane_extents, run_joint, sequential_uncertainty, JointOutcome, SequentialUncertainty};
+use crate::refine::{
+    joint_observations, plane_extents, run_joint, sequential_uncertainty, JointOutcome, SequentialUncertainty,
+};
 use crate::session::{PoseRow, Session, Stage, StageKind};
 use crate::tracks::Tracks;
 
@@ -814,10 +816,11 @@ pub fn calibrate(
     let sizes = plane_extents(session, tracks, &crate::run::plane_sizes(session));
     // The joint model's options (its defaults without `--joint`).
     let model_opts = opts.joint.unwrap_or_default();
+    // the joint model's observations, for the uncertainty and (with `--joint`) the refinement
+    let joint_obs = joint_observations(session, tracks, &stages);
     let sequential_uncertainty = sequential_uncertainty(
         session,
-        tracks,
-        &stages,
+        &joint_obs,
         &calibration,
         pivot_in_base_mm,
         &model_opts,
@@ -827,15 +830,7 @@ pub fn calibrate(
     let mut joint = None;
     let mut final_calibration = calibration.clone();
     if let Some(jopts) = &opts.joint {
-        match run_joint(
-            session,
-            tracks,
-            &stages,
-            &calibration,
-            pivot_in_base_mm,
-            jopts,
-            &sizes,
-        ) {
+        match run_joint(&joint_obs, &calibration, pivot_in_base_mm, jopts, &sizes) {
             Ok(outcome) => {
                 if let Some(note) = &outcome.note {
                     warnings.push(Warning::new(&session.root, None, note.clone()));

@@ -2,7 +2,7 @@
 //! in parallel over frames (rayon), streaming (each worker loads, detects and drops its
 //! frame), with deterministic output in job order.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
@@ -13,7 +13,7 @@ use truscal_detect::{
 };
 use truscal_geometry::Plane;
 
-use crate::error::Warning;
+use crate::error::{PipelineError, Warning};
 use crate::frame_io::{load_frame_with, FrameBuffers};
 use crate::session::{Session, SessionConfig};
 use crate::sweep::{gap_searches, pick_near, GapSearch, SweepFrame, SweepOptions};
@@ -177,20 +177,19 @@ fn fill_sweep_gaps(jobs: &[DetectJob], outcomes: &mut [JobOutcome], opts: &Detec
         .par_iter()
         .filter_map(|g| {
             let job = &jobs[g.index];
-            let img = FRAME_BUFFERS
-                .with_borrow_mut(|b| load_frame_with(&job.path, b))
-                .ok()?;
-            let cands: Vec<(f64, f64, f64)> = with_thread_scratch(|ss, ts| match job.plane {
-                Plane::S => s_tip_candidates(&img, &opts.s, ss)
-                    .iter()
-                    .map(|d| (d.u, d.v, d.score))
-                    .collect(),
-                Plane::T => t_spot_candidates(&img, &opts.t, ts)
-                    .iter()
-                    .map(|d| (d.u, d.v, d.score))
-                    .collect(),
-            });
-            FRAME_BUFFERS.with_borrow_mut(|b| b.recycle(img));
+            let cands: Vec<(f64, f64, f64)> = with_frame(&job.path, |img| {
+                with_thread_scratch(|ss, ts| match job.plane {
+                    Plane::S => s_tip_candidates(img, &opts.s, ss)
+                        .iter()
+                        .map(|d| (d.u, d.v, d.score))
+                        .collect(),
+                    Plane::T => t_spot_candidates(img, &opts.t, ts)
+                        .iter()
+                        .map(|d| (d.u, d.v, d.score))
+                        .collect(),
+                })
+            })
+            .ok()?;
             pick_near(&cands, g, opts.sweep.min_score).map(|c| (g.index, c))
         })
         .collect();
@@ -234,6 +233,15 @@ fn nanos(d: Duration) -> u64 {
 thread_local! {
     /// Each worker's file and pixel buffers, reused from frame to frame.
     static FRAME_BUFFERS: std::cell::RefCell<FrameBuffers> = std::cell::RefCell::default();
+}
+
+/// Reads the frame at `path` into this worker's reused buffers and runs `f` on it; the buffers
+/// are given back afterwards.
+fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<R, PipelineError> {
+    let img = FRAME_BUFFERS.with_borrow_mut(|b| load_frame_with(path, b))?;
+    let out = f(&img);
+    FRAME_BUFFERS.with_borrow_mut(|b| b.recycle(img));
+    Ok(out)
 }
 
 /// One frame's detections `(u, v, score)` (pixels) with the plane's detector: at most one tip in
@@ -286,8 +294,16 @@ pub fn detect_jobs(
         .map(|(i, job)| {
             let outcome = with_thread_scratch(|ss, ts| {
                 let t0 = Instant::now();
-                let frame = FRAME_BUFFERS.with_borrow_mut(|b| load_frame_with(&job.path, b));
-                decode_ns.fetch_add(nanos(t0.elapsed()), Ordering::Relaxed);
+                let mut decoded = None;
+                let frame = with_frame(&job.path, |img| {
+                    let t1 = Instant::now();
+                    decoded = Some(t1);
+                    let found = detect_frame(img, job.plane, opts, ss, ts);
+                    detect_ns.fetch_add(nanos(t1.elapsed()), Ordering::Relaxed);
+                    (found, img.dimensions())
+                });
+                let decode_end = decoded.unwrap_or_else(Instant::now);
+                decode_ns.fetch_add(nanos(decode_end.duration_since(t0)), Ordering::Relaxed);
                 let point = |uv: Option<(f64, f64)>, score: Option<f64>| TrackPoint {
                     stage: job.stage.clone(),
                     frame: job.frame,
@@ -309,10 +325,7 @@ pub fn detect_jobs(
                             dims: None,
                         }
                     }
-                    Ok(img) => {
-                        let t1 = Instant::now();
-                        let found = detect_frame(&img, job.plane, opts, ss, ts);
-                        detect_ns.fetch_add(nanos(t1.elapsed()), Ordering::Relaxed);
+                    Ok((found, dims)) => {
                         let points = if found.is_empty() {
                             vec![point(None, Some(0.0))]
                         } else {
@@ -321,12 +334,10 @@ pub fn detect_jobs(
                                 .map(|(u, v, s)| point(Some((u, v)), Some(s)))
                                 .collect()
                         };
-                        let dims = Some(img.dimensions());
-                        FRAME_BUFFERS.with_borrow_mut(|b| b.recycle(img));
                         JobOutcome {
                             points,
                             warning: None,
-                            dims,
+                            dims: Some(dims),
                         }
                     }
                 };

@@ -191,18 +191,16 @@ pub fn pixel_uncertainties(report: &JointReport, sizes: &[PlaneExtent]) -> Vec<P
     out
 }
 
-/// Runs the joint refinement from the sequential solution; `Err` carries why it could not run.
+/// Runs the joint refinement over `obs` ([`joint_observations`]) from the sequential solution;
+/// `Err` carries why it could not run.
 pub fn run_joint(
-    session: &Session,
-    tracks: &Tracks,
-    stages: &[StageResult],
+    obs: &[(String, JointObservation)],
     sequential: &truscal_geometry::calibration::Calibration,
     pivot_in_base_mm: nalgebra::Point3<f64>,
     opts: &JointOptions,
     sizes: &[PlaneExtent],
 ) -> Result<JointOutcome, String> {
-    let obs = joint_observations(session, tracks, stages);
-    let report = refine_joint(sequential, pivot_in_base_mm, &obs, opts).map_err(|e| e.to_string())?;
+    let report = refine_joint(sequential, pivot_in_base_mm, obs, opts).map_err(|e| e.to_string())?;
     let ok = report.solver.final_cost.is_finite() && report.solver.final_cost <= report.solver.initial_cost;
     let note = (!ok).then(|| {
         format!(
@@ -318,21 +316,18 @@ pub struct SequentialUncertainty {
     pub uncertainty: Vec<PixelUncertainty>,
 }
 
-/// Evaluates the joint problem at the sequential solution (no refinement) for its covariance
-/// and predicted mapping errors; `None` (with a warning) when it cannot be evaluated.
-#[allow(clippy::too_many_arguments)]
+/// Evaluates the joint problem over `obs` ([`joint_observations`]) at the sequential solution (no
+/// refinement) for its covariance and predicted mapping errors; `None` (with a warning) when it cannot be evaluated.
 pub fn sequential_uncertainty(
     session: &Session,
-    tracks: &Tracks,
-    stages: &[StageResult],
+    obs: &[(String, JointObservation)],
     sequential: &truscal_geometry::calibration::Calibration,
     pivot_in_base_mm: nalgebra::Point3<f64>,
     opts: &JointOptions,
     sizes: &[PlaneExtent],
     warnings: &mut Vec<Warning>,
 ) -> Option<SequentialUncertainty> {
-    let obs = joint_observations(session, tracks, stages);
-    match evaluate_joint(sequential, pivot_in_base_mm, &obs, opts) {
+    match evaluate_joint(sequential, pivot_in_base_mm, obs, opts) {
         Ok(report) => {
             if report.covariance.is_none() {
                 warnings.push(Warning::new(

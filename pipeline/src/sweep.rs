@@ -91,26 +91,28 @@ pub fn gap_searches(frames: &[SweepFrame<'_>], opts: &SweepOptions) -> Vec<GapSe
     }
     for g in &mut groups {
         g.sort_by_key(|&i| frames[i].frame);
+        let found = |q: usize| frames[g[q]].found.map(|p| (frames[g[q]].frame, p));
+        // the nearest found frame within `max_gap_frames` positions before / after position k
+        let before = |k: usize| {
+            (k.saturating_sub(opts.max_gap_frames)..k)
+                .rev()
+                .find(|&q| found(q).is_some())
+        };
+        let after = |k: usize| {
+            (k + 1..(k + 1).saturating_add(opts.max_gap_frames).min(g.len())).find(|&q| found(q).is_some())
+        };
         for (k, &i) in g.iter().enumerate() {
             let f = &frames[i];
             if f.found.is_some() || !f.readable {
                 continue;
             }
-            let before = g[k.saturating_sub(opts.max_gap_frames)..k]
-                .iter()
-                .rev()
-                .find(|&&j| frames[j].found.is_some());
-            let after = g[(k + 1).min(g.len())..(k + 1).saturating_add(opts.max_gap_frames).min(g.len())]
-                .iter()
-                .find(|&&j| frames[j].found.is_some());
-            let (Some(&a), Some(&b)) = (before, after) else {
+            let (Some(ka), Some(kb)) = (before(k), after(k)) else {
                 continue;
             };
-            let (fa, fb) = (&frames[a], &frames[b]);
-            let (Some(pa), Some(pb)) = (fa.found, fb.found) else {
+            let (Some((fa, pa)), Some((fb, pb))) = (found(ka), found(kb)) else {
                 continue;
             };
-            let span = (fb.frame - fa.frame) as f64;
+            let span = (fb - fa) as f64;
             if span <= 0.0 {
                 continue;
             }
@@ -120,22 +122,13 @@ pub fn gap_searches(frames: &[SweepFrame<'_>], opts: &SweepOptions) -> Vec<GapSe
                 continue;
             }
             let at = |frame: i64| {
-                let x = (frame - fa.frame) as f64 / span;
+                let x = (frame - fa) as f64 / span;
                 (pa.0 + x * (pb.0 - pa.0), pa.1 + x * (pb.1 - pa.1))
             };
             let radius_px = opts.window_px.max(0.25 * step);
             // a sweep moves steadily: a third found frame next to the pair must lie on the
             // pair's line (random poses do not; without a third frame nothing is predicted)
-            let (ka, kb) = (
-                g.iter().position(|&j| j == a).unwrap_or(0),
-                g.iter().position(|&j| j == b).unwrap_or(0),
-            );
-            let third = g[ka.saturating_sub(opts.max_gap_frames)..ka]
-                .iter()
-                .rev()
-                .chain(&g[(kb + 1).min(g.len())..(kb + 1).saturating_add(opts.max_gap_frames).min(g.len())])
-                .find_map(|&j| frames[j].found.map(|p| (frames[j].frame, p)));
-            let Some((f3, p3)) = third else {
+            let Some((f3, p3)) = before(ka).or_else(|| after(kb)).and_then(found) else {
                 continue;
             };
             let q = at(f3);
