@@ -105,6 +105,7 @@ fn session(c: &mut Criterion) {
                 p.install(|| {
                     fx.jobs
                         .par_iter()
+                        .with_max_len(1)
                         .for_each_init(FrameBuffers::default, |bufs, j| {
                             let frame = load_frame_with(&j.path, bufs).expect("decode");
                             black_box(frame.as_raw()[0]);
@@ -157,9 +158,11 @@ mod cv {
         g.bench_function(format!("opencv_imread+detect/{n}t"), |b| {
             b.iter(|| {
                 p.install(|| {
+                    // one frame per rayon job, as `detect_jobs` schedules ours
                     let found: Vec<usize> = fx
                         .jobs
                         .par_iter()
+                        .with_max_len(1)
                         .map_init(CvScratch::default, |sc, j| {
                             let mat = imread(&j.path);
                             match j.plane {
@@ -177,7 +180,7 @@ mod cv {
         g.bench_function(format!("opencv_imread_only/{n}t"), |b| {
             b.iter(|| {
                 p.install(|| {
-                    fx.jobs.par_iter().for_each(|j| {
+                    fx.jobs.par_iter().with_max_len(1).for_each(|j| {
                         black_box(imread(&j.path));
                     })
                 })

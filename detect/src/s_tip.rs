@@ -86,6 +86,8 @@ pub struct SScratch {
     coarse: Plane,
     ridge: Plane,
     hough: HoughScratch,
+    /// The current line's column peaks by increasing `u`, and reversed.
+    line_cols: Vec<ColumnPeak>,
     cols: Vec<ColumnPeak>,
     pts: Vec<(f64, f64)>,
     wts: Vec<f64>,
@@ -181,18 +183,48 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
         Some(false) => &[false],
         None => &[true, false],
     };
+    let mut fwd = std::mem::take(&mut scratch.line_cols);
+    let mut rev = std::mem::take(&mut scratch.cols);
     for l in &lines {
-        // both readings of a line in automatic mode: keep the better one
-        let mut best: Option<Candidate> = None;
-        for &pos in dirs {
-            if let Some(c) = evaluate(frame, l, pos, opts, scratch) {
-                if best.is_none_or(|b| c.score > b.score) {
-                    best = Some(c);
+        column_peaks(&scratch.smooth, l, &mut fwd);
+        rev.clear();
+        rev.extend(fwd.iter().rev());
+        // Both readings of a line in automatic mode, the better one kept (the first in `dirs` on
+        // a tie). The reading with the higher bound is finished first; the other only if its
+        // bound can beat that score (most often the backward reading of a needle, which does
+        // not enter from the border, is settled without its edge fit).
+        let mut readings: Vec<(usize, Reading)> = dirs
+            .iter()
+            .enumerate()
+            .filter_map(|(i, &pos)| {
+                let cols = if pos { &fwd } else { &rev };
+                read_line(cols, l, pos, opts, scratch).map(|r| (i, r))
+            })
+            .collect();
+        readings.sort_by(|a, b| b.1.bound.total_cmp(&a.1.bound).then(a.0.cmp(&b.0)));
+        let mut best: Option<(usize, Candidate)> = None;
+        for (i, r) in &readings {
+            // a relative margin for the rounding of the score's longer product
+            let cannot_win = |j: usize, b: &Candidate| {
+                let ub = r.bound * (1.0 + 1e-9);
+                ub < b.score || (ub == b.score && *i > j)
+            };
+            if best.as_ref().is_some_and(|(j, b)| cannot_win(*j, b)) {
+                continue;
+            }
+            if let Some(c) = finish(frame, r, l, opts, scratch) {
+                let wins = best
+                    .as_ref()
+                    .is_none_or(|(j, b)| c.score > b.score || (c.score == b.score && *i < *j));
+                if wins {
+                    best = Some((*i, c));
                 }
             }
         }
-        cands.extend(best);
+        cands.extend(best.map(|(_, c)| c));
     }
+    scratch.line_cols = fwd;
+    scratch.cols = rev;
     cands
 }
 
@@ -378,17 +410,12 @@ fn refine_local_edge(ts: &[f64], ys: &[f64], first: EdgeFit) -> Option<EdgeFit> 
     (local.width <= MAX_STEP_WIDTH_PX && (local.position - t0).abs() < 5.0).then_some(local)
 }
 
-fn evaluate(
-    frame: &GrayImage,
-    hl: &HoughLine,
-    toward_pos: bool,
-    opts: &STipOptions,
-    s: &mut SScratch,
-) -> Option<Candidate> {
-    let img = &s.smooth;
+/// Column-wise ridge peaks of the smoothed image within [`SEARCH_HALF_PX`] rows of the Hough line
+/// `hl`, in order of increasing `u` (subpixel `v` by a parabola; `value` NaN where the peak is
+/// on the window's edge). Shared by both readings of the line.
+fn column_peaks(img: &Plane, hl: &HoughLine, cols: &mut Vec<ColumnPeak>) {
     let (w, h) = (img.width(), img.height());
-    // 1. column-wise ridge peaks near the Hough line, ordered from the entry side to the tip side
-    s.cols.clear();
+    cols.clear();
     let m = SEARCH_HALF_PX;
     for u in 0..w {
         let vl = hl.v_at(u as f64);
@@ -411,22 +438,46 @@ fn evaluate(
         let at = |v: isize| f64::from(img.row(v as usize)[u]);
         let dv = parabolic_peak(at(vb - 1), at(vb), at(vb + 1));
         let on_edge = vb == vc - m || vb == vc + m;
-        s.cols.push(ColumnPeak {
+        cols.push(ColumnPeak {
             u: u as f64,
             v: vb as f64 + dv,
             value: if on_edge { f64::NAN } else { at(vb) },
         });
     }
-    if !toward_pos {
-        s.cols.reverse();
-    }
-    let n = s.cols.len();
+}
+
+/// One reading of a candidate line (which end is the tip) up to the subpixel end: the shaft's
+/// refined line and the score factors known before the edge fit.
+#[derive(Debug, Clone, Copy)]
+struct Reading {
+    /// The shaft's line, directed from the entry side to the tip side.
+    line: Line2,
+    inlier_frac: f64,
+    /// Arc length of the coarse end (the change point), pixels.
+    t_end0: f64,
+    /// Arc length where the shaft starts, pixels.
+    t_first: f64,
+    entry: f64,
+    /// Upper bound of the reading's score (the factors not known yet taken as 1).
+    bound: f64,
+}
+
+/// Steps 2-3 of a reading of the line `hl` whose column peaks `cols` run from the entry side to
+/// the tip side: the change point where the shaft ends, the robust line through its ridge
+/// points, and the score's upper bound.
+fn read_line(
+    cols: &[ColumnPeak],
+    hl: &HoughLine,
+    toward_pos: bool,
+    opts: &STipOptions,
+    s: &mut SScratch,
+) -> Option<Reading> {
+    let n = cols.len();
     if (n as f64) < opts.min_length_px + 5.0 {
         return None;
     }
     // 2. change point: the shaft's end maximises the t statistic of (before - after)
-    let vals: Vec<f64> = s
-        .cols
+    let vals: Vec<f64> = cols
         .iter()
         .map(|c| if c.value.is_nan() { 0.0 } else { c.value })
         .collect();
@@ -469,13 +520,13 @@ fn evaluate(
     s.pts.clear();
     s.wts.clear();
     let mut tail = Vec::with_capacity(n - k_end);
-    for c in &s.cols[k_end..] {
+    for c in &cols[k_end..] {
         if !c.value.is_nan() {
             tail.push(c.value);
         }
     }
     let bg_level = median(&mut tail);
-    for c in &s.cols[k_start..k_end.saturating_sub(3)] {
+    for c in &cols[k_start..k_end.saturating_sub(3)] {
         if !c.value.is_nan() && c.value > bg_level {
             s.pts.push((c.u, c.v));
             s.wts.push(c.value - bg_level);
@@ -491,7 +542,7 @@ fn evaluate(
     if !toward_pos {
         line.dir = (-line.dir.0, -line.dir.1);
     }
-    let shaft_pts = s.cols[k_start..k_end.saturating_sub(3)]
+    let shaft_pts = cols[k_start..k_end.saturating_sub(3)]
         .iter()
         .filter(|c| !c.value.is_nan())
         .count();
@@ -503,9 +554,46 @@ fn evaluate(
             .count();
         close as f64 / shaft_pts.max(1) as f64
     };
-    // 4. subpixel end: erf fit of the profile along the refined line around the coarse end
-    let c_end = s.cols[k_end.min(n - 1)];
+    let c_end = cols[k_end.min(n - 1)];
     let t_end0 = line.param((c_end.u, line.v_at(c_end.u).unwrap_or(c_end.v)));
+    let t_first = line.param((cols[k_start].u, cols[k_start].v));
+    // A needle enters the image: its shaft reaches the border on the entry side (a straight
+    // tissue reflector ends inside the image).
+    let c0 = cols[0];
+    let t_entry = line.param((c0.u, line.v_at(c0.u).unwrap_or(c0.v)));
+    let entry = if t_first - t_entry < 20.0 { 1.0 } else { 0.4 };
+    // The edge fit keeps the tip within the profile window, so the shaft is at most this long.
+    let len_max = t_end0 + EDGE_HALF_PX - t_first;
+    let bound = inlier_frac.min(1.0).powi(2) * (len_max / (2.0 * opts.min_length_px)).clamp(0.0, 1.0) * entry;
+    Some(Reading {
+        line,
+        inlier_frac,
+        t_end0,
+        t_first,
+        entry,
+        bound,
+    })
+}
+
+/// Steps 4-5 of a reading: the subpixel end and the evidence, the candidate with its score.
+fn finish(
+    frame: &GrayImage,
+    r: &Reading,
+    hl: &HoughLine,
+    opts: &STipOptions,
+    s: &mut SScratch,
+) -> Option<Candidate> {
+    let img = &s.smooth;
+    let (w, h) = (img.width(), img.height());
+    let Reading {
+        line,
+        inlier_frac,
+        t_end0,
+        t_first,
+        entry,
+        ..
+    } = *r;
+    // 4. subpixel end: erf fit of the profile along the refined line around the coarse end
     s.ts.clear();
     s.ys.clear();
     let mut t = t_end0 - EDGE_HALF_PX;
@@ -540,7 +628,6 @@ fn evaluate(
     profile_at(img, &line, t_tip + MIN_TAIL_PX)?;
     // 5. evidence: surroundings above the line (the side away from shadow and reverberations)
     s.bg.clear();
-    let t_first = line.param((s.cols[k_start].u, s.cols[k_start].v));
     let (nu, nv) = (-line.dir.1, line.dir.0); // normal pointing to +v (below) for a +u direction
     let sign = if line.dir.0 >= 0.0 { -1.0 } else { 1.0 }; // toward -v (above the needle)
     let mut t = t_first;
@@ -609,11 +696,6 @@ fn evaluate(
     };
     let len_factor = (shaft_len / (2.0 * opts.min_length_px)).min(1.0);
     let sharp = if edge.width > 8.0 { 8.0 / edge.width } else { 1.0 };
-    // A needle enters the image: its shaft reaches the border on the entry side (a straight
-    // tissue reflector ends inside the image).
-    let c0 = s.cols[0];
-    let t_entry = line.param((c0.u, line.v_at(c0.u).unwrap_or(c0.v)));
-    let entry = if t_first - t_entry < 20.0 { 1.0 } else { 0.4 };
     // Reverberations: the echo repeats one diameter (2 x axis offset) deeper along the beam.
     let reverb = if opts.axis_offset_px > 0.0 {
         let d = 2.0 * opts.axis_offset_px;

@@ -175,6 +175,7 @@ fn fill_sweep_gaps(jobs: &[DetectJob], outcomes: &mut [JobOutcome], opts: &Detec
         .collect();
     let hits: Vec<(usize, (f64, f64, f64))> = searches
         .par_iter()
+        .with_max_len(1)
         .filter_map(|g| {
             let job = &jobs[g.index];
             let cands: Vec<(f64, f64, f64)> = with_frame(&job.path, |img| {
@@ -288,8 +289,13 @@ pub fn detect_jobs(
     // in job order.
     let mut order: Vec<usize> = (0..jobs.len()).collect();
     order.sort_by_key(|&i| jobs[i].plane != Plane::S);
+    // One frame per rayon job: each takes milliseconds, and rayon's default split (a few
+    // contiguous runs per thread, a run not stolen once started) left one worker idle while the
+    // other finished a run of the costlier S frames (measured: 2 threads 1.64-1.71x of 1 on the
+    // session bench, now see the README).
     let mut indexed: Vec<(usize, JobOutcome)> = order
         .par_iter()
+        .with_max_len(1)
         .map(|&i| (i, &jobs[i]))
         .map(|(i, job)| {
             let outcome = with_thread_scratch(|ss, ts| {
@@ -441,6 +447,7 @@ pub fn detect_sequence(
         let t1 = Instant::now();
         let found: Vec<Vec<(f64, f64, f64)>> = chunk
             .par_iter()
+            .with_max_len(1)
             .map(|img| {
                 let r = with_thread_scratch(|ss, ts| detect_frame(img, plane, opts, ss, ts));
                 progress.tick();
