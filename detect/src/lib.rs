@@ -80,6 +80,7 @@ pub fn with_thread_scratch<R>(f: impl FnOnce(&mut SScratch, &mut TScratch) -> R)
 pub fn detect_batch_s(frames: &[&GrayImage], opts: &STipOptions) -> Vec<Option<Detection>> {
     frames
         .par_iter()
+        .with_max_len(1)
         .map(|f| with_thread_scratch(|sc, _| detect_s_tip(f, opts, sc)))
         .collect()
 }
@@ -89,6 +90,7 @@ pub fn detect_batch_s(frames: &[&GrayImage], opts: &STipOptions) -> Vec<Option<D
 pub fn detect_batch_t(frames: &[&GrayImage], opts: &TSpotOptions) -> Vec<Vec<Detection>> {
     frames
         .par_iter()
+        .with_max_len(1)
         .map(|f| with_thread_scratch(|_, sc| detect_t_spots(f, opts, sc)))
         .collect()
 }

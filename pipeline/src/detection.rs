@@ -134,6 +134,91 @@ pub struct DetectStats {
     pub decode_s: f64,
     /// Time spent in the detectors, summed over workers, seconds.
     pub detect_s: f64,
+    /// The S-plane frames' share of the detector time.
+    pub s_plane: PlaneTime,
+    /// The T-plane frames' share of the detector time.
+    pub t_plane: PlaneTime,
+}
+
+/// Detector time of one plane's frames, and the time of a plain copy of such a frame (the
+/// memory-bandwidth floor: each decoded frame is copied into a reused buffer right after the
+/// decode, as the detector then sees it, in the same run; the fastest copy counts, as the others
+/// include preemption and the first touch of the buffer's pages).
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct PlaneTime {
+    /// Frames decoded and detected.
+    pub frames: usize,
+    /// Detector time summed over workers, seconds.
+    pub detect_s: f64,
+    /// Fastest plain copy of one frame, seconds (0 without frames).
+    pub copy_s: f64,
+}
+
+impl PlaneTime {
+    /// Mean detector time per frame, seconds (0 without frames).
+    pub fn detect_per_frame_s(&self) -> f64 {
+        self.detect_s / self.frames.max(1) as f64
+    }
+
+    /// Mean detector time per frame over the copy time of a frame (0 without a copy time).
+    pub fn over_copy(&self) -> f64 {
+        if self.copy_s > 0.0 {
+            self.detect_per_frame_s() / self.copy_s
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Per-plane accumulators of [`PlaneTime`] shared by the workers (nanoseconds).
+struct PlaneClock {
+    frames: AtomicUsize,
+    detect_ns: AtomicU64,
+    /// Fastest copy so far (`u64::MAX`: none yet).
+    copy_min_ns: AtomicU64,
+}
+
+impl Default for PlaneClock {
+    fn default() -> Self {
+        PlaneClock {
+            frames: AtomicUsize::new(0),
+            detect_ns: AtomicU64::new(0),
+            copy_min_ns: AtomicU64::new(u64::MAX),
+        }
+    }
+}
+
+impl PlaneClock {
+    /// Copies `img` into this thread's reused buffer (timed), then runs and times `detect`.
+    fn run<R>(&self, img: &image::GrayImage, detect: impl FnOnce() -> R) -> R {
+        thread_local! {
+            static COPY: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+        }
+        let t0 = Instant::now();
+        COPY.with(|b| {
+            let mut b = b.borrow_mut();
+            b.clear();
+            b.extend_from_slice(img.as_raw());
+            std::hint::black_box(&*b);
+        });
+        let t1 = Instant::now();
+        let r = detect();
+        self.copy_min_ns.fetch_min(nanos(t1 - t0), Ordering::Relaxed);
+        self.detect_ns.fetch_add(nanos(t1.elapsed()), Ordering::Relaxed);
+        self.frames.fetch_add(1, Ordering::Relaxed);
+        r
+    }
+
+    fn totals(&self) -> PlaneTime {
+        PlaneTime {
+            frames: self.frames.load(Ordering::Relaxed),
+            detect_s: self.detect_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+            copy_s: match self.copy_min_ns.load(Ordering::Relaxed) {
+                u64::MAX => 0.0,
+                ns => ns as f64 * 1e-9,
+            },
+        }
+    }
 }
 
 impl DetectStats {
@@ -284,6 +369,7 @@ pub fn detect_jobs(
     let decode_ns = AtomicU64::new(0);
     let detect_ns = AtomicU64::new(0);
     let unreadable = AtomicUsize::new(0);
+    let (s_clock, t_clock) = (PlaneClock::default(), PlaneClock::default());
     // The costlier S frames go first and the cheaper T frames last, so that the last frames
     // the workers share out are short ones (less idle time at the end); results are put back
     // in job order.
@@ -304,7 +390,8 @@ pub fn detect_jobs(
                 let frame = with_frame(&job.path, |img| {
                     let t1 = Instant::now();
                     decoded = Some(t1);
-                    let found = detect_frame(img, job.plane, opts, ss, ts);
+                    let clock = if job.plane == Plane::S { &s_clock } else { &t_clock };
+                    let found = clock.run(img, || detect_frame(img, job.plane, opts, ss, ts));
                     detect_ns.fetch_add(nanos(t1.elapsed()), Ordering::Relaxed);
                     (found, img.dimensions())
                 });
@@ -408,6 +495,8 @@ pub fn detect_jobs(
         wall_s: started.elapsed().as_secs_f64(),
         decode_s: decode_ns.into_inner() as f64 * 1e-9,
         detect_s: detect_ns.into_inner() as f64 * 1e-9,
+        s_plane: s_clock.totals(),
+        t_plane: t_clock.totals(),
     };
     (tracks, warnings, stats)
 }
@@ -433,6 +522,7 @@ pub fn detect_sequence(
     progress.start(reader.header.frame_count);
     let mut tracks = Tracks::new();
     let mut stats = DetectStats::default();
+    let clock = PlaneClock::default();
     let mut index = 0usize;
     loop {
         let t0 = Instant::now();
@@ -449,7 +539,9 @@ pub fn detect_sequence(
             .par_iter()
             .with_max_len(1)
             .map(|img| {
-                let r = with_thread_scratch(|ss, ts| detect_frame(img, plane, opts, ss, ts));
+                let r = clock.run(img, || {
+                    with_thread_scratch(|ss, ts| detect_frame(img, plane, opts, ss, ts))
+                });
                 progress.tick();
                 r
             })
@@ -479,5 +571,10 @@ pub fn detect_sequence(
     }
     progress.finish();
     stats.wall_s = started.elapsed().as_secs_f64();
+    let times = clock.totals();
+    match plane {
+        Plane::S => stats.s_plane = times,
+        Plane::T => stats.t_plane = times,
+    }
     Ok((tracks, stats))
 }

@@ -46,7 +46,8 @@ pub struct Args {
     /// neighbouring frames predict.
     #[arg(long)]
     pub independent_frames: bool,
-    /// Print frames/s and the decode/detect time shares.
+    /// Print frames/s, the time shares of decode and of S and T detection, and each plane's
+    /// detection time per frame against a plain copy of the frame (the memory-bandwidth floor).
     #[arg(long)]
     pub stats: bool,
     /// Write into an existing non-empty output folder.

@@ -219,11 +219,12 @@ pub fn print_warnings(out: &RunOutput, limit: usize) {
     eprintln!("{} warning(s)", out.warnings.len());
 }
 
-/// One line of detection figures: frames, found, frames/s, and the time shares.
+/// Detection figures: frames, found, frames/s, the time shares (decode, S and T detection) and,
+/// per plane, the detector time per frame against a plain copy of the same frame.
 pub fn detect_stats(st: &DetectStats) -> String {
     let busy = (st.decode_s + st.detect_s).max(1e-12);
-    format!(
-        "detected in {} frames ({} found, {} of them near their sweep neighbours' prediction; {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect {:.0}%",
+    let mut out = format!(
+        "detected in {} frames ({} found, {} of them near their sweep neighbours' prediction; {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect S {:.0}%, detect T {:.0}%",
         st.frames,
         st.found,
         st.recovered,
@@ -231,6 +232,18 @@ pub fn detect_stats(st: &DetectStats) -> String {
         st.wall_s,
         st.frames_per_s(),
         100.0 * st.decode_s / busy,
-        100.0 * st.detect_s / busy
-    )
+        100.0 * st.s_plane.detect_s / busy,
+        100.0 * st.t_plane.detect_s / busy,
+    );
+    for (name, p) in [("S", &st.s_plane), ("T", &st.t_plane)] {
+        if p.frames > 0 && p.copy_s > 0.0 {
+            out.push_str(&format!(
+                "\n  {name} detection: {:.3} ms per frame, {:.0}x a plain copy of the frame ({:.1} us)",
+                1e3 * p.detect_per_frame_s(),
+                p.over_copy(),
+                1e6 * p.copy_s,
+            ));
+        }
+    }
+    out
 }
