@@ -4,6 +4,7 @@
 
 use truscal_geometry::joint::JointOptions;
 use truscal_pipeline::calibrate::{calibrate, CalibrateOptions, CalibrationRun};
+use truscal_pipeline::elevation::ElevationBeam;
 use truscal_pipeline::session::load_session;
 use truscal_pipeline::tracks::Tracks;
 use truscal_pipeline::truth::{compare, load_truth, TruthComparison};
@@ -22,6 +23,8 @@ fn run(seed: u64, t_in_translation: bool, joint: bool) -> (CalibrationRun, Truth
     let (tracks, _) = Tracks::from_session_labels(&session);
     let opts = CalibrateOptions {
         joint: joint.then(JointOptions::default),
+        // true labels are the axis crossings: no echo offsets to correct
+        elevation: ElevationBeam::Off,
         ..CalibrateOptions::default()
     };
     let run = calibrate(&session, &tracks, &opts).expect("calibrate");

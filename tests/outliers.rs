@@ -34,6 +34,7 @@ use rand_distr::{Distribution, Normal};
 
 use truscal_geometry::Plane;
 use truscal_pipeline::calibrate::{calibrate, CalibrateOptions, CalibrationRun};
+use truscal_pipeline::elevation::ElevationBeam;
 use truscal_pipeline::report::{render_report, ReportOptions};
 use truscal_pipeline::run::RunOutput;
 use truscal_pipeline::session::{load_session, Session};
@@ -184,6 +185,11 @@ fn figures(
     opts: &CalibrateOptions,
     dir: &std::path::Path,
 ) -> (Figures, CalibrationRun) {
+    // labels with noise: no echo offsets to correct
+    let opts = &CalibrateOptions {
+        elevation: ElevationBeam::Off,
+        ..opts.clone()
+    };
     let run = calibrate(session, tracks, opts).expect("calibrate");
     let truth = load_truth(&dir.join("truth.json")).expect("truth.json");
     let sizes = truscal_pipeline::run::plane_sizes(session);

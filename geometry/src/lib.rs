@@ -14,13 +14,15 @@
 //! error, eq. 8-10). Beyond the paper: [`joint`] refines all parameters at once over all
 //! stages' observations, [`observability`] reports what the data cannot determine and
 //! [`uncertainty`] propagates the parameter covariance to mapped pixels; [`cross_validation`]
-//! leaves each stage's observations out in turn. [`robust`] holds the shared outlier rejection, [`solver`] the
+//! leaves each stage's observations out in turn; [`elevation`] models where a needle's echo lies
+//! in a plane of finite elevation thickness. [`robust`] holds the shared outlier rejection, [`solver`] the
 //! Levenberg-Marquardt plumbing.
 #![deny(clippy::unwrap_used)]
 
 pub mod calibration;
 pub mod circle_fit;
 pub mod cross_validation;
+pub mod elevation;
 pub mod error;
 pub mod frames;
 pub mod joint;

@@ -33,6 +33,7 @@ use truscal_geometry::registration::{register_known_spacing, register_unknown_sp
 use truscal_geometry::{GeometryError, LeftFlangeToBase, NeedleModel, Plane, ProbeModel, RightFlangeToBase};
 
 use crate::cross_validation::{cross_validate, StageCrossValidation};
+use crate::elevation::{ElevationBeam, ElevationReport};
 use crate::error::Warning;
 use crate::refine::{
     joint_observations, plane_extents, run_joint, sequential_uncertainty, JointOutcome, SequentialUncertainty,
@@ -73,12 +74,15 @@ pub struct CalibrateOptions {
     /// Leave-one-out cross-validation of every stage (one refit per used observation; see
     /// [`crate::cross_validation`]).
     pub cross_validate: bool,
+    /// Elevation-beam correction of the T-plane detections (see [`crate::elevation`]).
+    pub elevation: ElevationBeam,
 }
 
 impl Default for CalibrateOptions {
     /// Every solver's defaults, the default sanity limits, the paper's sequential method
     /// (joint refinement off: with biased detections it trades parameter accuracy for
-    /// consistency; see the README), leave-one-out cross-validation on.
+    /// consistency; see the README), leave-one-out cross-validation on, the elevation beam
+    /// estimated from probe-init/T (set [`ElevationBeam::Off`] for true labels).
     fn default() -> Self {
         Self {
             pivot: PivotOptions::default(),
@@ -90,6 +94,7 @@ impl Default for CalibrateOptions {
             accept_poor: false,
             joint: None,
             cross_validate: true,
+            elevation: ElevationBeam::Estimate,
         }
     }
 }
@@ -283,6 +288,8 @@ pub struct CalibrationRun {
     pub sequential_uncertainty: Option<SequentialUncertainty>,
     /// Leave-one-out cross-validation per stage (in stage order; empty when off).
     pub cross_validation: Vec<StageCrossValidation>,
+    /// The elevation-beam correction of the T-plane detections, when it ran.
+    pub elevation: Option<ElevationReport>,
     /// Non-fatal problems (states left out, and why).
     pub warnings: Vec<Warning>,
 }
@@ -497,7 +504,7 @@ fn run_pivot(
 }
 
 /// Procedure 2 for one plane: `L_T_img(0, 0)` and the spacing.
-fn run_probe_init(
+pub(crate) fn run_probe_init(
     session: &Session,
     tracks: &Tracks,
     plane: Plane,
@@ -743,12 +750,24 @@ fn run_validation(
     out
 }
 
-/// Runs the five procedures in order and the validation on `session` with the pixel `tracks`.
+/// Runs the five procedures in order and the validation on `session` with the pixel `tracks`,
+/// with the elevation-beam correction of the T-plane detections that `opts.elevation` asks for
+/// (a first calibration gives each T frame's needle tilt and tip elevation; the detections are
+/// shifted back by their predicted echo offsets and the calibration runs again).
 ///
 /// Fails when a procedure cannot run (its stage is missing or its solver fails), naming the
 /// stage: a calibration missing a parameter is never produced. States left out (no pose,
 /// needle not found, motors not where the stage needs them) are reported as warnings.
 pub fn calibrate(
+    session: &Session,
+    tracks: &Tracks,
+    opts: &CalibrateOptions,
+) -> Result<CalibrationRun, CalibrateError> {
+    crate::elevation::calibrate_with_elevation(session, tracks, opts)
+}
+
+/// [`calibrate`] of `tracks` as they are (no elevation-beam correction).
+pub(crate) fn calibrate_tracks(
     session: &Session,
     tracks: &Tracks,
     opts: &CalibrateOptions,
@@ -857,6 +876,7 @@ pub fn calibrate(
         joint,
         sequential_uncertainty,
         cross_validation,
+        elevation: None,
         warnings,
     })
 }

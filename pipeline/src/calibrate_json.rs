@@ -113,6 +113,9 @@ impl CalibrationRun {
             unc.insert(b.key().into(), uncertainty_json(b, &jo.report, &jo.uncertainty));
         }
         j.extra.insert("uncertainty".into(), Value::Object(unc));
+        if let Some(e) = &self.elevation {
+            j.extra.insert("elevation_correction".into(), json!(e));
+        }
         if let Some(jo) = &self.joint {
             let r = &jo.report;
             j.extra.insert(

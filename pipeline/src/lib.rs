@@ -9,6 +9,7 @@ pub mod config;
 pub mod cross_validation;
 mod csv_table;
 pub mod detection;
+pub mod elevation;
 pub mod error;
 pub mod evaluate;
 pub mod frame_io;

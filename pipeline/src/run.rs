@@ -10,6 +10,7 @@ use truscal_geometry::Plane;
 use crate::atomic::OutputDir;
 use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationRun};
 use crate::detection::{detect_jobs, session_jobs, DetectOptions, DetectStats, Progress};
+use crate::elevation::ElevationBeam;
 use crate::error::{PipelineError, Warning};
 use crate::report::{render_report, ReportOptions};
 use crate::session::{load_session, Session};
@@ -122,7 +123,12 @@ pub fn run_calibration(
             tracks
         }
     };
-    finish(session, tracks, warnings, detect_stats, &out, &opts.calibrate)
+    let mut cal_opts = opts.calibrate.clone();
+    if matches!(opts.tracks, TrackSource::Labels) {
+        // labels are the axis crossings themselves, not echoes
+        cal_opts.elevation = ElevationBeam::Off;
+    }
+    finish(session, tracks, warnings, detect_stats, &out, &cal_opts)
 }
 
 /// Calibrates a loaded session from `tracks` and writes the outputs into `out` (see

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use truscal_geometry::joint::JointOptions;
 use truscal_pipeline::calibrate::{CalibrateOptions, SanityLimits};
+use truscal_pipeline::elevation::ElevationBeam;
 use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
 
 use super::progress::Bar;
@@ -44,6 +45,12 @@ pub struct Args {
     /// determined parameters; the refined calibration is written.
     #[arg(long)]
     pub joint: bool,
+    /// Standard deviation of the T plane's elevation beam, mm: T-plane detections are shifted
+    /// back by the echo offset a tilted needle shows in a beam this thick, then the session is
+    /// calibrated again. Default: estimated from the probe-init/T registration (used when it
+    /// lowers that RMS by 5 % or more). 0: no correction. Never applied with --labels.
+    #[arg(long, value_name = "MM")]
+    pub elevation_sigma_mm: Option<f64>,
     /// Write into an existing non-empty output folder.
     #[arg(long)]
     pub force: bool,
@@ -100,6 +107,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                 pivot_rms_mm: args.max_pivot_rms_mm,
                 registration_rms_mm: args.max_registration_rms_mm,
                 ..SanityLimits::default()
+            },
+            elevation: match args.elevation_sigma_mm {
+                None => ElevationBeam::Estimate,
+                Some(s) if s > 0.0 => ElevationBeam::SigmaMm(s),
+                Some(_) => ElevationBeam::Off,
             },
             ..CalibrateOptions::default()
         },

@@ -8,6 +8,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use truscal_pipeline::calibrate::{calibrate, CalibrateOptions};
+use truscal_pipeline::elevation::ElevationBeam;
 use truscal_pipeline::session::load_session;
 use truscal_pipeline::tracks::{TrackPoint, Tracks};
 use truscal_pipeline::truth::{compare, load_truth};
@@ -95,6 +96,8 @@ fn run_config(cfg: Config, args: &Args) -> anyhow::Result<Figures> {
         let tracks = noisy(&labels, args.pixel_noise_px, seed)?;
         let opts = CalibrateOptions {
             accept_poor: true,
+            // noisy true labels: no echo offsets to correct
+            elevation: ElevationBeam::Off,
             ..CalibrateOptions::default()
         };
         match calibrate(&session, &tracks, &opts) {

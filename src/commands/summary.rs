@@ -161,6 +161,20 @@ pub fn render(out: &RunOutput) -> String {
             );
         }
     }
+    if let Some(e) = &out.run.elevation {
+        let _ = writeln!(
+            s,
+            "\nT-plane elevation beam: sigma {:.2} mm ({}); {}: {} detections shifted back by median {:.2} px, max {:.2} px; probe-init/T RMS {:.3} -> {:.3} mm",
+            e.sigma_mm,
+            if e.estimated { "estimated" } else { "given" },
+            if e.applied { "applied" } else { "not applied (too little gain)" },
+            e.points,
+            e.median_shift_px,
+            e.max_shift_px,
+            e.probe_init_t_rms_mm[0],
+            e.probe_init_t_rms_mm[1],
+        );
+    }
     if let Some(u) = &out.run.sequential_uncertainty {
         uncertainty(&mut s, UncertaintyBasis::Sequential, &u.report, &u.uncertainty);
     }
