@@ -1,4 +1,4 @@
-//! Per-frame detection benchmarks: our S-tip and T-spot detectors on simulated frames (S
+//! Per-frame detection benchmarks: our S-tip and T-spot detectors (1 and 2 threads) on simulated frames (S
 //! 800x600, T 640x480) and on real PLUS frames (640x480, six wires), each filter and the Hough
 //! stage alone, PNG decode and a plain copy of an 800x600 frame (the memory-bandwidth floor), and
 //! with `--features opencv` the OpenCV reference pipelines on the same frames (single-threaded:
@@ -21,7 +21,10 @@ use truscal_detect::filters::{box_blur, downsample2, gaussian_blur, gaussian_blu
 use truscal_detect::frame::Plane;
 use truscal_detect::hough::{hough_lines, HoughOptions, HoughScratch};
 use truscal_detect::integral::{integral_image, IntegralImage};
-use truscal_detect::{detect_s_tip, detect_t_spots, SScratch, STipOptions, TScratch, TSpotOptions};
+use truscal_detect::{
+    detect_batch_s, detect_batch_t, detect_s_tip, detect_t_spots, SScratch, STipOptions, TScratch,
+    TSpotOptions,
+};
 use truscal_pipeline::frame_io::{load_frame, load_frame_with, FrameBuffers};
 use truscal_sim::{
     render_s_frame, render_t_frame, ConvexPlane, FrameSpec, LinearPlane, PlaneNeedle, RenderOptions,
@@ -125,7 +128,22 @@ fn configure<'a>(
     g
 }
 
-/// (a) our detectors per frame, (e) the OpenCV reference on the same frames.
+/// `ours_2t`: the same frames through the batch detector (frames in parallel, one scratch per
+/// worker) on a pool of 2 threads, for the per-detector scaling.
+fn two_threads(
+    g: &mut BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    run: impl Fn(&[&GrayImage]) + Sync,
+    frames: &[GrayImage],
+) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .expect("rayon pool");
+    let refs: Vec<&GrayImage> = frames.iter().collect();
+    g.bench_function("ours_2t", |b| b.iter(|| pool.install(|| run(&refs))));
+}
+
+/// (a) our detectors per frame, 1 and 2 threads, (e) the OpenCV reference on the same frames.
 fn detectors(c: &mut Criterion) {
     let f = frames();
     let mut g = configure(c, "s_tip_sim_800x600", f.s.len(), SamplingMode::Flat);
@@ -137,6 +155,13 @@ fn detectors(c: &mut Criterion) {
             }
         })
     });
+    two_threads(
+        &mut g,
+        |fs| {
+            black_box(detect_batch_s(fs, &f.s_opts));
+        },
+        &f.s,
+    );
     #[cfg(feature = "opencv")]
     cv::s_tip(&mut g, &f.s, &f.s_opts);
     g.finish();
@@ -150,6 +175,13 @@ fn detectors(c: &mut Criterion) {
             }
         })
     });
+    two_threads(
+        &mut g,
+        |fs| {
+            black_box(detect_batch_t(fs, &f.t_opts));
+        },
+        &f.t,
+    );
     #[cfg(feature = "opencv")]
     cv::t_spots(&mut g, &f.t, &f.t_opts);
     g.finish();
