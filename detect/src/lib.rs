@@ -32,6 +32,7 @@ pub mod peaks;
 pub mod region;
 pub mod s_tip;
 pub mod subpixel;
+mod t_evidence;
 pub mod t_spot;
 #[cfg(test)]
 mod test_rng;

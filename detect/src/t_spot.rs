@@ -16,7 +16,10 @@
 //!    the ring with the peak over the box-mean background, and clutter only counts above a few
 //!    noise levels (around weak echoes half the spot's height is reached by speckle);
 //!    compact, clean, unshadowed spots keep a floor on the tail factor (weak echoes in speckle
-//!    show no reverberations; calcifications cast a shadow and do not get it);
+//!    show no reverberations; calcifications cast a shadow and do not get it); weak, compact,
+//!    thin spots at the top of a long, narrow radial shadow may score with the shadow's contrast
+//!    added to theirs instead (the needle's acoustic shadow, plainer than a weak echo; see
+//!    [`TSpotOptions::shadow_weight`] and `t_evidence`);
 //! 4. scores, non-maximum suppression by `min_separation_px`, best first;
 //! 5. the centre is shifted by `axis_offset_px` radially away from the apex (to the needle axis),
 //!    less the depth of the near wall's arc under the centroid (`arc_correction`).
@@ -28,6 +31,7 @@ use crate::frame::Plane;
 use crate::integral::{integral_image, IntegralImage};
 use crate::peaks::local_max_flags;
 use crate::region::{flood, FloodScratch};
+use crate::t_evidence::{beam_profile, needle_shadow, reverberations, ShadowWindow};
 use crate::Detection;
 
 /// Largest gain of the contrast over the box-mean background over the contrast over the ring,
@@ -102,6 +106,35 @@ pub struct TSpotOptions {
     /// Contrast (noise levels) at which the contrast factor of the score is 0.5; it rises
     /// toward 1 as `z^2 / (z^2 + this^2)` (default 4.8).
     pub half_score_contrast: f64,
+    /// Weight of the needle's acoustic shadow as evidence for weak echoes, noise levels of
+    /// contrast per noise level of shadow (default 1; 0 disables; used when `axis_offset_px`, the
+    /// needle radius, is at least 1). Below a needle a dark streak one diameter wide runs
+    /// radially; for a weak echo in speckle it is often plainer than the echo. A spot that is
+    /// compact (`compact_radius_px`), thin along the beam (`max_shadowed_axial_sd_px`) and not
+    /// bright (`max_shadowed_contrast`), at the top of such a streak (`min_shadow_contrast`),
+    /// may score with `contrast + shadow_weight * shadow` as its contrast and no comet-tail or
+    /// blur factor (the shadow is the needle's evidence below the echo; screen graphics cast none).
+    pub shadow_weight: f64,
+    /// Least shadow, noise levels (default 1.2): the darker of two bands two to three radii
+    /// beside the beam through the spot minus a band within half a radius of it, averaged over
+    /// three depth sections of the window (each at least half this: a long streak, not a round
+    /// dark region), less the same darkening above the spot or in its comet tail just below
+    /// (the streak must start at the spot).
+    pub min_shadow_contrast: f64,
+    /// Spots more than this many noise levels over the box-mean background get no shadow
+    /// evidence (default 6.5: bright enough to score on their own; a bright spot over a shadow
+    /// is more likely a calcification).
+    pub max_shadowed_contrast: f64,
+    /// Largest standard deviation along the beam of a spot's low-level region for the shadow
+    /// evidence, pixels (default 1.5, about the spot-scale blur: a specular wall echo is one pulse
+    /// long; calcifications are clusters of scatterers, thicker along the beam).
+    pub max_shadowed_axial_sd_px: f64,
+    /// Start of the shadow window below the echo centre along the beam, needle radii (default 6:
+    /// past the far wall, two radii down, and the first reverberations and ring-down of the comet
+    /// tail, which fill the top of the shadow).
+    pub shadow_start_radii: f64,
+    /// Length of the shadow window along the beam, needle radii (default 12).
+    pub shadow_length_radii: f64,
 }
 
 impl Default for TSpotOptions {
@@ -127,6 +160,12 @@ impl Default for TSpotOptions {
             clutter_noise_levels: 3.0,
             background_contrast_weight: 0.5,
             half_score_contrast: 4.8,
+            shadow_weight: 1.0,
+            min_shadow_contrast: 1.2,
+            max_shadowed_contrast: 6.5,
+            max_shadowed_axial_sd_px: 1.5,
+            shadow_start_radii: 6.0,
+            shadow_length_radii: 12.0,
         }
     }
 }
@@ -254,43 +293,6 @@ fn sat(z: f64, z0: f64) -> f64 {
     }
 }
 
-/// Comet-tail evidence one and two diameters (`step`, pixels) below the echo centre `c` along the
-/// unit beam direction `d`: `(z_rev, z_mod)`, the mean brightness of the two reverberation peaks
-/// over the ring's mean, and their mean modulation (peak over the trough half a step before
-/// it, at most the peak over the background `base`), both in noise levels. The modulation keeps
-/// weak echoes' reverberations visible inside the needle's own shadow; a peak brighter than the
-/// spot itself belongs to another structure and counts as nothing.
-fn reverberations(
-    g: &Plane,
-    c: (f64, f64),
-    d: (f64, f64),
-    step: f64,
-    (peak, base, ring_mean): (f64, f64, f64),
-    noise: f64,
-) -> (f64, f64) {
-    let at = |t: f64| g.sample(c.0 + t * d.0, c.1 + t * d.1).map(f64::from);
-    let (mut z_rev, mut z_mod) = (0.0, 0.0);
-    for k in 1..=2 {
-        let kf = f64::from(k);
-        let m = (-3..=3)
-            .filter_map(|j| at(kf * step + 0.5 * f64::from(j)))
-            .fold(f64::NEG_INFINITY, f64::max);
-        if !m.is_finite() || m > peak {
-            continue;
-        }
-        z_rev += 0.5 * (m - ring_mean) / noise;
-        let trough = (-2..=2)
-            .filter_map(|j| at((kf - 0.5) * step + 0.5 * f64::from(j)))
-            .fold(f64::INFINITY, f64::min);
-        if trough.is_finite() {
-            // (and not more than the peak's height over the background: a dark trough next to a
-            // speck on black is no reverberation)
-            z_mod += 0.5 * (m - trough).min(m - base) / noise;
-        }
-    }
-    (z_rev, z_mod)
-}
-
 fn evaluate(
     frame: &GrayImage,
     u0: usize,
@@ -412,39 +414,11 @@ fn evaluate_in(
     let z_contrast = (1.0 - opts.background_contrast_weight) * z + opts.background_contrast_weight * z_back;
     // comet tail (radially away from the apex) is evidence for the needle
     let t0 = 2.0 * outer.eig.0.sqrt().min(3.0 * outer.eig.1.sqrt()) + 2.0;
-    let seg = |sign: f64| {
-        let (mut ts, mut tn) = (0.0, 0usize);
-        let mut t = t0;
-        while t < t0 + 20.0 {
-            if let Some(x) = g.sample(cu + sign * t * du, cv + sign * t * dv) {
-                ts += f64::from(x);
-                tn += 1;
-            }
-            t += 1.0;
-        }
-        if tn > 0 {
-            (ts / tn as f64 - ring_mean) / noise
-        } else {
-            0.0
-        }
-    };
-    let z_tail = seg(1.0);
+    let below = beam_profile(g, (cu, cv), (du, dv), (t0, t0 + 20.0), half);
+    let z_tail = below.mean.map_or(0.0, |m| (m - ring_mean) / noise);
     // a radial line (e.g. a boundary running along the beam) looks like a spot with a bright,
     // continuous "tail"; a comet tail is dimmer and broken (reverberation lines)
-    let tail_cont = {
-        let (mut above, mut n) = (0usize, 0usize);
-        let mut t = t0;
-        while t < t0 + 20.0 {
-            if let Some(x) = g.sample(cu + t * du, cv + t * dv) {
-                n += 1;
-                if x > half {
-                    above += 1;
-                }
-            }
-            t += 1.0;
-        }
-        above as f64 / n.max(1) as f64
-    };
+    let tail_cont = below.above_level;
     // echoes are blurred by the point-spread function (and widened by log compression); screen
     // graphics are crisp: compare the peak after the spot-scale blur with the raw peak
     let raw_peak = {
@@ -459,19 +433,9 @@ fn evaluate_in(
         f64::from(m)
     };
     let smooth_ratio = (peak - base) / (raw_peak - base).max(1e-6);
-    let peak_above = {
-        let mut m = f64::NEG_INFINITY;
-        let mut t = t0;
-        // reverberations repeat one diameter (2 x axis offset) apart along the beam
-        let reach = 5.0 * opts.axis_offset_px.max(0.0);
-        while t < t0 + reach {
-            if let Some(x) = g.sample(cu - t * du, cv - t * dv) {
-                m = m.max(f64::from(x));
-            }
-            t += 1.0;
-        }
-        m
-    };
+    // (reverberations repeat one diameter, 2 x axis offset, apart along the beam)
+    let reach = 5.0 * opts.axis_offset_px.max(0.0);
+    let peak_above = beam_profile(g, (cu, cv), (-du, -dv), (t0, t0 + reach), half).max;
     let reverb = if peak_above > base + 0.6 * (peak - base) {
         0.5
     } else {
@@ -509,6 +473,36 @@ fn evaluate_in(
     };
     let crisp = ((smooth_ratio - opts.min_blur_ratio) / 0.15 + 1.0).clamp(0.0, 1.0);
     let score = sat(z_contrast, opts.half_score_contrast) * shape * clear * reverb * tail * crisp;
+    // A weak needle echo at the top of the needle's shadow: the shadow stands in for the comet
+    // tail and adds to the contrast (screen graphics cast no shadow: no blur factor either).
+    let axial_sd = {
+        let (cuu, cvv, cuv) = outer.cov;
+        (cuu * du * du + 2.0 * cuv * du * dv + cvv * dv * dv)
+            .max(0.0)
+            .sqrt()
+    };
+    let score = if opts.shadow_weight > 0.0
+        && opts.axis_offset_px > 0.0
+        && tail_cont <= 0.6
+        && compact
+        && axial_sd <= opts.max_shadowed_axial_sd_px
+        && z_back <= opts.max_shadowed_contrast
+    {
+        let win = ShadowWindow {
+            radius_px: opts.axis_offset_px,
+            start_radii: opts.shadow_start_radii,
+            length_radii: opts.shadow_length_radii,
+        };
+        match needle_shadow(g, (cu, cv), (du, dv), win, noise, opts.min_shadow_contrast) {
+            Some(z_s) => {
+                let z = z_contrast + opts.shadow_weight * z_s;
+                score.max(sat(z, opts.half_score_contrast) * shape * clear * reverb)
+            }
+            None => score,
+        }
+    } else {
+        score
+    };
     Some(Detection {
         u: cu + (opts.axis_offset_px - arc_depth) * du,
         v: cv + (opts.axis_offset_px - arc_depth) * dv,
@@ -614,41 +608,6 @@ mod tests {
         assert!(e0 > e + 0.05, "without the correction {e0} px, with {e} px");
     }
 
-    /// Reverberation evidence: peaks one and two steps below the echo count, over the ring
-    /// mean and over the trough before them; a "reverberation" brighter than the spot belongs to
-    /// another structure and counts as nothing; a speck next to black is capped at its height
-    /// over the background.
-    #[test]
-    fn reverberation_evidence() {
-        let (w, h) = (64usize, 96usize);
-        let mut p = Plane::new(w, h);
-        let paint = |p: &mut Plane, f: &dyn Fn(usize) -> f32| {
-            for v in 0..h {
-                let x = f(v);
-                p.row_mut(v).iter_mut().for_each(|px| *px = x);
-            }
-        };
-        // echo at v = 20, reverberations 10 px apart (step 10) at 30 and 40, dark troughs between
-        let comb = |v: usize| match v {
-            29..=31 | 39..=41 => 80.0,
-            _ => 40.0,
-        };
-        paint(&mut p, &comb);
-        let (z_rev, z_mod) = reverberations(&p, (32.0, 20.0), (0.0, 1.0), 10.0, (200.0, 50.0, 50.0), 10.0);
-        assert!((z_rev - 3.0).abs() < 1e-6, "{z_rev}");
-        assert!((z_mod - 3.0).abs() < 1e-6, "{z_mod}");
-        // the same comb brighter than the spot: nothing
-        let (z_rev, z_mod) = reverberations(&p, (32.0, 20.0), (0.0, 1.0), 10.0, (70.0, 50.0, 50.0), 10.0);
-        assert_eq!((z_rev, z_mod), (0.0, 0.0));
-        // a faint speck over black (background 55): the modulation is capped at 80 - 55
-        let (_, z_mod) = reverberations(&p, (32.0, 20.0), (0.0, 1.0), 10.0, (200.0, 75.0, 50.0), 10.0);
-        assert!((z_mod - 0.5).abs() < 1e-6, "{z_mod}");
-        // flat: no evidence of modulation
-        paint(&mut p, &|_| 40.0);
-        let (_, z_mod) = reverberations(&p, (32.0, 20.0), (0.0, 1.0), 10.0, (200.0, 40.0, 40.0), 10.0);
-        assert_eq!(z_mod, 0.0);
-    }
-
     /// Bright blobs around a spot (above half its height) are clutter and lower its score, but
     /// only when they also exceed the background by `clutter_noise_levels` noise levels (the
     /// rule that keeps speckle around weak echoes from counting as clutter).
@@ -727,5 +686,82 @@ mod tests {
         let mut rng = Rng(7);
         let empty = GrayImage::from_fn(320, 240, |_, _| image::Luma([(30.0 + 30.0 * rng.next()) as u8]));
         assert!(detect_t_spots(&empty, &opts, &mut sc).is_empty());
+    }
+
+    /// A weak, thin echo (lateral sigma 2.5, axial 1.2 pixels, `amp` gray levels) at `spot` with
+    /// two faint reverberations (`tail` times 0.3 and 0.15 of it, 10 and 20 pixels below) over
+    /// speckle-like tissue (gray 70, noise grains of about 5 x 3 pixels, sd about 14), beams
+    /// along +v; `dark(du, dv)` (offsets from the echo, pixels) scales the tissue there.
+    fn render_weak(
+        spot: (f64, f64),
+        amp: f64,
+        tail: f64,
+        dark: &dyn Fn(f64, f64) -> f64,
+        seed: u64,
+    ) -> GrayImage {
+        let (w, h) = (320usize, 240usize);
+        let mut rng = Rng(seed | 1);
+        let white: Vec<f64> = (0..w * h).map(|_| rng.next() - 0.5).collect();
+        let grain = |x: usize, y: usize| {
+            let mut acc = 0.0;
+            for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                for xx in x.saturating_sub(2)..=(x + 2).min(w - 1) {
+                    acc += white[yy * w + xx];
+                }
+            }
+            acc
+        };
+        GrayImage::from_fn(w as u32, h as u32, |x, y| {
+            let (du, dv) = (x as f64 - spot.0, y as f64 - spot.1);
+            let tissue = dark(du, dv) * (70.0 + 12.0 * grain(x as usize, y as usize));
+            let line =
+                |depth: f64| (-du * du / (2.0 * 2.5 * 2.5) - (dv - depth).powi(2) / (2.0 * 1.2 * 1.2)).exp();
+            let echo = amp * (line(0.0) + tail * (0.3 * line(10.0) + 0.15 * line(20.0)));
+            image::Luma([(tissue + echo).clamp(0.0, 255.0) as u8])
+        })
+    }
+
+    /// A weak echo (4 to 6 noise levels, faint reverberations) is found by the shadow below it,
+    /// at the right place; without the shadow, or with the shadow evidence disabled, it is not. Dark regions that are not a needle's shadow give it nothing: a round cyst below it, a
+    /// streak that began higher up (the spot is not its top), or a thick blob whose shadow starts
+    /// right below it (a calcification).
+    #[test]
+    fn weak_echo_found_by_its_shadow() {
+        let (spot, r) = ((160.3, 70.6), 5.0);
+        let opts = TSpotOptions {
+            axis_offset_px: r,
+            apex_px: Some((160.3, -300.0)),
+            ..Default::default()
+        };
+        let off = TSpotOptions {
+            shadow_weight: 0.0,
+            ..opts.clone()
+        };
+        let mut sc = TScratch::default();
+        let streak = |from: f64| move |du: f64, dv: f64| if du.abs() <= r && dv >= from { 0.35 } else { 1.0 };
+        for seed in [1, 5, 9] {
+            let shadowed = render_weak(spot, 80.0, 1.0, &streak(2.0 * r), seed);
+            let d = detect_t_spots(&shadowed, &opts, &mut sc);
+            assert_eq!(d.len(), 1, "seed {seed}: {d:?}");
+            assert!(
+                (d[0].u - spot.0).hypot(d[0].v - spot.1 - r) < 1.0,
+                "seed {seed}: {d:?}"
+            );
+            assert!(detect_t_spots(&shadowed, &off, &mut sc).is_empty(), "seed {seed}");
+            let plain = render_weak(spot, 80.0, 1.0, &|_, _| 1.0, seed);
+            assert!(detect_t_spots(&plain, &opts, &mut sc).is_empty(), "seed {seed}");
+            let cyst = |du: f64, dv: f64| if du.hypot(dv - 35.0) < 25.0 { 0.35 } else { 1.0 };
+            let cyst = render_weak(spot, 80.0, 1.0, &cyst, seed);
+            assert!(detect_t_spots(&cyst, &opts, &mut sc).is_empty(), "seed {seed}");
+            let inside = render_weak(spot, 80.0, 1.0, &streak(-60.0), seed);
+            assert!(detect_t_spots(&inside, &opts, &mut sc).is_empty(), "seed {seed}");
+            let mut thick = render_weak(spot, 0.0, 0.0, &streak(r), seed);
+            for (x, y, p) in thick.enumerate_pixels_mut() {
+                let (du, dv) = (f64::from(x) - spot.0, f64::from(y) - spot.1);
+                let add = 80.0 * (-du * du / (2.0 * 2.5 * 2.5) - dv * dv / (2.0 * 3.0 * 3.0)).exp();
+                p[0] = (f64::from(p[0]) + add).min(255.0) as u8;
+            }
+            assert!(detect_t_spots(&thick, &opts, &mut sc).is_empty(), "seed {seed}");
+        }
     }
 }
