@@ -14,19 +14,30 @@
 
 use nalgebra::{Vector2, Vector3};
 
-/// Smallest `|d_z|` of a needle direction (unit) for which [`echo_offset_mm`] gives an offset:
-/// below it (a needle within about 78 degrees of lying in the plane) the shaft's echo is a
-/// line in the image, not a spot.
-pub const MIN_ACROSS_COSINE: f64 = 0.2;
+/// Smallest `|d_z|` of a needle direction (unit) for which [`echo_offset_mm`] gives an offset
+/// (a tilt of at most 60 degrees from the plane's normal): at steeper tilts the echo smears into
+/// a line and the offset, growing as `tan(tilt)`, rests on the beam model more than it should.
+pub const MIN_ACROSS_COSINE: f64 = 0.5;
+
+/// Smallest fraction of the beam profile the shaft must cover (the normal CDF at the tip's
+/// elevation over sigma) for [`echo_elevation_mm`] to give a value: a tip more than about 1.6
+/// sigma short of the plane echoes only from the beam's tail, where a Gaussian model of a real
+/// beam (side lobes, depth-dependent thickness) is least trustworthy and the mean elevation
+/// grows without bound.
+pub const MIN_BEAM_FRACTION: f64 = 0.05;
 
 /// Mean elevation (mm) of the echoing part of a needle's shaft: the shaft runs from the tip at
 /// elevation `tip_elevation_mm` backward along `-d`, so it covers `z <= tip_elevation_mm` when
 /// the direction's elevation component `dir_z > 0` (and `z >= tip_elevation_mm` when `dir_z < 0`),
-/// weighed by the Gaussian elevation beam of standard deviation `sigma_mm`. `None` when almost
-/// none of the shaft is inside the beam (the tip more than about 5 sigma short of the plane) or
-/// the inputs are not finite or `sigma_mm <= 0`.
+/// weighed by the Gaussian elevation beam of standard deviation `sigma_mm`. `None` when the shaft
+/// covers less than [`MIN_BEAM_FRACTION`] of the beam, or an input is not finite, `dir_z` is 0 or
+/// `sigma_mm <= 0`.
 pub fn echo_elevation_mm(tip_elevation_mm: f64, dir_z: f64, sigma_mm: f64) -> Option<f64> {
-    let usable = sigma_mm > 0.0 && tip_elevation_mm.is_finite() && dir_z.abs() > 0.0;
+    let usable = sigma_mm > 0.0
+        && sigma_mm.is_finite()
+        && tip_elevation_mm.is_finite()
+        && dir_z.is_finite()
+        && dir_z != 0.0;
     if !usable {
         return None;
     }
@@ -39,8 +50,7 @@ pub fn echo_elevation_mm(tip_elevation_mm: f64, dir_z: f64, sigma_mm: f64) -> Op
     };
     // E[x | x <= a] = -phi(a) / Phi(a) for a standard normal x
     let cdf = normal_cdf(a);
-    // (NaN fails the comparison too)
-    if cdf.is_nan() || cdf <= 1e-6 {
+    if cdf.is_nan() || cdf < MIN_BEAM_FRACTION {
         return None;
     }
     let pdf = (-0.5 * a * a).exp() / (2.0 * std::f64::consts::PI).sqrt();
@@ -139,11 +149,16 @@ mod tests {
         assert!(echo_offset_mm(&d, 6.0, 1.0).expect("offset").norm() < 1e-6);
         // perpendicular needles have no in-plane offset whatever the tip
         assert!(echo_offset_mm(&Vector3::z(), 0.0, 1.0).expect("offset").norm() < 1e-15);
-        // the tip well short of the plane: nothing echoes
+        // the tip short of the plane by more than the beam's core: left to the tail, no value
+        assert!(echo_offset_mm(&d, -1.5, 1.0).is_some());
+        assert!(echo_offset_mm(&d, -1.7, 1.0).is_none());
         assert!(echo_offset_mm(&d, -8.0, 1.0).is_none());
-        // a needle almost in the plane, no beam, not finite
-        assert!(echo_offset_mm(&Vector3::new(1.0, 0.0, 0.1), 0.0, 1.0).is_none());
+        // tilted more than 60 degrees, no beam, not finite
+        assert!(echo_offset_mm(&Vector3::new(0.86, 0.0, 0.51), 0.0, 1.0).is_some());
+        assert!(echo_offset_mm(&Vector3::new(0.87, 0.0, 0.49), 0.0, 1.0).is_none());
         assert!(echo_offset_mm(&d, 0.0, 0.0).is_none());
+        assert!(echo_offset_mm(&d, 0.0, f64::INFINITY).is_none());
+        assert!(echo_elevation_mm(0.0, f64::INFINITY, 1.0).is_none());
         assert!(echo_offset_mm(&d, f64::NAN, 1.0).is_none());
         assert!(echo_offset_mm(&Vector3::zeros(), 0.0, 1.0).is_none());
     }

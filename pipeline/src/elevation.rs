@@ -10,10 +10,14 @@
 //! offset (pixels), and calibrates again from the corrected tracks.
 //!
 //! The beam's standard deviation `sigma` is the probe's (given with `--elevation-sigma-mm`), or
-//! estimated as the value that minimises the probe-init/T registration RMS: the offsets point
-//! along each pose's tilt, which varies from pose to pose, so a wrong `sigma` leaves residuals a
-//! rigid registration cannot absorb. The estimate is used only when it lowers that RMS by at
-//! least [`MIN_RMS_GAIN`]; tracks.csv keeps the detector's pixels.
+//! estimated as the value that minimises the probe-init/T registration RMS (on the first
+//! calibration's inliers, fitted without rejection so that the objective is smooth): the offsets
+//! point along each pose's tilt, which varies from pose to pose, so a wrong `sigma` leaves
+//! residuals a rigid registration cannot absorb. The estimate is used only when it lowers that
+//! RMS by at least [`MIN_RMS_GAIN`] with an F statistic of at least [`MIN_F_STATISTIC`], and
+//! not at all when the first calibration has a stage over its limit; if the corrected
+//! calibration fails, the uncorrected one is kept (with a warning). tracks.csv keeps the
+//! detector's pixels; the stages' observations (`uv`) are the corrected ones.
 
 use std::collections::HashMap;
 
@@ -21,9 +25,10 @@ use serde::Serialize;
 use truscal_geometry::calibration::Calibration;
 use truscal_geometry::elevation::echo_offset_mm;
 use truscal_geometry::kinematics::base_to_plane;
-use truscal_geometry::Plane;
+use truscal_geometry::{Plane, RegistrationOptions};
 
 use crate::calibrate::{calibrate_tracks, run_probe_init, CalibrateError, CalibrateOptions, CalibrationRun};
+use crate::error::Warning;
 use crate::session::{PoseRow, Session};
 use crate::tracks::{TrackPoint, Tracks};
 
@@ -39,12 +44,21 @@ pub enum ElevationBeam {
     Estimate,
 }
 
-/// Largest beam standard deviation searched, mm (TRUS elevation beams are 1-3 mm wide, FWHM).
+/// Largest beam standard deviation searched, mm (a TRUS elevation beam is a few mm wide at
+/// most, FWHM = 2.355 sigma).
 pub const MAX_SIGMA_MM: f64 = 3.0;
 
 /// Smallest relative decrease of the probe-init/T registration RMS for an estimated sigma to be
 /// used (below it the data do not show the effect).
 pub const MIN_RMS_GAIN: f64 = 0.05;
+
+/// Smallest F statistic (one added parameter against the rigid registration's residual
+/// variance) for an estimated sigma to be used: well beyond chance (the 0.1 % point of F(1, n)
+/// for the usual 20-60 frames is about 11-13).
+pub const MIN_F_STATISTIC: f64 = 15.0;
+
+/// Shifts smaller than this (pixels) are not counted as corrections.
+const COUNTED_SHIFT_PX: f64 = 0.01;
 
 /// What the correction did (in `calibration.json` as `elevation_correction`).
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -53,15 +67,24 @@ pub struct ElevationReport {
     pub sigma_mm: f64,
     /// `sigma_mm` was estimated from the data (not given).
     pub estimated: bool,
+    /// The estimate reached the end of the searched range ([`MAX_SIGMA_MM`]).
+    pub at_bound: bool,
     /// The corrected tracks were used for the calibration.
     pub applied: bool,
-    /// T-plane detections shifted.
+    /// Why not, when not applied.
+    pub reason: Option<String>,
+    /// T-plane detections shifted (or that would be) by more than 0.01 px.
     pub points: usize,
-    /// Median and largest shift, pixels.
+    /// Median and largest of those shifts, pixels.
     pub median_shift_px: f64,
     pub max_shift_px: f64,
-    /// probe-init/T registration RMS before and after the correction, mm.
-    pub probe_init_t_rms_mm: [f64; 2],
+    /// RMS of the probe-init/T registration on the first calibration's inliers, fitted without
+    /// outlier rejection (the estimate's objective), before and after the correction, mm.
+    pub fixed_set_rms_mm: [f64; 2],
+    /// Frames in that set.
+    pub fixed_set_frames: usize,
+    /// F statistic of the correction's gain on that set.
+    pub f_statistic: f64,
 }
 
 /// [`crate::calibrate::calibrate`] with the elevation-beam correction of `opts.elevation`.
@@ -74,9 +97,21 @@ pub(crate) fn calibrate_with_elevation(
         .points()
         .iter()
         .any(|p| p.plane == Plane::T && p.uv.is_some());
-    if opts.elevation == ElevationBeam::Off || !has_t {
-        return calibrate_tracks(session, tracks, opts);
-    }
+    let sigma_given = match opts.elevation {
+        ElevationBeam::Off => return calibrate_tracks(session, tracks, opts),
+        _ if !has_t => return calibrate_tracks(session, tracks, opts),
+        ElevationBeam::SigmaMm(s) if !(s.is_finite() && s > 0.0) => {
+            let mut run = calibrate_tracks(session, tracks, opts)?;
+            run.warnings.push(Warning::new(
+                &session.root,
+                None,
+                format!("elevation beam sigma {s} mm is not a positive number: no elevation correction"),
+            ));
+            return Ok(run);
+        }
+        ElevationBeam::SigmaMm(s) => Some(s),
+        ElevationBeam::Estimate => None,
+    };
     // a first, plain sequential calibration gives the tilts and elevations
     let quick = CalibrateOptions {
         joint: None,
@@ -86,40 +121,135 @@ pub(crate) fn calibrate_with_elevation(
     let first = calibrate_tracks(session, tracks, &quick)?;
     let cal = &first.sequential;
     let rows = pose_rows(session);
+    // The objective: the probe-init/T registration of the first calibration's inliers, without
+    // outlier rejection (a rejection that flips with sigma would make it jump).
+    let fixed = fixed_probe_init_t(&first, tracks);
+    let plain = CalibrateOptions {
+        registration: RegistrationOptions {
+            max_rejection_rounds: 0,
+            ..quick.registration
+        },
+        ..quick.clone()
+    };
+    let n_fixed = fixed
+        .points()
+        .iter()
+        .filter(|p| p.plane == Plane::T && p.uv.is_some())
+        .count();
     let rms = |sigma: f64| -> f64 {
-        let corrected = corrected_tracks(tracks, &rows, cal, sigma).0;
+        let corrected = corrected_tracks(&fixed, &rows, cal, sigma).0;
         run_probe_init(
             session,
             &corrected,
             Plane::T,
             &cal.needle.tip_mm,
-            &quick,
+            &plain,
             &mut Vec::new(),
         )
         .map_or(f64::INFINITY, |(_, r)| r.rms_mm)
     };
     let before = rms(0.0);
-    let (sigma, estimated) = match opts.elevation {
-        ElevationBeam::SigmaMm(s) => (s.clamp(0.0, 10.0 * MAX_SIGMA_MM), false),
-        _ => (minimise(&rms, 0.0, MAX_SIGMA_MM), true),
-    };
+    let sigma = sigma_given.unwrap_or_else(|| minimise(&rms, 0.0, MAX_SIGMA_MM));
     let after = rms(sigma);
-    let (corrected, shifts) = corrected_tracks(tracks, &rows, cal, sigma);
-    let applied = sigma > 0.0 && (!estimated || after <= (1.0 - MIN_RMS_GAIN) * before);
-    let mut sorted = shifts.clone();
-    sorted.sort_by(f64::total_cmp);
-    let report = ElevationReport {
-        sigma_mm: sigma,
-        estimated,
-        applied,
-        points: shifts.len(),
-        median_shift_px: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
-        max_shift_px: sorted.last().copied().unwrap_or(0.0),
-        probe_init_t_rms_mm: [before, after],
+    // residuals are 3-D: 3 n components, 6 rigid parameters, 1 more for sigma
+    let dof = (3 * n_fixed).saturating_sub(7).max(1) as f64;
+    let (sse0, sse1) = (n_fixed as f64 * before * before, n_fixed as f64 * after * after);
+    let f_statistic = if sse1 > 0.0 {
+        (sse0 - sse1) / (sse1 / dof)
+    } else {
+        0.0
     };
-    let mut run = calibrate_tracks(session, if applied { &corrected } else { tracks }, opts)?;
+    let (corrected, shifts) = corrected_tracks(tracks, &rows, cal, sigma);
+    let poor = first
+        .stages
+        .iter()
+        .find(|st| st.rms_mm.is_nan() || st.rms_mm > opts.limits.for_stage(&st.name));
+    let reason = if let Some(st) = poor {
+        Some(format!(
+            "the first calibration's {} RMS {:.3} mm is over its limit: its tilts are not trusted",
+            st.name, st.rms_mm
+        ))
+    } else if !(after.is_finite() && before.is_finite()) {
+        Some("the probe-init/T registration could not be evaluated".to_string())
+    } else if sigma_given.is_none() && after > (1.0 - MIN_RMS_GAIN) * before {
+        Some(format!(
+            "the probe-init/T RMS drops by less than {:.0} %",
+            100.0 * MIN_RMS_GAIN
+        ))
+    } else if sigma_given.is_none() && f_statistic < MIN_F_STATISTIC {
+        Some(format!(
+            "the gain is not significant (F = {f_statistic:.1} < {MIN_F_STATISTIC})"
+        ))
+    } else {
+        None
+    };
+    let mut counted: Vec<f64> = shifts.into_iter().filter(|&d| d > COUNTED_SHIFT_PX).collect();
+    counted.sort_by(f64::total_cmp);
+    let mut report = ElevationReport {
+        sigma_mm: sigma,
+        estimated: sigma_given.is_none(),
+        at_bound: sigma_given.is_none() && sigma >= MAX_SIGMA_MM - 1e-3,
+        applied: reason.is_none(),
+        reason,
+        points: counted.len(),
+        median_shift_px: counted.get(counted.len() / 2).copied().unwrap_or(0.0),
+        max_shift_px: counted.last().copied().unwrap_or(0.0),
+        fixed_set_rms_mm: [before, after],
+        fixed_set_frames: n_fixed,
+        f_statistic,
+    };
+    let mut notes = Vec::new();
+    if report.at_bound {
+        notes.push(format!(
+            "elevation beam sigma estimated at the search bound {MAX_SIGMA_MM} mm: the T-plane residuals are larger than a beam explains"
+        ));
+    }
+    if sigma_given.is_some() && after > before {
+        notes.push(format!(
+            "elevation beam sigma {sigma} mm raises the probe-init/T RMS ({before:.3} -> {after:.3} mm): check the value"
+        ));
+    }
+    let mut run = if report.applied {
+        match calibrate_tracks(session, &corrected, opts) {
+            Ok(run) => run,
+            Err(e) => {
+                report.applied = false;
+                report.reason = Some(format!("the calibration of the corrected tracks failed: {e}"));
+                calibrate_tracks(session, tracks, opts)?
+            }
+        }
+    } else {
+        calibrate_tracks(session, tracks, opts)?
+    };
+    if let Some(why) = &report.reason {
+        if sigma_given.is_some() || report.reason.as_deref().is_some_and(|r| r.contains("failed")) {
+            notes.push(format!("no elevation correction: {why}"));
+        }
+    }
+    for n in notes {
+        run.warnings.push(Warning::new(&session.root, None, n));
+    }
     run.elevation = Some(report);
     Ok(run)
+}
+
+/// `tracks` keeping, of probe-init's T-plane points, only the frames the first calibration's
+/// probe-init/T registration used.
+fn fixed_probe_init_t(first: &CalibrationRun, tracks: &Tracks) -> Tracks {
+    let used: Vec<i64> = first
+        .stages
+        .iter()
+        .filter(|s| s.name.starts_with("probe-init") && s.name.ends_with("/T"))
+        .flat_map(|s| s.observations.iter().filter(|o| o.inlier).map(|o| o.frame))
+        .collect();
+    let mut out = Tracks::new();
+    for p in tracks.points() {
+        let keep = !(p.plane == Plane::T && p.stage.starts_with("probe-init")) || used.contains(&p.frame);
+        if keep {
+            out.push(p.clone());
+        }
+    }
+    out
 }
 
 /// Pose rows by (stage, frame).

@@ -55,7 +55,9 @@ pub enum RunError {
 pub struct RunOutput {
     /// The session as loaded.
     pub session: Session,
-    /// The tracks the calibration used.
+    /// The tracks as detected or read (tracks.csv). The calibration's T-plane observations may
+    /// be these corrected for the elevation beam (see [`CalibrationRun::elevation`]); the
+    /// stages' `observations` hold the pixels used.
     pub tracks: Tracks,
     /// The calibration and its stage and validation results.
     pub run: CalibrationRun,
@@ -124,8 +126,11 @@ pub fn run_calibration(
         }
     };
     let mut cal_opts = opts.calibrate.clone();
-    if matches!(opts.tracks, TrackSource::Labels) {
-        // labels are the axis crossings themselves, not echoes
+    // Labels (from labels.csv, or a tracks file without scores) are the axis crossings
+    // themselves, not echoes: nothing to correct.
+    let unscored = tracks.points().iter().all(|p| p.score.is_none());
+    if matches!(opts.tracks, TrackSource::Labels) || (matches!(opts.tracks, TrackSource::File(_)) && unscored)
+    {
         cal_opts.elevation = ElevationBeam::Off;
     }
     finish(session, tracks, warnings, detect_stats, &out, &cal_opts)

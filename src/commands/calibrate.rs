@@ -45,11 +45,12 @@ pub struct Args {
     /// determined parameters; the refined calibration is written.
     #[arg(long)]
     pub joint: bool,
-    /// Standard deviation of the T plane's elevation beam, mm: T-plane detections are shifted
-    /// back by the echo offset a tilted needle shows in a beam this thick, then the session is
-    /// calibrated again. Default: estimated from the probe-init/T registration (used when it
-    /// lowers that RMS by 5 % or more). 0: no correction. Never applied with --labels.
-    #[arg(long, value_name = "MM")]
+    /// Standard deviation (not FWHM) of the T plane's elevation beam, mm: T-plane detections
+    /// are shifted back by the echo offset a tilted needle shows in a beam this thick, then the
+    /// session is calibrated again. Default: estimated from the probe-init/T registration (used
+    /// when it lowers that RMS by 5 % or more, significantly). 0: no correction. Never applied
+    /// with --labels, nor to a --tracks file without scores (labels).
+    #[arg(long, value_name = "MM", value_parser = parse_sigma)]
     pub elevation_sigma_mm: Option<f64>,
     /// Write into an existing non-empty output folder.
     #[arg(long)]
@@ -196,5 +197,17 @@ fn csv_field(s: &str) -> String {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {
         s.to_string()
+    }
+}
+
+/// A beam standard deviation: finite, 0 (off) up to 10 mm (no TRUS beam is thicker).
+fn parse_sigma(s: &str) -> Result<f64, String> {
+    let x = s.trim().parse::<f64>().map_err(|e| format!("{s:?}: {e}"))?;
+    if (0.0..=10.0).contains(&x) {
+        Ok(x)
+    } else {
+        Err(format!(
+            "{s:?}: expected a standard deviation from 0 (off) to 10 mm"
+        ))
     }
 }

@@ -162,18 +162,24 @@ pub fn render(out: &RunOutput) -> String {
         }
     }
     if let Some(e) = &out.run.elevation {
-        let _ = writeln!(
-            s,
-            "\nT-plane elevation beam: sigma {:.2} mm ({}); {}: {} detections shifted back by median {:.2} px, max {:.2} px; probe-init/T RMS {:.3} -> {:.3} mm",
-            e.sigma_mm,
-            if e.estimated { "estimated" } else { "given" },
-            if e.applied { "applied" } else { "not applied (too little gain)" },
-            e.points,
-            e.median_shift_px,
-            e.max_shift_px,
-            e.probe_init_t_rms_mm[0],
-            e.probe_init_t_rms_mm[1],
-        );
+        let how = if e.estimated { "estimated" } else { "given" };
+        let [before, after] = e.fixed_set_rms_mm;
+        let _ = if e.applied {
+            writeln!(
+                s,
+                "\nT-plane elevation beam: sigma {:.2} mm ({how}); applied: {} detections shifted back by median {:.2} px, max {:.2} px; probe-init/T RMS on its {} inliers {before:.3} -> {after:.3} mm (F = {:.0})",
+                e.sigma_mm, e.points, e.median_shift_px, e.max_shift_px, e.fixed_set_frames, e.f_statistic
+            )
+        } else {
+            writeln!(
+                s,
+                "\nT-plane elevation beam: sigma {:.2} mm ({how}); not applied ({}): it would shift {} detections by median {:.2} px, probe-init/T RMS {before:.3} -> {after:.3} mm",
+                e.sigma_mm,
+                e.reason.as_deref().unwrap_or("-"),
+                e.points,
+                e.median_shift_px
+            )
+        };
     }
     if let Some(u) = &out.run.sequential_uncertainty {
         uncertainty(&mut s, UncertaintyBasis::Sequential, &u.report, &u.uncertainty);

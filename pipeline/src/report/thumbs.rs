@@ -70,9 +70,16 @@ pub fn candidates(out: &RunOutput) -> Vec<Candidate> {
             continue;
         };
         for o in &s.observations {
-            let (Some(plane), Some(rel), Some(uv)) = (o.plane, o.image.as_ref(), o.uv) else {
+            let (Some(plane), Some(rel), Some(used)) = (o.plane, o.image.as_ref(), o.uv) else {
                 continue;
             };
+            // the detection as found (as for validation points); the stage may have used it
+            // corrected for the elevation beam
+            let uv = out
+                .tracks
+                .at_frame(folder, o.frame, plane)
+                .find_map(|t| t.uv)
+                .unwrap_or(used);
             c.push(Candidate {
                 kind: "stage residual",
                 stage: s.name.clone(),
