@@ -13,7 +13,8 @@
 //!
 //! One module per algorithm: [`filters`] (blurs, ridge filter), [`integral`] (box means at
 //! points), [`peaks`] (3x3 local maxima), [`region`] (flood fill with moments), [`hough`]
-//! (angle-restricted line Hough), [`subpixel`] (peak, line and edge fits), [`s_tip`], [`t_spot`]; [`frame`] holds the
+//! (angle-restricted line Hough), [`subpixel`] (peak, line and edge fits), [`s_tip`] (its evidence
+//! measurements, echo and acoustic shadow, in `s_evidence`), [`t_spot`]; [`frame`] holds the
 //! reusable `f32` buffers. Every detector takes a plain options struct with a documented `Default`
 //! and a scratch struct whose buffers are reused across frames; [`detect_batch_s`] /
 //! [`detect_batch_t`] run frames in parallel (rayon) with one scratch per worker thread, with results
@@ -30,6 +31,7 @@ pub mod integral;
 pub mod opencv_ref;
 pub mod peaks;
 pub mod region;
+mod s_evidence;
 pub mod s_tip;
 pub mod subpixel;
 mod t_evidence;

@@ -5,14 +5,22 @@
 //! lines and a shadow below it). The tip is where that echo ends. Steps:
 //! 1. Gaussian denoise; at half resolution, Hessian ridge strength restricted to roughly
 //!    horizontal ridges;
-//! 2. weighted Hough (half resolution) over the plausible angle range, a few candidate lines;
+//! 2. weighted Hough (half resolution) over the plausible angle range, a few candidate lines
+//!    (a peak whose votes a stronger line mostly explains is dropped: a bright short segment
+//!    peaks at several angles); a few more from the upper edges of dark regions (quarter
+//!    resolution) moved up by a needle diameter: the needle's shadow starts below its far wall,
+//!    and shows where its echo is lost in speckle;
 //! 3. per candidate: ridge points (column-wise subpixel peaks) and the intensity profile along the
 //!    line; the shaft is the bright run found by a change-point split; a robust TLS fit of the shaft's
 //!    ridge points gives the line; an erf (blurred step) fit of the profile along the refined line
 //!    gives the subpixel end point, refitted over a short window at the tip's own step (the
 //!    shaft's level drifts; a needle out of the plane fades before its end);
-//! 4. score from the shaft's brightness over its surroundings, the sharpness of its end, straightness
-//!    and length; the best candidate wins, preferring the topmost of parallel lines ending together
+//! 4. score (see `s_evidence`) from the shaft's brightness over its surroundings, the sharpness
+//!    of its end, straightness, length, entering from the border, reverberations and the
+//!    acoustic shadow below the shaft (darker than the same depths beyond the tip and above the
+//!    line, ending with it; it stands in for a weak echo); where the echo's end is unclear (weak,
+//!    or spread over several falls) the tip is the shadow's lateral end less its overshoot;
+//!    the best candidate wins, preferring the topmost of parallel lines ending together
 //!    (reverberations repeat the echo below the needle; compared on the refined lines);
 //!    with the tip end automatic (`tip_toward_positive_u: None`, the default) each line is read
 //!    both ways and the better reading kept (the shaft reaches the border on the entry side, the
@@ -24,6 +32,10 @@ use image::GrayImage;
 use crate::filters::{downsample2, gaussian_blur, gaussian_blur_gray, ridge_strength};
 use crate::frame::Plane;
 use crate::hough::{hough_lines, HoughLine, HoughOptions, HoughScratch};
+use crate::s_evidence::{
+    distinct_lines, entry_shadow, median, profile_at, same_line, score_reading, shadow_edge, shadow_enabled,
+    ReadingFacts, ShadowBuf,
+};
 use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, EdgeFit, Line2};
 use crate::Detection;
 
@@ -53,12 +65,41 @@ pub struct STipOptions {
     /// reaches the image border on the entry side and ends inside the image with a sharp falloff
     /// at the tip).
     pub tip_toward_positive_u: Option<bool>,
-    /// Hough peaks evaluated as candidates (default 6).
+    /// Hough lines evaluated as candidates (default 6): the strongest peaks whose votes are
+    /// mostly their own (not those of a stronger line crossing them at another angle).
     pub max_candidates: usize,
     /// Log-compression range of the display, dB over the 0..255 gray range (default 55). The end
     /// of the echo is fitted on amplitudes `10^(gray * range / 255 / 20)`: on log-compressed gray
     /// levels the blurred end would look longer than it is. 0: gray levels are taken as linear.
     pub display_range_db: f64,
+    /// Depths below the echo along the beam (`+v`) where the needle's acoustic shadow is
+    /// measured, pixels `(from, to)` (default `(40, 120)`: below the first reverberations,
+    /// which repeat the echo every needle diameter inside the shadow).
+    pub shadow_depth_px: (f64, f64),
+    /// Where the shadow's lateral end is searched, pixels before and after the echo's end along
+    /// the line (default `(5, 25)`: a weak echo may fade before the needle ends, its shadow
+    /// does not).
+    pub shadow_search_px: (f64, f64),
+    /// Echo contrast below which its end is not taken for the tip, noise levels: the smaller
+    /// of the shaft's and the end's contrast (default 2). The tip is then the shadow's lateral
+    /// end (if the shadow is at least `shadow_noise_levels` deep), less
+    /// `shadow_overshoot_radii` needle radii.
+    pub weak_echo_noise_levels: f64,
+    /// How far the shadow's lateral end lies beyond the tip along the line, in needle radii
+    /// (`axis_offset_px`). Default 0.8, measured on simulated frames: the simulator's needle
+    /// shadows a disc of its radius around each point of its axis, so its shadow overshoots the
+    /// tip by about a radius, less the beam's blur. A real bevelled tip overshoots less.
+    pub shadow_overshoot_radii: f64,
+    /// Extra candidate lines proposed by the upper edge of a shadow (the echo one needle
+    /// diameter, `2 axis_offset_px`, above it), for needles whose echo is lost in speckle
+    /// (default 2; 0: none).
+    pub shadow_candidates: usize,
+    /// Depth of the shadow below the shaft, in noise levels (gray-level SDs of the line's
+    /// surroundings), at which the shadow counts as half the evidence of a needle (default
+    /// 1.5; the evidence rises steeply, as `z^4 / (z^4 + z0^4)`: a tissue reflector's weak
+    /// shadow counts little). The shadow stands in for a weak echo, for reverberations and
+    /// for an echo that fades before the border. 0: the shadow is not used.
+    pub shadow_noise_levels: f64,
 }
 
 impl Default for STipOptions {
@@ -73,6 +114,12 @@ impl Default for STipOptions {
             tip_toward_positive_u: None,
             max_candidates: 6,
             display_range_db: 55.0,
+            shadow_depth_px: (40.0, 120.0),
+            shadow_search_px: (5.0, 25.0),
+            shadow_noise_levels: 1.5,
+            shadow_candidates: 2,
+            weak_echo_noise_levels: 2.0,
+            shadow_overshoot_radii: 0.8,
         }
     }
 }
@@ -85,6 +132,9 @@ pub struct SScratch {
     half: Plane,
     coarse: Plane,
     ridge: Plane,
+    /// Quarter-resolution image and its shadow-edge map.
+    quarter: Plane,
+    edge: Plane,
     hough: HoughScratch,
     /// The current line's column peaks by increasing `u`, and reversed.
     line_cols: Vec<ColumnPeak>,
@@ -94,6 +144,8 @@ pub struct SScratch {
     ts: Vec<f64>,
     ys: Vec<f64>,
     bg: Vec<f64>,
+    /// Buffers of the shadow measurements.
+    shadow: ShadowBuf,
     lut: Vec<f32>,
     /// The exponent factor `lut` was made for.
     lut_k: f64,
@@ -121,6 +173,9 @@ const SEARCH_HALF_PX: isize = 4;
 const MIN_TAIL_PX: f64 = 8.0;
 /// Half-length of the profile window for the edge fit, pixels.
 const EDGE_HALF_PX: f64 = 30.0;
+/// The shaft "reaches the border" if it starts within this arc length of the line's entry
+/// into the image, pixels.
+const MAX_ENTRY_GAP_PX: f64 = 20.0;
 
 /// Finds the needle tip (axis point) in an S-plane frame; `None` if no candidate scores at least
 /// `opts.min_score`.
@@ -170,13 +225,35 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
             opts.angle_range_deg.0.max(opts.angle_range_deg.1) + 2.0,
         ),
         vote_threshold: thr,
-        max_peaks: opts.max_candidates.max(1),
+        max_peaks: PEAKS_PER_CANDIDATE * opts.max_candidates.max(1),
         ..HoughOptions::default()
     };
-    let lines: Vec<HoughLine> = hough_lines(&scratch.ridge, &hopts, &mut scratch.hough)
+    let peaks = hough_lines(&scratch.ridge, &hopts, &mut scratch.hough);
+    let mut lines: Vec<HoughLine> = distinct_lines(&scratch.ridge, thr, &peaks, opts.max_candidates.max(1))
         .iter()
         .map(|l| l.rescaled(2.0, 0.5))
         .collect();
+    // A needle whose echo drowns in speckle still casts its shadow: the shadow's upper edge,
+    // one needle diameter below the echo, proposes the line too.
+    if shadow_enabled(opts) && opts.shadow_candidates > 0 {
+        // at quarter resolution: the shadow is a large structure
+        downsample2(&scratch.half, &mut scratch.quarter);
+        shadow_edge(&scratch.quarter, &mut scratch.edge);
+        let sopts = HoughOptions {
+            vote_threshold: vote_threshold(&scratch.edge),
+            max_peaks: opts.shadow_candidates,
+            ..hopts.clone()
+        };
+        let shift = 2.0 * opts.axis_offset_px + SHADOW_RAMP_PX;
+        for l in hough_lines(&scratch.edge, &sopts, &mut scratch.hough) {
+            let mut l = l.rescaled(4.0, 1.5);
+            // up by `shift` along v: the echo lies above the shadow's edge
+            l.rho_px -= shift * l.angle_deg.to_radians().cos();
+            if !lines.iter().any(|m| same_line(m, &l, w as f64)) {
+                lines.push(l);
+            }
+        }
+    }
     let mut cands: Vec<Candidate> = Vec::new();
     let dirs: &[bool] = match opts.tip_toward_positive_u {
         Some(true) => &[true],
@@ -227,6 +304,13 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
     scratch.cols = rev;
     cands
 }
+
+/// Where the shadow starts below the far wall (the transmission falls over a few samples),
+/// pixels.
+const SHADOW_RAMP_PX: f64 = 2.0;
+
+/// Hough peaks examined per candidate line: the strongest peaks may repeat one line.
+const PEAKS_PER_CANDIDATE: usize = 3;
 
 /// The best tip candidate whatever its score (for reporting the score of "not found" frames).
 pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Option<Detection> {
@@ -331,35 +415,6 @@ fn profile_lin(raw: &GrayImage, lut: &[f32], line: &Line2, t: f64) -> Option<f64
     Some(s / 5.0)
 }
 
-/// Sample of the smoothed image averaged over perpendicular offsets -1, 0, 1 px at arc length `t`.
-fn profile_at(img: &Plane, line: &Line2, t: f64) -> Option<f64> {
-    let (nu, nv) = (-line.dir.1, line.dir.0);
-    let (u, v) = line.at(t);
-    let mut s = 0.0;
-    for k in [-1.0, 0.0, 1.0] {
-        s += f64::from(img.sample(u + k * nu, v + k * nv)?);
-    }
-    Some(s / 3.0)
-}
-
-fn median(xs: &mut [f64]) -> f64 {
-    if xs.is_empty() {
-        return 0.0;
-    }
-    let m = xs.len() / 2;
-    xs.select_nth_unstable_by(m, f64::total_cmp);
-    xs[m]
-}
-
-/// Saturating evidence map `z^2 / (z^2 + z0^2)` for `z > 0`, else 0.
-fn sat(z: f64, z0: f64) -> f64 {
-    if z > 0.0 {
-        z * z / (z * z + z0 * z0)
-    } else {
-        0.0
-    }
-}
-
 /// Widest end (erf sigma, pixels) taken as one clean step: the lateral point-spread of the
 /// echo's end; wider fits span several falls.
 const MAX_STEP_WIDTH_PX: f64 = 4.0;
@@ -458,6 +513,9 @@ struct Reading {
     /// Arc length where the shaft starts, pixels.
     t_first: f64,
     entry: f64,
+    /// Where the echo does not reach the border: how much darker the shadow band is below the
+    /// line than above it between the border and the echo's start, gray levels (else NaN).
+    entry_shadow_gray: f64,
     /// Upper bound of the reading's score (the factors not known yet taken as 1).
     bound: f64,
 }
@@ -561,16 +619,30 @@ fn read_line(
     // tissue reflector ends inside the image).
     let c0 = cols[0];
     let t_entry = line.param((c0.u, line.v_at(c0.u).unwrap_or(c0.v)));
-    let entry = if t_first - t_entry < 20.0 { 1.0 } else { 0.4 };
+    let entry = if t_first - t_entry < MAX_ENTRY_GAP_PX {
+        1.0
+    } else {
+        0.4
+    };
+    // A needle whose echo fades toward the border still shadows the beams up to it.
+    let entry_shadow_gray = if entry < 1.0 && shadow_enabled(opts) {
+        entry_shadow(&s.smooth, &line, t_entry, t_first, opts.shadow_depth_px)
+    } else {
+        f64::NAN
+    };
+    // the entry factor can reach 1 with a shadow on the entry side
+    let entry_max = if entry_shadow_gray > 0.0 { 1.0 } else { entry };
     // The edge fit keeps the tip within the profile window, so the shaft is at most this long.
     let len_max = t_end0 + EDGE_HALF_PX - t_first;
-    let bound = inlier_frac.min(1.0).powi(2) * (len_max / (2.0 * opts.min_length_px)).clamp(0.0, 1.0) * entry;
+    let bound =
+        inlier_frac.min(1.0).powi(2) * (len_max / (2.0 * opts.min_length_px)).clamp(0.0, 1.0) * entry_max;
     Some(Reading {
         line,
         inlier_frac,
         t_end0,
         t_first,
         entry,
+        entry_shadow_gray,
         bound,
     })
 }
@@ -591,6 +663,7 @@ fn finish(
         t_end0,
         t_first,
         entry,
+        entry_shadow_gray,
         ..
     } = *r;
     // 4. subpixel end: erf fit of the profile along the refined line around the coarse end
@@ -626,110 +699,33 @@ fn finish(
     // the tip ends the echo inside the image: some background must follow it (a reading whose
     // "tip" is where the shaft leaves the image is the entry side read backwards)
     profile_at(img, &line, t_tip + MIN_TAIL_PX)?;
-    // 5. evidence: surroundings above the line (the side away from shadow and reverberations)
-    s.bg.clear();
-    let (nu, nv) = (-line.dir.1, line.dir.0); // normal pointing to +v (below) for a +u direction
-    let sign = if line.dir.0 >= 0.0 { -1.0 } else { 1.0 }; // toward -v (above the needle)
-    let mut t = t_first;
-    while t < t_tip {
-        let (u, v) = line.at(t);
-        for off in [8.0, 12.0, 16.0] {
-            if let Some(x) = img.sample(u + sign * off * nu, v + sign * off * nv) {
-                s.bg.push(f64::from(x));
-            }
-        }
-        t += 2.0;
-    }
-    let mut t = t_tip + 3.0 * edge.width + 2.0;
-    while let Some(y) = profile_at(img, &line, t) {
-        s.bg.push(y);
-        t += 2.0;
-        if t > t_tip + 200.0 {
-            break;
-        }
-    }
-    if s.bg.len() < 10 {
-        return None;
-    }
-    let bg_mean = s.bg.iter().sum::<f64>() / s.bg.len() as f64;
-    let bg_sd = (s.bg.iter().map(|x| (x - bg_mean).powi(2)).sum::<f64>() / s.bg.len() as f64)
-        .sqrt()
-        .max(1.0);
-    let mut shaft: Vec<f64> = Vec::new();
-    let mut t = t_first;
-    while t < t_tip - 2.0 * edge.width {
-        if let Some(y) = profile_at(img, &line, t) {
-            shaft.push(y);
-        }
-        t += 2.0;
-    }
-    let shaft_len = t_tip - t_first;
-    if shaft.len() < 5 || shaft_len < opts.min_length_px {
-        return None;
-    }
-    let shaft_med = median(&mut shaft);
-    let z_shaft = (shaft_med - bg_mean) / bg_sd;
-    let mean_gray = |a: f64, b: f64| {
-        let (mut acc, mut n) = (0.0, 0usize);
-        let mut t = a;
-        while t < b {
-            if let Some(y) = profile_at(img, &line, t) {
-                acc += y;
-                n += 1;
-            }
-            t += 1.0;
-        }
-        if n > 0 {
-            Some(acc / n as f64)
-        } else {
-            None
-        }
+    // 5. evidence and score
+    let facts = ReadingFacts {
+        line,
+        t_first,
+        t_tip,
+        edge_width: edge.width,
+        inlier_frac,
+        entry,
+        entry_shadow_gray,
     };
-    let gap = 2.0 * edge.width + 2.0;
-    let z_edge = match (
-        mean_gray(t_tip - gap - 20.0, t_tip - gap),
-        mean_gray(t_tip + gap, t_tip + gap + 20.0),
-    ) {
-        (Some(a), Some(b)) => (a - b) / bg_sd,
-        (Some(a), None) => (a - bg_mean) / bg_sd,
-        _ => 0.0,
-    };
-    let len_factor = (shaft_len / (2.0 * opts.min_length_px)).min(1.0);
-    let sharp = if edge.width > 8.0 { 8.0 / edge.width } else { 1.0 };
-    // Reverberations: the echo repeats one diameter (2 x axis offset) deeper along the beam.
-    let reverb = if opts.axis_offset_px > 0.0 {
-        let d = 2.0 * opts.axis_offset_px;
-        let (mut acc, mut n) = (0.0, 0usize);
-        let mut t = t_first;
-        while t < t_tip - 2.0 * edge.width {
-            let (u, v) = line.at(t);
-            if let Some(x) = img.sample(u, v + d) {
-                acc += f64::from(x);
-                n += 1;
-            }
-            t += 2.0;
+    let ev = score_reading(img, &facts, opts, &mut s.bg, &mut s.shadow)?;
+    let score = ev.score;
+    // A weak echo's end, or one spread over several falls, is not the tip's best estimate: the
+    // shadow's lateral end is, less the shadow's overshoot.
+    let mut tip = tip;
+    if ev.shadow_end.is_finite() {
+        let t = ev.shadow_end - opts.shadow_overshoot_radii * opts.axis_offset_px;
+        let p = line.at(t);
+        if p.0 >= -0.5
+            && p.1 >= -0.5
+            && p.0 <= w as f64 - 0.5
+            && p.1 <= h as f64 - 0.5
+            && profile_at(img, &line, t + MIN_TAIL_PX).is_some()
+        {
+            tip = p;
         }
-        let z_rev = if n > 0 {
-            (acc / n as f64 - bg_mean) / bg_sd
-        } else {
-            0.0
-        };
-        0.25 + 0.75 * sat(z_rev, 1.5)
-    } else {
-        1.0
-    };
-    // Brightness saturates early (a weak needle, faded out of the plane or at -16 dB, is still
-    // a needle), while the needle's own signs weigh more: entering from the border and
-    // reverberating below. A straight tissue reflector or a decoy lacks both (scores <= ~0.1
-    // however bright); speckle lines fail straightness. Measured on simulated sessions with
-    // hard cases: needle-free frames' best candidates score <= 0.28, now weak needles >= 0.3.
-    let score = sat(z_shaft, 1.2)
-        * sat(z_edge, 1.2)
-        * inlier_frac.min(1.0).powi(2)
-        * len_factor
-        * sharp
-        * entry
-        * reverb;
+    }
     Some(Candidate {
         tip,
         score,

@@ -132,7 +132,8 @@ pub struct DetectStats {
     pub wall_s: f64,
     /// Time spent reading and decoding frames, summed over workers, seconds.
     pub decode_s: f64,
-    /// Time spent in the detectors, summed over workers, seconds.
+    /// Time spent in the detectors, summed over workers, seconds (`s_plane` plus `t_plane`; the
+    /// copies timed for the floor are not in it).
     pub detect_s: f64,
     /// The S-plane frames' share of the detector time.
     pub s_plane: PlaneTime,
@@ -367,7 +368,6 @@ pub fn detect_jobs(
     progress.start(jobs.len());
     let started = Instant::now();
     let decode_ns = AtomicU64::new(0);
-    let detect_ns = AtomicU64::new(0);
     let unreadable = AtomicUsize::new(0);
     let (s_clock, t_clock) = (PlaneClock::default(), PlaneClock::default());
     // The costlier S frames go first and the cheaper T frames last, so that the last frames
@@ -388,11 +388,9 @@ pub fn detect_jobs(
                 let t0 = Instant::now();
                 let mut decoded = None;
                 let frame = with_frame(&job.path, |img| {
-                    let t1 = Instant::now();
-                    decoded = Some(t1);
+                    decoded = Some(Instant::now());
                     let clock = if job.plane == Plane::S { &s_clock } else { &t_clock };
                     let found = clock.run(img, || detect_frame(img, job.plane, opts, ss, ts));
-                    detect_ns.fetch_add(nanos(t1.elapsed()), Ordering::Relaxed);
                     (found, img.dimensions())
                 });
                 let decode_end = decoded.unwrap_or_else(Instant::now);
@@ -494,7 +492,7 @@ pub fn detect_jobs(
         recovered,
         wall_s: started.elapsed().as_secs_f64(),
         decode_s: decode_ns.into_inner() as f64 * 1e-9,
-        detect_s: detect_ns.into_inner() as f64 * 1e-9,
+        detect_s: s_clock.totals().detect_s + t_clock.totals().detect_s,
         s_plane: s_clock.totals(),
         t_plane: t_clock.totals(),
     };
@@ -534,7 +532,6 @@ pub fn detect_sequence(
         if chunk.is_empty() {
             break;
         }
-        let t1 = Instant::now();
         let found: Vec<Vec<(f64, f64, f64)>> = chunk
             .par_iter()
             .with_max_len(1)
@@ -546,7 +543,6 @@ pub fn detect_sequence(
                 r
             })
             .collect();
-        stats.detect_s += t1.elapsed().as_secs_f64();
         for spots in found {
             let frame = i64::try_from(index).unwrap_or(i64::MAX);
             let point = |uv, score| TrackPoint {
@@ -572,6 +568,7 @@ pub fn detect_sequence(
     progress.finish();
     stats.wall_s = started.elapsed().as_secs_f64();
     let times = clock.totals();
+    stats.detect_s = times.detect_s;
     match plane {
         Plane::S => stats.s_plane = times,
         Plane::T => stats.t_plane = times,
