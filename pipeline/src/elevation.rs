@@ -123,7 +123,7 @@ pub(crate) fn calibrate_with_elevation(
     let rows = pose_rows(session);
     // The objective: the probe-init/T registration of the first calibration's inliers, without
     // outlier rejection (a rejection that flips with sigma would make it jump).
-    let fixed = fixed_probe_init_t(&first, tracks);
+    let (fixed, n_fixed) = fixed_probe_init_t(&first, tracks);
     let plain = CalibrateOptions {
         registration: RegistrationOptions {
             max_rejection_rounds: 0,
@@ -131,11 +131,6 @@ pub(crate) fn calibrate_with_elevation(
         },
         ..quick.clone()
     };
-    let n_fixed = fixed
-        .points()
-        .iter()
-        .filter(|p| p.plane == Plane::T && p.uv.is_some())
-        .count();
     let rms = |sigma: f64| -> f64 {
         let corrected = corrected_tracks(&fixed, &rows, cal, sigma).0;
         run_probe_init(
@@ -234,8 +229,8 @@ pub(crate) fn calibrate_with_elevation(
 }
 
 /// `tracks` keeping, of probe-init's T-plane points, only the frames the first calibration's
-/// probe-init/T registration used.
-fn fixed_probe_init_t(first: &CalibrationRun, tracks: &Tracks) -> Tracks {
+/// probe-init/T registration used, and how many those are.
+fn fixed_probe_init_t(first: &CalibrationRun, tracks: &Tracks) -> (Tracks, usize) {
     let used: Vec<i64> = first
         .stages
         .iter()
@@ -243,13 +238,17 @@ fn fixed_probe_init_t(first: &CalibrationRun, tracks: &Tracks) -> Tracks {
         .flat_map(|s| s.observations.iter().filter(|o| o.inlier).map(|o| o.frame))
         .collect();
     let mut out = Tracks::new();
+    let mut kept = 0;
     for p in tracks.points() {
-        let keep = !(p.plane == Plane::T && p.stage.starts_with("probe-init")) || used.contains(&p.frame);
-        if keep {
+        let probe_init_t = p.plane == Plane::T && p.stage.starts_with("probe-init");
+        if probe_init_t && used.contains(&p.frame) && p.uv.is_some() {
+            kept += 1;
+        }
+        if !probe_init_t || used.contains(&p.frame) {
             out.push(p.clone());
         }
     }
-    out
+    (out, kept)
 }
 
 /// Pose rows by (stage, frame).
