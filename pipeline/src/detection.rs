@@ -377,8 +377,8 @@ pub fn detect_jobs(
     order.sort_by_key(|&i| jobs[i].plane != Plane::S);
     // One frame per rayon job: each takes milliseconds, and rayon's default split (a few
     // contiguous runs per thread, a run not stolen once started) left one worker idle while the
-    // other finished a run of the costlier S frames (measured: 2 threads 1.64-1.71x of 1 on the
-    // session bench, now see the README).
+    // other finished a run of the costlier S frames (session bench, 2 threads over 1: 1.64-1.71
+    // before, 1.93-1.98 after, in runs on a quiet machine).
     let mut indexed: Vec<(usize, JobOutcome)> = order
         .par_iter()
         .with_max_len(1)
