@@ -378,7 +378,7 @@ pub fn detect_jobs(
     // One frame per rayon job: each takes milliseconds, and rayon's default split (a few
     // contiguous runs per thread, a run not stolen once started) left one worker idle while the
     // other finished a run of the costlier S frames (session bench, 2 threads over 1: 1.64-1.71
-    // before, 1.93-1.98 after, in runs on a quiet machine).
+    // before, 1.78-1.98 after, in runs on a quiet machine).
     let mut indexed: Vec<(usize, JobOutcome)> = order
         .par_iter()
         .with_max_len(1)
