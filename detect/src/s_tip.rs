@@ -225,7 +225,7 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
             opts.angle_range_deg.0.max(opts.angle_range_deg.1) + 2.0,
         ),
         vote_threshold: thr,
-        max_peaks: PEAKS_PER_CANDIDATE * opts.max_candidates.max(1),
+        max_peaks: opts.max_candidates.max(1).saturating_mul(PEAKS_PER_CANDIDATE),
         ..HoughOptions::default()
     };
     let peaks = hough_lines(&scratch.ridge, &hopts, &mut scratch.hough);
