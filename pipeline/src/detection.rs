@@ -484,6 +484,7 @@ pub fn detect_jobs(
         }
         warnings.extend(o.warning);
     }
+    let (s_plane, t_plane) = (s_clock.totals(), t_clock.totals());
     let stats = DetectStats {
         frames: jobs.len(),
         found,
@@ -492,9 +493,9 @@ pub fn detect_jobs(
         recovered,
         wall_s: started.elapsed().as_secs_f64(),
         decode_s: decode_ns.into_inner() as f64 * 1e-9,
-        detect_s: s_clock.totals().detect_s + t_clock.totals().detect_s,
-        s_plane: s_clock.totals(),
-        t_plane: t_clock.totals(),
+        detect_s: s_plane.detect_s + t_plane.detect_s,
+        s_plane,
+        t_plane,
     };
     (tracks, warnings, stats)
 }

@@ -208,19 +208,20 @@ pub(crate) fn calibrate_with_elevation(
         match calibrate_tracks(session, &corrected, opts) {
             Ok(run) => run,
             Err(e) => {
+                let why = format!("the calibration of the corrected tracks failed: {e}");
+                notes.push(format!("no elevation correction: {why}"));
                 report.applied = false;
-                report.reason = Some(format!("the calibration of the corrected tracks failed: {e}"));
+                report.reason = Some(why);
                 calibrate_tracks(session, tracks, opts)?
             }
         }
     } else {
-        calibrate_tracks(session, tracks, opts)?
-    };
-    if let Some(why) = &report.reason {
-        if sigma_given.is_some() || report.reason.as_deref().is_some_and(|r| r.contains("failed")) {
+        // an estimate the data do not support is normal; a given sigma left unused is not
+        if let (Some(why), Some(_)) = (&report.reason, sigma_given) {
             notes.push(format!("no elevation correction: {why}"));
         }
-    }
+        calibrate_tracks(session, tracks, opts)?
+    };
     for n in notes {
         run.warnings.push(Warning::new(&session.root, None, n));
     }
@@ -310,11 +311,11 @@ fn offset_px(row: &PoseRow, cal: &Calibration, sigma_mm: f64) -> Option<(f64, f6
 fn minimise(f: &dyn Fn(f64) -> f64, lo: f64, hi: f64) -> f64 {
     let step = 0.25;
     let n = ((hi - lo) / step).round() as usize;
-    let best = (0..=n)
+    let (best, f_best) = (0..=n)
         .map(|i| lo + i as f64 * step)
         .map(|x| (x, f(x)))
         .min_by(|a, b| a.1.total_cmp(&b.1))
-        .map_or(lo, |(x, _)| x);
+        .unwrap_or((lo, f64::INFINITY));
     let (mut a, mut b) = ((best - step).max(lo), (best + step).min(hi));
     let g = 0.5 * (5f64.sqrt() - 1.0);
     let (mut c, mut d) = (b - g * (b - a), a + g * (b - a));
@@ -331,7 +332,7 @@ fn minimise(f: &dyn Fn(f64) -> f64, lo: f64, hi: f64) -> f64 {
         }
     }
     let x = 0.5 * (a + b);
-    if f(best) < f(x) {
+    if f_best < f(x) {
         best
     } else {
         x
