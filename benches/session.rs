@@ -85,9 +85,89 @@ fn pool(n: usize) -> rayon::ThreadPool {
         .expect("rayon pool")
 }
 
+/// A named pipeline run over the whole fixture (see [`interleaved`]).
+type Run<'a> = (String, Box<dyn Fn() + 'a>);
+
+/// Rounds of the interleaved measurement (see [`interleaved`]).
+const ROUNDS: usize = 15;
+
+/// Each pipeline once per round, in an order rotated from round to round, so that slow drifts of
+/// the host's speed (seconds to minutes here) hit every pipeline alike: prints each one's median
+/// frames/s and the median and range over rounds of the ratios taken within a round. Criterion's
+/// groups below time each pipeline on its own, seconds apart.
+fn interleaved(fx: &Fixture, runs: &[Run<'_>], ratios: &[(usize, usize, &str)]) {
+    let n = runs.len();
+    let mut secs = vec![Vec::with_capacity(ROUNDS); n];
+    for round in 0..ROUNDS + 1 {
+        for k in 0..n {
+            let i = (k + round) % n;
+            let t = std::time::Instant::now();
+            (runs[i].1)();
+            // round 0 warms up (page cache, pools, lazily built tables)
+            if round > 0 {
+                secs[i].push(t.elapsed().as_secs_f64());
+            }
+        }
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let frames = fx.jobs.len() as f64;
+    eprintln!(
+        "interleaved, {ROUNDS} rounds of {} frames (median frames/s):",
+        fx.jobs.len()
+    );
+    for (i, (name, _)) in runs.iter().enumerate() {
+        eprintln!("  {name:<28} {:8.1}", frames / median(secs[i].clone()));
+    }
+    for &(a, b, what) in ratios {
+        // time of b over time of a: the speed ratio of a to b, per round
+        let r: Vec<f64> = (0..ROUNDS).map(|k| secs[b][k] / secs[a][k]).collect();
+        let (lo, hi) = r
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(l, h), &x| (l.min(x), h.max(x)));
+        eprintln!(
+            "  {what:<44} median {:.2}  range {lo:.2}-{hi:.2}",
+            median(r.clone())
+        );
+    }
+}
+
 fn session(c: &mut Criterion) {
     let fx = fixture();
     let pools: Vec<(usize, rayon::ThreadPool)> = THREADS.iter().map(|&n| (n, pool(n))).collect();
+    {
+        let fx = &fx;
+        let mut runs: Vec<Run<'_>> = Vec::new();
+        for (n, p) in &pools {
+            runs.push((
+                format!("ours_decode+detect/{n}t"),
+                Box::new(move || {
+                    p.install(|| black_box(detect_jobs(&fx.jobs, &fx.opts, &NoProgress)));
+                }),
+            ));
+        }
+        #[allow(unused_mut)]
+        let mut ratios = vec![(1, 0, "ours 2t / ours 1t")];
+        #[cfg(feature = "opencv")]
+        {
+            for (n, p) in &pools {
+                runs.push((
+                    format!("opencv_imread+detect/{n}t"),
+                    Box::new(move || {
+                        p.install(|| black_box(cv::run(fx)));
+                    }),
+                ));
+            }
+            ratios.extend([
+                (3, 2, "opencv 2t / opencv 1t"),
+                (0, 2, "ours / opencv at 1t"),
+                (1, 3, "ours / opencv at 2t"),
+            ]);
+        }
+        interleaved(fx, &runs, &ratios);
+    }
     let mut g = c.benchmark_group("session_detect");
     g.sampling_mode(SamplingMode::Flat)
         .sample_size(10)
@@ -141,8 +221,26 @@ mod cv {
         mat
     }
 
-    pub fn session(g: &mut Group<'_>, fx: &Fixture, n: usize, p: &rayon::ThreadPool) {
+    /// The reference pipeline over every frame of `fx` on the current rayon pool (OpenCV's own
+    /// threading off), one frame per job as `detect_jobs` schedules ours; the number of frames
+    /// with a detection.
+    pub fn run(fx: &Fixture) -> usize {
         opencv::core::set_num_threads(1).expect("cv::setNumThreads");
+        let (s, t) = options(fx);
+        fx.jobs
+            .par_iter()
+            .with_max_len(1)
+            .map_init(CvScratch::default, |sc, j| {
+                let mat = imread(&j.path);
+                match j.plane {
+                    Plane::S => usize::from(cv_s_tip_mat(&mat, &s, sc).expect("opencv").is_some()),
+                    Plane::T => usize::from(!cv_t_spots_mat(&mat, &t, sc).expect("opencv").is_empty()),
+                }
+            })
+            .sum()
+    }
+
+    fn options(fx: &Fixture) -> (CvSTipOptions, CvTSpotOptions) {
         let s = CvSTipOptions {
             axis_offset_px: fx.opts.s.axis_offset_px,
             angle_range_deg: fx.opts.s.angle_range_deg,
@@ -155,27 +253,13 @@ mod cv {
             max_spots: fx.opts.t.max_spots,
             ..CvTSpotOptions::default()
         };
+        (s, t)
+    }
+
+    pub fn session(g: &mut Group<'_>, fx: &Fixture, n: usize, p: &rayon::ThreadPool) {
+        opencv::core::set_num_threads(1).expect("cv::setNumThreads");
         g.bench_function(format!("opencv_imread+detect/{n}t"), |b| {
-            b.iter(|| {
-                p.install(|| {
-                    // one frame per rayon job, as `detect_jobs` schedules ours
-                    let found: Vec<usize> = fx
-                        .jobs
-                        .par_iter()
-                        .with_max_len(1)
-                        .map_init(CvScratch::default, |sc, j| {
-                            let mat = imread(&j.path);
-                            match j.plane {
-                                Plane::S => {
-                                    usize::from(cv_s_tip_mat(&mat, &s, sc).expect("opencv").is_some())
-                                }
-                                Plane::T => cv_t_spots_mat(&mat, &t, sc).expect("opencv").len(),
-                            }
-                        })
-                        .collect();
-                    black_box(found)
-                })
-            })
+            b.iter(|| p.install(|| black_box(run(fx))))
         });
         g.bench_function(format!("opencv_imread_only/{n}t"), |b| {
             b.iter(|| {

@@ -1,47 +1,106 @@
 //! Strict local maxima of a 3x3 neighbourhood, a row at a time, branch-free (vectorised; AVX2
-//! when the CPU has it).
+//! when the CPU has it), as a bit mask whose set bits are walked directly (local maxima are
+//! sparse: a flag per pixel would be scanned mostly for zeros).
 
-/// `flags[i] = 1` where `mid[i + 1]` is a strict local maximum of its 3x3 neighbourhood in the
-/// rows `up`, `mid`, `dn` (ties resolved toward the first in scan order: strictly above the
-/// left and upper neighbours, at least the right and lower ones), else 0; `flags.len() + 2`
-/// pixels per row.
-pub fn local_max_flags(up: &[f32], mid: &[f32], dn: &[f32], flags: &mut [u32]) {
+/// Bit `i % 64` of `bits[i / 64]` is set where `mid[i + 1]` is a strict local maximum of its 3x3
+/// neighbourhood in the rows `up`, `mid`, `dn` (ties resolved toward the first in scan order:
+/// strictly above the left and upper neighbours, at least the right and lower ones), for
+/// `i < n`; `n + 2` pixels per row are read. `bits` is resized to `n.div_ceil(64)` words; bits
+/// from `n` on are clear.
+pub fn local_max_bits(up: &[f32], mid: &[f32], dn: &[f32], n: usize, bits: &mut Vec<u64>) {
+    bits.clear();
+    bits.resize(n.div_ceil(64), 0);
+    let (up, mid, dn) = (&up[..n + 2], &mid[..n + 2], &dn[..n + 2]);
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2 (checked just above).
-        unsafe { local_max_flags_avx2(up, mid, dn, flags) };
+        // SAFETY: the CPU supports AVX2 (checked just above); the rows hold `n + 2` values.
+        unsafe { local_max_bits_avx2(up, mid, dn, n, bits) };
         return;
     }
-    local_max_flags_portable(up, mid, dn, flags);
+    local_max_bits_portable(up, mid, dn, 0, n, bits);
 }
 
-/// [`local_max_flags`] compiled for AVX2 (the same code; 8 pixels per compare).
+/// Calls `f(i)` for every set bit `i` of `bits`, in increasing order.
+pub fn for_each_set_bit(bits: &[u64], mut f: impl FnMut(usize)) {
+    for (k, &word) in bits.iter().enumerate() {
+        let mut b = word;
+        while b != 0 {
+            f(64 * k + b.trailing_zeros() as usize);
+            b &= b - 1;
+        }
+    }
+}
+
+/// Whether `mid[i + 1]` is a strict local maximum (the test of [`local_max_bits`]).
+#[inline(always)]
+fn is_local_max(up: &[f32], mid: &[f32], dn: &[f32], i: usize) -> bool {
+    let c = mid[i + 1];
+    c > mid[i]
+        && c > up[i]
+        && c > up[i + 1]
+        && c > up[i + 2]
+        && c >= mid[i + 2]
+        && c >= dn[i]
+        && c >= dn[i + 1]
+        && c >= dn[i + 2]
+}
+
+/// The bits of `i` in `from..n` (scalar; the AVX2 path's remainder and the portable path).
+fn local_max_bits_portable(up: &[f32], mid: &[f32], dn: &[f32], from: usize, n: usize, bits: &mut [u64]) {
+    for i in from..n {
+        if is_local_max(up, mid, dn, i) {
+            bits[i / 64] |= 1 << (i % 64);
+        }
+    }
+}
+
+/// [`local_max_bits`] with AVX2: eight pixels per compare, their bits from one movemask.
+///
+/// # Safety
+/// AVX2 must be available; `up`, `mid` and `dn` hold at least `n + 2` values and `bits` at least
+/// `n.div_ceil(64)` words, all clear.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn local_max_flags_avx2(up: &[f32], mid: &[f32], dn: &[f32], flags: &mut [u32]) {
-    local_max_flags_portable(up, mid, dn, flags);
-}
-
-#[inline(always)]
-fn local_max_flags_portable(up: &[f32], mid: &[f32], dn: &[f32], flags: &mut [u32]) {
-    let n = flags.len();
-    let (m0, m1, m2) = (&mid[..n], &mid[1..n + 1], &mid[2..n + 2]);
-    let (a0, a1, a2) = (&up[..n], &up[1..n + 1], &up[2..n + 2]);
-    let (b0, b1, b2) = (&dn[..n], &dn[1..n + 1], &dn[2..n + 2]);
-    for i in 0..n {
-        let c = m1[i];
-        // (32-bit 0/1 arithmetic rather than `&&`: no branches and no narrowing of the compare
-        // masks, so the loop vectorises)
-        let above = u32::from(c > m0[i]) & u32::from(c > a0[i]) & u32::from(c > a1[i]) & u32::from(c > a2[i]);
-        let below =
-            u32::from(c >= m2[i]) & u32::from(c >= b0[i]) & u32::from(c >= b1[i]) & u32::from(c >= b2[i]);
-        flags[i] = above & below;
+unsafe fn local_max_bits_avx2(up: &[f32], mid: &[f32], dn: &[f32], n: usize, bits: &mut [u64]) {
+    use std::arch::x86_64::{
+        _mm256_and_ps, _mm256_cmp_ps, _mm256_loadu_ps, _mm256_movemask_ps, _CMP_GE_OQ, _CMP_GT_OQ,
+    };
+    let nb = n - n % 8;
+    let (a, m, d) = (up.as_ptr(), mid.as_ptr(), dn.as_ptr());
+    let mut i = 0;
+    while i < nb {
+        // SAFETY: `i + 8 + 2 <= n + 2` values of each row (caller's contract); unaligned loads.
+        let mask = unsafe {
+            let c = _mm256_loadu_ps(m.add(i + 1));
+            let gt = |p: *const f32| _mm256_cmp_ps::<_CMP_GT_OQ>(c, _mm256_loadu_ps(p));
+            let ge = |p: *const f32| _mm256_cmp_ps::<_CMP_GE_OQ>(c, _mm256_loadu_ps(p));
+            let above = _mm256_and_ps(
+                _mm256_and_ps(gt(m.add(i)), gt(a.add(i))),
+                _mm256_and_ps(gt(a.add(i + 1)), gt(a.add(i + 2))),
+            );
+            let below = _mm256_and_ps(
+                _mm256_and_ps(ge(m.add(i + 2)), ge(d.add(i))),
+                _mm256_and_ps(ge(d.add(i + 1)), ge(d.add(i + 2))),
+            );
+            _mm256_movemask_ps(_mm256_and_ps(above, below)) as u32 as u64
+        };
+        // eight-bit groups never straddle a word (64 is a multiple of 8)
+        bits[i / 64] |= mask << (i % 64);
+        i += 8;
     }
+    local_max_bits_portable(up, mid, dn, nb, n, bits);
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_rng::Rng;
+
+    fn set_bits(bits: &[u64]) -> Vec<usize> {
+        let mut v = Vec::new();
+        for_each_set_bit(bits, |i| v.push(i));
+        v
+    }
 
     #[test]
     fn strict_maxima_with_ties_to_the_first_in_scan_order() {
@@ -49,13 +108,40 @@ mod tests {
         let up = [0.0f32, 1.0, 2.0, 1.0, 0.0, 0.0, 0.0];
         let mid = [0.0f32, 2.0, 5.0, 2.0, 3.0, 3.0, 0.0];
         let dn = [0.0f32, 1.0, 2.0, 1.0, 0.0, 0.0, 0.0];
-        let mut flags = [9u32; 5];
-        local_max_flags(&up, &mid, &dn, &mut flags);
-        // flags[i] is about mid[i + 1]: the peak (column 2) and the first of the tie (column 4)
-        assert_eq!(flags, [0, 1, 0, 1, 0]);
+        let mut bits = vec![u64::MAX; 3];
+        local_max_bits(&up, &mid, &dn, 5, &mut bits);
+        // bit i is about mid[i + 1]: the peak (column 2) and the first of the tie (column 4)
+        assert_eq!(bits, [0b01010]);
+        assert_eq!(set_bits(&bits), [1, 3]);
         // equal to the pixel above: not a strict maximum
         let up2 = [0.0f32, 1.0, 5.0, 1.0, 0.0, 0.0, 0.0];
-        local_max_flags(&up2, &mid, &dn, &mut flags);
-        assert_eq!(flags[1], 0);
+        local_max_bits(&up2, &mid, &dn, 5, &mut bits);
+        assert_eq!(set_bits(&bits), [3]);
+    }
+
+    #[test]
+    fn vector_path_matches_the_scalar_test_on_every_length() {
+        // coarse levels make ties and plateaus common; NaN is never a maximum
+        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        for n in [0usize, 1, 7, 8, 9, 63, 64, 65, 130, 638] {
+            let mut row = || -> Vec<f32> {
+                (0..n + 2)
+                    .map(|_| {
+                        let x = rng.next();
+                        if x < 0.01 {
+                            f32::NAN
+                        } else {
+                            (x * 4.0).floor() as f32
+                        }
+                    })
+                    .collect()
+            };
+            let (up, mid, dn) = (row(), row(), row());
+            let mut bits = Vec::new();
+            local_max_bits(&up, &mid, &dn, n, &mut bits);
+            assert_eq!(bits.len(), n.div_ceil(64));
+            let want: Vec<usize> = (0..n).filter(|&i| is_local_max(&up, &mid, &dn, i)).collect();
+            assert_eq!(set_bits(&bits), want, "n = {n}");
+        }
     }
 }

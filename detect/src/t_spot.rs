@@ -29,7 +29,7 @@ use image::GrayImage;
 use crate::filters::gaussian_blur_gray;
 use crate::frame::Plane;
 use crate::integral::{integral_image, IntegralImage};
-use crate::peaks::local_max_flags;
+use crate::peaks::{for_each_set_bit, local_max_bits};
 use crate::region::{flood, FloodScratch};
 use crate::t_evidence::{beam_profile, needle_shadow, reverberations, ShadowWindow};
 use crate::Detection;
@@ -176,7 +176,7 @@ pub struct TScratch {
     tmp: Plane,
     smooth: Plane,
     integral: IntegralImage,
-    flags: Vec<u32>,
+    bits: Vec<u64>,
     peaks: Vec<(f32, usize, usize)>,
     flood: FloodScratch,
     ring: Vec<f64>,
@@ -222,21 +222,18 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
     let thr = (3.0 * noise) as f32;
     s.peaks.clear();
     let n = w - 2;
-    s.flags.clear();
-    s.flags.resize(n, 0);
     for v in 1..h - 1 {
         let (up, mid, dn) = (s.smooth.row(v - 1), s.smooth.row(v), s.smooth.row(v + 1));
-        // strict local maxima (ties resolved toward the first in scan order), branch-free over
-        // equal-length slices (vectorised); then the height over the background at those few
-        local_max_flags(up, mid, dn, &mut s.flags[..n]);
-        let m1 = &mid[1..n + 1];
-        for (i, _) in s.flags.iter().enumerate().filter(|(_, &f)| f != 0) {
+        // strict local maxima (ties resolved toward the first in scan order), branch-free
+        // (vectorised); then the height over the background at those few
+        local_max_bits(up, mid, dn, n, &mut s.bits);
+        for_each_set_bit(&s.bits, |i| {
             let u = i + 1;
-            let r = m1[i] - back(u, v);
+            let r = mid[u] - back(u, v);
             if r > thr {
                 s.peaks.push((r, u, v));
             }
-        }
+        });
     }
     s.peaks
         .sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then((a.2, a.1).cmp(&(b.2, b.1))));
