@@ -25,7 +25,6 @@ use thiserror::Error;
 use truscal_geometry::calibration::{Calibration, PlaneCalibration};
 use truscal_geometry::circle_fit::{fit_circle, CircleFitOptions};
 use truscal_geometry::joint::JointOptions;
-use truscal_geometry::kinematics::{base_to_plane, pixel_to_base};
 use truscal_geometry::line_fit::{fit_line, LineFit, LineFitOptions};
 use truscal_geometry::metrics::{error_stats, ErrorStats};
 use truscal_geometry::pivot::{pivot_calibrate, PivotOptions};
@@ -40,16 +39,13 @@ use crate::refine::{
 };
 use crate::session::{PoseRow, Session, Stage, StageKind};
 use crate::tracks::Tracks;
+use crate::validation::run_validation;
+pub use crate::validation::{ValidationPoint, ValidationResult, MAX_TIP_ELEVATION_MM};
 
 /// Motor readings closer to zero than this (mm or degrees) count as "at the initial position"
 /// (recorded motor values carry encoder noise of about 0.01 mm / 0.01 deg); a stage that
 /// assumes a motor at zero leaves out, with a warning, the states further off.
 pub const MOTOR_ZERO_TOLERANCE: f64 = 0.1;
-
-/// Validation frames whose kinematic tip lies further than this off the imaged plane (mm) show
-/// the needle's axis crossing, not its tip (the elevation beam is about 1 mm wide), and are
-/// left out of the tip error.
-pub const MAX_TIP_ELEVATION_MM: f64 = 3.0;
 
 /// Options of the calibration run; each solver's own options inside.
 #[derive(Debug, Clone)]
@@ -177,11 +173,11 @@ pub enum CalibrateError {
 
 /// One observation: a recorded state with a pose pair and the pixel where the needle was seen.
 #[derive(Debug, Clone, Copy)]
-struct Observation<'a> {
-    row: &'a PoseRow,
-    right: RightFlangeToBase,
-    left: LeftFlangeToBase,
-    uv: (f64, f64),
+pub(crate) struct Observation<'a> {
+    pub(crate) row: &'a PoseRow,
+    pub(crate) right: RightFlangeToBase,
+    pub(crate) left: LeftFlangeToBase,
+    pub(crate) uv: (f64, f64),
 }
 
 /// One state a stage's solver saw.
@@ -236,35 +232,6 @@ impl StageResult {
             .map(|o| o.frame)
             .collect()
     }
-}
-
-/// The tip error of one validation state's frame.
-#[derive(Debug, Clone, Serialize)]
-pub struct ValidationPoint {
-    /// Frame id.
-    pub frame: i64,
-    /// The plane the tip was seen in.
-    pub plane: Plane,
-    /// `|B_T_R P(d_n) - B_T_L L_T_img(d_p, theta) p|`, mm.
-    pub error_mm: f64,
-    /// The tip from the needle's kinematics, in `B`, mm.
-    pub tip_kinematic_mm: [f64; 3],
-    /// The tip seen in the image through the probe's kinematics, in `B`, mm.
-    pub tip_image_mm: [f64; 3],
-}
-
-/// The system error of one validation state.
-#[derive(Debug, Clone, Serialize)]
-pub struct ValidationResult {
-    /// The state's stage folder, e.g. `validation/combined`.
-    pub stage: String,
-    /// MAE / RMSE / SD over its frames.
-    pub stats: ErrorStats,
-    /// Per-frame errors.
-    pub points: Vec<ValidationPoint>,
-    /// Frames left out because the kinematic tip lies more than [`MAX_TIP_ELEVATION_MM`] off
-    /// the imaged plane (the needle's axis crossing is seen there, not its tip).
-    pub axis_crossing_views: usize,
 }
 
 /// Everything a calibration run produced.
@@ -333,7 +300,7 @@ fn required<'a>(
 
 /// The rows of `stage` with both poses and a found needle in `plane` (the first, best point
 /// of the frame), leaving out with a warning the rows whose motors `must_be_zero` are not at zero.
-fn observations<'a>(
+pub(crate) fn observations<'a>(
     stage: &'a Stage,
     tracks: &Tracks,
     plane: Plane,
@@ -385,7 +352,7 @@ fn observations<'a>(
 }
 
 #[derive(Debug, Clone, Copy)]
-enum Motor {
+pub(crate) enum Motor {
     Needle,
     ProbeTranslation,
     ProbeRotation,
@@ -692,62 +659,6 @@ fn run_probe_rotation(
         detail,
     );
     Ok(((fit.axis, fit.center_mm), result))
-}
-
-/// The system error of every validation state.
-fn run_validation(
-    session: &Session,
-    tracks: &Tracks,
-    cal: &Calibration,
-    warnings: &mut Vec<Warning>,
-) -> Vec<ValidationResult> {
-    let mut out = Vec::new();
-    for stage in session.stages_of(StageKind::Validation) {
-        let mut points = Vec::new();
-        let mut skipped = 0;
-        for plane in Plane::ALL {
-            let Some(pc) = cal.planes.get(&plane) else {
-                continue;
-            };
-            let (_, obs) = observations(stage, tracks, plane, &[], warnings);
-            for o in obs {
-                let motors = o.row.motors.state();
-                let kin = cal.needle.tip_in_base(&o.right, motors.needle_mm);
-                // A needle passing through the plane with its tip well beyond it shows its
-                // axis crossing, not its tip: no tip to compare.
-                let elevation = base_to_plane(&o.left, &cal.probe, &pc.image_to_flange, &motors, &kin).z;
-                if elevation.abs() > MAX_TIP_ELEVATION_MM {
-                    skipped += 1;
-                    continue;
-                }
-                let seen = pixel_to_base(
-                    &o.left,
-                    &cal.probe,
-                    &pc.image_to_flange,
-                    &pc.spacing,
-                    &motors,
-                    o.uv.0,
-                    o.uv.1,
-                );
-                points.push(ValidationPoint {
-                    frame: o.row.frame,
-                    plane,
-                    error_mm: (kin - seen).norm(),
-                    tip_kinematic_mm: [kin.x, kin.y, kin.z],
-                    tip_image_mm: [seen.x, seen.y, seen.z],
-                });
-            }
-        }
-        points.sort_by_key(|p| (p.frame, p.plane));
-        let errors: Vec<f64> = points.iter().map(|p| p.error_mm).collect();
-        out.push(ValidationResult {
-            stage: stage.name.clone(),
-            stats: error_stats(&errors),
-            points,
-            axis_crossing_views: skipped,
-        });
-    }
-    out
 }
 
 /// Runs the five procedures in order and the validation on `session` with the pixel `tracks`,

@@ -22,3 +22,4 @@ pub mod session;
 pub mod sweep;
 pub mod tracks;
 pub mod truth;
+mod validation;
