@@ -96,3 +96,90 @@ fn stats_print_throughput_shares_and_the_copy_floor() {
         assert!(ms > 0.0 && ratio > 1.0, "{line}");
     }
 }
+
+/// `truscal evaluate` on the fixtures: `frames.csv` holds every labelled image once, its labels
+/// are those of labels.csv, its errors are the distances between label and detection, the
+/// outcomes agree with the fields, rows run worst first per plane, and the printed found counts
+/// are those of the file.
+#[test]
+fn evaluate_writes_every_frame_with_its_label_detection_and_error() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("eval");
+    let o = Command::new(env!("CARGO_BIN_EXE_truscal"))
+        .args(["evaluate", "fixtures/sim", "--quiet", "--worst", "2", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run truscal");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let labels = std::fs::read_to_string("fixtures/sim/labels.csv").expect("labels");
+    let want: HashMap<String, Option<(f64, f64)>> = labels
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let uv = f[2].parse::<f64>().ok().zip(f[3].parse::<f64>().ok());
+            (f[0].to_string(), uv)
+        })
+        .collect();
+    let csv = std::fs::read_to_string(out.join("frames.csv")).expect("frames.csv");
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("stage,image,plane,outcome,label_u,label_v,u,v,error_px,error_mm")
+    );
+    let num = |s: &str| s.parse::<f64>().ok();
+    let mut seen = HashMap::new();
+    let mut found: HashMap<String, usize> = HashMap::new();
+    let mut last_err: HashMap<String, f64> = HashMap::new();
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        assert_eq!(f.len(), 10, "{l}");
+        let image = f[1].to_string();
+        let label = num(f[4]).zip(num(f[5]));
+        let det = num(f[6]).zip(num(f[7]));
+        assert_eq!(label, want[&image], "{image}: label as in labels.csv");
+        assert!(
+            image.starts_with(&format!("{}/", f[2])),
+            "{image} in plane {}",
+            f[2]
+        );
+        let outcome = match (label.is_some(), det.is_some()) {
+            (true, true) => "hit",
+            (true, false) => "miss",
+            (false, true) => "false-positive",
+            (false, false) => "empty",
+        };
+        assert_eq!(f[3], outcome, "{l}");
+        if let (Some(a), Some(b)) = (label, det) {
+            let e = num(f[8]).expect("error_px");
+            assert!((e - (a.0 - b.0).hypot(a.1 - b.1)).abs() < 1e-9, "{l}");
+            // hits run by decreasing error within a plane (after misses and false positives)
+            let prev = last_err.insert(f[2].to_string(), e).unwrap_or(f64::INFINITY);
+            assert!(e <= prev, "{l}: not worst first");
+            *found.entry(f[2].to_string()).or_default() += 1;
+        } else {
+            assert!(f[8].is_empty(), "{l}");
+        }
+        assert!(seen.insert(image.clone(), ()).is_none(), "{image} twice");
+    }
+    assert_eq!(seen.len(), want.len(), "every labelled image once");
+    // the printed table's found counts are the file's hits
+    for plane in ["S", "T"] {
+        let row = stdout
+            .lines()
+            .find(|l| l.starts_with(&format!("{plane} ")))
+            .expect("table row");
+        let cols: Vec<&str> = row.split_whitespace().collect();
+        assert_eq!(cols[2].parse::<usize>().ok(), found.get(plane).copied(), "{row}");
+    }
+    // at most --worst overlays per plane
+    let overlays = std::fs::read_dir(&out)
+        .expect("out dir")
+        .filter(|e| {
+            e.as_ref()
+                .is_ok_and(|e| e.file_name().to_string_lossy().starts_with("worst_"))
+        })
+        .count();
+    assert!((1..=4).contains(&overlays), "{overlays} overlays");
+}

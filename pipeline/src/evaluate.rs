@@ -109,7 +109,7 @@ pub fn labelled_session(session: &Session) -> LabelledSet {
     set
 }
 
-/// One frame's outcome, for listing the worst.
+/// One frame's outcome.
 #[derive(Debug, Clone, Serialize)]
 pub struct FrameOutcome {
     /// Stage (or folder) name.
@@ -147,8 +147,9 @@ pub struct PlaneEvaluation {
     pub max_px: f64,
     /// Pixel spacing used for the millimetre figures (mean of sx, sy), when known.
     pub mm_per_px: Option<f64>,
-    /// Frames, worst first (misses and false positives before the largest errors).
-    pub worst: Vec<FrameOutcome>,
+    /// Every frame, worst first: misses and false positives, then by decreasing error, then
+    /// needle-free frames left empty (in set order among equals).
+    pub frames: Vec<FrameOutcome>,
 }
 
 impl PlaneEvaluation {
@@ -185,9 +186,8 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
     }
 }
 
-/// Compares the detections in `tracks` with the set's labels, per plane; `worst` keeps at
-/// most `keep_worst` frames per plane.
-pub fn evaluate(set: &LabelledSet, tracks: &Tracks, keep_worst: usize) -> Vec<PlaneEvaluation> {
+/// Compares the detections in `tracks` with the set's labels, per plane.
+pub fn evaluate(set: &LabelledSet, tracks: &Tracks) -> Vec<PlaneEvaluation> {
     let mut by_plane: BTreeMap<Plane, Vec<FrameOutcome>> = BTreeMap::new();
     for (job, label) in set.jobs.iter().zip(&set.labels) {
         let key = image_key(&job.image);
@@ -220,13 +220,14 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks, keep_worst: usize) -> Vec<Pl
                 .count();
             let mut errors: Vec<f64> = frames.iter().filter_map(|f| f.error_px).collect();
             errors.sort_by(f64::total_cmp);
-            // Misses and false positives first, then by error.
+            // Misses and false positives first, then by error (a stable sort: set order among
+            // equals), then the frames correctly left empty.
             let badness = |f: &FrameOutcome| match (f.label.is_some(), f.detection.is_some()) {
                 (true, false) | (false, true) => f64::INFINITY,
-                _ => f.error_px.unwrap_or(0.0),
+                (true, true) => f.error_px.unwrap_or(0.0),
+                (false, false) => -1.0,
             };
             frames.sort_by(|a, b| badness(b).total_cmp(&badness(a)));
-            frames.truncate(keep_worst);
             let mm_per_px: Option<f64> = set
                 .config
                 .spacing(plane)
@@ -241,10 +242,56 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks, keep_worst: usize) -> Vec<Pl
                 p95_px: quantile(&errors, 0.95),
                 max_px: errors.last().copied().unwrap_or(f64::NAN),
                 mm_per_px,
-                worst: frames,
+                frames,
             }
         })
         .collect()
+}
+
+/// What became of a frame: `hit` (labelled and detected), `miss` (labelled, not detected),
+/// `false-positive` (needle-free, detected) or `empty` (needle-free, not detected).
+pub fn outcome(f: &FrameOutcome) -> &'static str {
+    match (f.label.is_some(), f.detection.is_some()) {
+        (true, true) => "hit",
+        (true, false) => "miss",
+        (false, true) => "false-positive",
+        (false, false) => "empty",
+    }
+}
+
+/// Every frame of `evals` as CSV, plane by plane, worst first: header
+/// `stage,image,plane,outcome,label_u,label_v,u,v,error_px,error_mm` (pixels; millimetres
+/// through the plane's mean spacing when known; empty fields where there is nothing).
+pub fn frames_csv(evals: &[PlaneEvaluation]) -> String {
+    let mut w = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    // Writing records to a Vec cannot fail.
+    let _ = w.write_record([
+        "stage", "image", "plane", "outcome", "label_u", "label_v", "u", "v", "error_px", "error_mm",
+    ]);
+    let num = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
+    for e in evals {
+        for f in &e.frames {
+            let (lu, lv) = f.label.unzip();
+            let (u, v) = f.detection.unzip();
+            let rec = [
+                f.stage.clone(),
+                f.image.clone(),
+                e.plane.to_string(),
+                outcome(f).to_string(),
+                num(lu),
+                num(lv),
+                num(u),
+                num(v),
+                num(f.error_px),
+                num(f.error_px.zip(e.mm_per_px).map(|(px, s)| px * s)),
+            ];
+            let _ = w.write_record(&rec);
+        }
+    }
+    let bytes = w.into_inner().unwrap_or_default();
+    String::from_utf8_lossy(&bytes).into_owned()
 }
 
 #[cfg(test)]

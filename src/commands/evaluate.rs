@@ -4,9 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use truscal_pipeline::atomic::write_atomic;
 use truscal_pipeline::atomic::OutputDir;
 use truscal_pipeline::detection::detect_jobs;
-use truscal_pipeline::evaluate::{evaluate, labelled_folder, labelled_session, PlaneEvaluation};
+use truscal_pipeline::evaluate::{evaluate, frames_csv, labelled_folder, labelled_session, PlaneEvaluation};
 use truscal_pipeline::overlay::overlay;
 use truscal_pipeline::session::{load_frame, load_session};
 
@@ -19,7 +20,8 @@ pub struct Args {
     /// A folder of images with labels.csv (and optionally session.toml), or a session folder
     /// whose stages carry labels.csv.
     pub dir: PathBuf,
-    /// Folder for the worst frames' overlays (label: green circle, detection: red cross);
+    /// Folder for `frames.csv` (every frame's label, detection, error and outcome, worst
+    /// first) and the worst frames' overlays (label: green circle, detection: red cross);
     /// files of an earlier evaluation there are replaced.
     #[arg(long, default_value = "truscal-evaluate")]
     pub out: PathBuf,
@@ -77,19 +79,26 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     for w in set.warnings.iter().chain(&warnings) {
         eprintln!("warning: {w}");
     }
-    let evals = evaluate(&set, &tracks, args.worst);
+    let evals = evaluate(&set, &tracks);
     println!("{}", summary::detect_stats(&stats));
     print!("{}", table(&evals));
     let out = OutputDir::prepare(&args.out, true)?;
+    let csv_path = out.path("frames.csv")?;
+    write_atomic(&csv_path, frames_csv(&evals).as_bytes())?;
+    println!("every frame's outcome in {}", csv_path.display());
     let mut written = 0;
     for e in &evals {
-        for (rank, f) in e.worst.iter().enumerate() {
+        // worst first; frames correctly left empty are not worth a picture
+        let bad = e
+            .frames
+            .iter()
+            .filter(|f| f.label.is_some() || f.detection.is_some());
+        for (rank, f) in bad.take(args.worst).enumerate() {
             let Ok(frame) = load_frame(&f.path) else { continue };
             let img = overlay(&frame, f.label, f.detection.as_slice());
             let err = f
                 .error_px
                 .map_or_else(|| "miss".to_string(), |x| format!("{x:.1}px"));
-            // stage and image name (without its extension) identify the frame
             // stage and image name (without its extension) identify the frame; stages such
             // as `validation/needle-translation` hold a path separator
             let image = f.image.strip_suffix(".png").unwrap_or(&f.image);
