@@ -173,6 +173,8 @@ fn evaluate_writes_every_frame_with_its_label_detection_and_error() {
         let cols: Vec<&str> = row.split_whitespace().collect();
         assert_eq!(cols[2].parse::<usize>().ok(), found.get(plane).copied(), "{row}");
     }
+    let svg = std::fs::read_to_string(out.join("errors.svg")).expect("errors.svg");
+    assert!(svg.starts_with("<svg") && svg.contains("S: ") && svg.contains("T: "));
     // at most --worst overlays per plane
     let overlays = std::fs::read_dir(&out)
         .expect("out dir")

@@ -9,6 +9,7 @@ use truscal_pipeline::atomic::OutputDir;
 use truscal_pipeline::detection::detect_jobs;
 use truscal_pipeline::evaluate::{evaluate, frames_csv, labelled_folder, labelled_session, PlaneEvaluation};
 use truscal_pipeline::overlay::overlay;
+use truscal_pipeline::report::evaluation_figure;
 use truscal_pipeline::session::{load_frame, load_session};
 
 use super::progress::Bar;
@@ -21,7 +22,7 @@ pub struct Args {
     /// whose stages carry labels.csv.
     pub dir: PathBuf,
     /// Folder for `frames.csv` (every frame's label, detection, error and outcome, worst
-    /// first) and the worst frames' overlays (label: green circle, detection: red cross);
+    /// first), `errors.svg` (each plane's error distribution) and the worst frames' overlays (label: green circle, detection: red cross);
     /// files of an earlier evaluation there are replaced.
     #[arg(long, default_value = "truscal-evaluate")]
     pub out: PathBuf,
@@ -86,6 +87,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let csv_path = out.path("frames.csv")?;
     write_atomic(&csv_path, frames_csv(&evals).as_bytes())?;
     println!("every frame's outcome in {}", csv_path.display());
+    match evaluation_figure(&evals) {
+        Ok(svg) => {
+            let path = out.write("errors.svg", svg.as_bytes())?;
+            println!("error distribution per plane in {}", path.display());
+        }
+        Err(why) => eprintln!("warning: no error figure: {why}"),
+    }
     let mut written = 0;
     for e in &evals {
         // worst first; frames correctly left empty are not worth a picture

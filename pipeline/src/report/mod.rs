@@ -25,6 +25,7 @@
 //! degrees with 3.
 
 mod chart;
+mod evaluation;
 mod html;
 mod plots;
 mod robustness;
@@ -33,6 +34,8 @@ mod thumbs;
 mod uncertainty;
 
 use std::fmt::Write as _;
+
+pub use evaluation::evaluation_figure;
 
 use crate::error::PipelineError;
 use crate::run::RunOutput;
