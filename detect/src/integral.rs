@@ -72,13 +72,68 @@ pub fn integral_image(frame: &GrayImage, dst: &mut IntegralImage) {
         let above = &above[v * stride..];
         let row = &mut rest[..stride];
         row[0] = 0;
-        // this row's running sum plus the table row above
-        let mut run = 0u32;
-        for ((o, &a), &x) in row[1..].iter_mut().zip(&above[1..]).zip(&raw[v * w..(v + 1) * w]) {
-            run += u32::from(x);
-            *o = a + run;
-        }
+        table_row(&above[1..], &raw[v * w..(v + 1) * w], &mut row[1..]);
     }
+}
+
+/// `out[i] = above[i] + px[0] + ... + px[i]` (this row's running sum plus the table row above);
+/// the three slices have one length.
+fn table_row(above: &[u32], px: &[u8], out: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        unsafe { table_row_avx2(above, px, out) };
+        return;
+    }
+    table_row_from(above, px, out, 0, 0);
+}
+
+/// [`table_row`] from index `from` on, the running sum so far being `run` (scalar: a serial
+/// chain of adds).
+fn table_row_from(above: &[u32], px: &[u8], out: &mut [u32], from: usize, mut run: u32) {
+    for ((o, &a), &x) in out[from..].iter_mut().zip(&above[from..]).zip(&px[from..]) {
+        run += u32::from(x);
+        *o = a + run;
+    }
+}
+
+/// [`table_row`] with AVX2: the running sum of eight pixels at a time as an in-register prefix
+/// sum (shifts and adds within the 128-bit halves, then the low half's total into the high
+/// one), plus the total so far; exact integers, so the same table as the scalar code.
+///
+/// # Safety
+/// AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn table_row_avx2(above: &[u32], px: &[u8], out: &mut [u32]) {
+    use std::arch::x86_64::{
+        __m128i, __m256i, _mm256_add_epi32, _mm256_cvtepu8_epi32, _mm256_extract_epi32, _mm256_loadu_si256,
+        _mm256_permute2x128_si256, _mm256_permutevar8x32_epi32, _mm256_set1_epi32, _mm256_setzero_si256,
+        _mm256_shuffle_epi32, _mm256_slli_si256, _mm256_storeu_si256, _mm_loadl_epi64,
+    };
+    let n = out.len().min(above.len()).min(px.len());
+    let nb = n - n % 8;
+    let last = _mm256_set1_epi32(7);
+    let mut carry = _mm256_setzero_si256();
+    let mut i = 0;
+    while i < nb {
+        // SAFETY: `i + 8 <= n` elements of each slice; unaligned loads and stores.
+        unsafe {
+            let mut x = _mm256_cvtepu8_epi32(_mm_loadl_epi64(px.as_ptr().add(i).cast::<__m128i>()));
+            x = _mm256_add_epi32(x, _mm256_slli_si256::<4>(x));
+            x = _mm256_add_epi32(x, _mm256_slli_si256::<8>(x));
+            // the low half's total (its element 3) added to every element of the high half
+            let t = _mm256_shuffle_epi32::<0xFF>(x);
+            x = _mm256_add_epi32(x, _mm256_permute2x128_si256::<0x08>(t, t));
+            x = _mm256_add_epi32(x, carry);
+            carry = _mm256_permutevar8x32_epi32(x, last);
+            let a = _mm256_loadu_si256(above.as_ptr().add(i).cast::<__m256i>());
+            _mm256_storeu_si256(out.as_mut_ptr().add(i).cast::<__m256i>(), _mm256_add_epi32(x, a));
+        }
+        i += 8;
+    }
+    let run = _mm256_extract_epi32::<0>(carry) as u32;
+    table_row_from(&above[..n], &px[..n], &mut out[..n], nb, run);
 }
 
 #[cfg(test)]
@@ -119,6 +174,29 @@ mod tests {
         let got = f64::from(ii.box_mean(5, 5, usize::MAX).expect("inside"));
         assert!((got - all).abs() < 1e-3 * all, "{got} vs {all}");
         assert_eq!(ii.box_mean(0, 17, 1), None);
+    }
+
+    #[test]
+    fn vector_rows_equal_the_scalar_running_sums_at_every_length() {
+        let mut x = 12345u32;
+        for n in [0usize, 1, 7, 8, 9, 15, 16, 17, 640, 801] {
+            let px: Vec<u8> = (0..n)
+                .map(|_| {
+                    x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (x >> 24) as u8
+                })
+                .collect();
+            let above: Vec<u32> = (0..n as u32).map(|i| i * 1000).collect();
+            let (mut got, mut want) = (vec![0u32; n], vec![0u32; n]);
+            table_row(&above, &px, &mut got);
+            table_row_from(&above, &px, &mut want, 0, 0);
+            assert_eq!(got, want, "n = {n}");
+            let mut run = 0u32;
+            for i in 0..n {
+                run += u32::from(px[i]);
+                assert_eq!(got[i], above[i] + run);
+            }
+        }
     }
 
     #[test]
