@@ -35,7 +35,9 @@ mod s_evidence;
 pub mod s_tip;
 pub mod subpixel;
 mod t_evidence;
+mod t_line;
 pub mod t_spot;
+mod t_spot_options;
 #[cfg(test)]
 mod test_rng;
 

@@ -82,6 +82,51 @@ pub(crate) fn reverberations(
     (z_rev, z_mod)
 }
 
+/// Regular comet-tail modulation below a spot centred at `c` (pixels) along the unit beam
+/// direction `d`, noise levels: the least, over the first two reverberations (one and two
+/// diameters, `step` pixels, below the centre), of a reverberation's peak (the largest sample
+/// within 1.5 pixels of `k step`) over the troughs half a step before and after it (the smallest
+/// samples within a pixel of `(k -+ 0.5) step`). A bright tail above half the spot's height all
+/// along is a radial line unless it is such a comb of the needle's period; 0 when a sample
+/// leaves the frame or a peak is brighter than the spot (`peak`) itself.
+pub(crate) fn comb_modulation(
+    g: &Plane,
+    c: (f64, f64),
+    d: (f64, f64),
+    step: f64,
+    peak: f64,
+    noise: f64,
+) -> f64 {
+    if !(step >= 1.0 && noise > 0.0) {
+        return 0.0;
+    }
+    let at = |t: f64| g.sample(c.0 + t * d.0, c.1 + t * d.1).map(f64::from);
+    let extreme = |t: f64, half: i32, max: bool| {
+        let mut out = if max { f64::NEG_INFINITY } else { f64::INFINITY };
+        for j in -half..=half {
+            let x = at(t + 0.5 * f64::from(j))?;
+            out = if max { out.max(x) } else { out.min(x) };
+        }
+        Some(out)
+    };
+    let mut least = f64::INFINITY;
+    for k in 1..=2 {
+        let kf = f64::from(k);
+        let (Some(m), Some(before), Some(after)) = (
+            extreme(kf * step, 3, true),
+            extreme((kf - 0.5) * step, 2, false),
+            extreme((kf + 0.5) * step, 2, false),
+        ) else {
+            return 0.0;
+        };
+        if m > peak {
+            return 0.0;
+        }
+        least = least.min((m - before.max(after)) / noise);
+    }
+    least.max(0.0)
+}
+
 /// Depth sections of [`needle_shadow`]'s window.
 const SHADOW_SECTIONS: usize = 3;
 
@@ -224,6 +269,42 @@ mod tests {
         paint(&mut p, &|_| 40.0);
         let (_, z_mod) = reverberations(&p, (32.0, 20.0), (0.0, 1.0), 10.0, (200.0, 40.0, 40.0), 10.0);
         assert_eq!(z_mod, 0.0);
+    }
+
+    /// A comb of the needle's period below the spot is modulation; a continuous line, a comb of
+    /// another period, a single bead or a comb brighter than the spot is not.
+    #[test]
+    fn comb_modulation_of_a_bright_tail() {
+        let (w, h) = (64usize, 120usize);
+        let paint = |f: &dyn Fn(f64) -> f32| {
+            let mut p = Plane::new(w, h);
+            for v in 0..h {
+                let x = f(v as f64 - 20.0);
+                p.row_mut(v).iter_mut().for_each(|px| *px = x);
+            }
+            p
+        };
+        let z = |p: &Plane, peak: f64| comb_modulation(p, (32.0, 20.0), (0.0, 1.0), 10.0, peak, 10.0);
+        // beads every 10 px (cosine, 150 +- 40) below the spot at depth 0
+        let comb = paint(&|t| 150.0 + 40.0 * (t * std::f64::consts::TAU / 10.0).cos() as f32);
+        let zc = z(&comb, 200.0);
+        assert!((zc - 8.0).abs() < 0.3, "{zc}");
+        assert_eq!(z(&comb, 180.0), 0.0);
+        let line = paint(&|_| 150.0);
+        assert_eq!(z(&line, 200.0), 0.0);
+        let other = paint(&|t| 150.0 + 40.0 * (t * std::f64::consts::TAU / 7.0).cos() as f32);
+        assert!(z(&other, 200.0) < 2.0, "{}", z(&other, 200.0));
+        let bead = paint(&|t| if (8.0..=12.0).contains(&t) { 190.0 } else { 150.0 });
+        assert_eq!(z(&bead, 200.0), 0.0);
+        // the comb leaving the frame; a degenerate step
+        assert_eq!(
+            comb_modulation(&comb, (32.0, 100.0), (0.0, 1.0), 10.0, 200.0, 10.0),
+            0.0
+        );
+        assert_eq!(
+            comb_modulation(&comb, (32.0, 20.0), (0.0, 1.0), f64::NAN, 200.0, 10.0),
+            0.0
+        );
     }
 
     /// A noise-free plane of gray 100, darkened to 40 where `dark(u, v)`.

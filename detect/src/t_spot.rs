@@ -16,7 +16,12 @@
 //!    the ring with the peak over the box-mean background, and clutter only counts above a few
 //!    noise levels (around weak echoes half the spot's height is reached by speckle);
 //!    compact, clean, unshadowed spots keep a floor on the tail factor (weak echoes in speckle
-//!    show no reverberations; calcifications cast a shadow and do not get it); weak, compact,
+//!    show no reverberations; calcifications cast a shadow and do not get it); a spot whose
+//!    low-level region joins a line (a reflector ending at the needle or running through it) is
+//!    looked at near its peak instead, where it separates from a dimmer line (`t_line`; then the
+//!    ring and the clutter leave out the line's directions and a comet tail is required); a
+//!    bright tail counts as a radial line unless it is the needle's comb of reverberations one
+//!    diameter apart (see [`TSpotOptions::min_comb_modulation`]); weak, compact,
 //!    thin spots at the top of a long, narrow radial shadow may score with the shadow's contrast
 //!    added to theirs instead (the needle's acoustic shadow, plainer than a weak echo; see
 //!    [`TSpotOptions::shadow_weight`] and `t_evidence`);
@@ -31,144 +36,11 @@ use crate::frame::Plane;
 use crate::integral::{integral_image, IntegralImage};
 use crate::peaks::{for_each_set_bit, local_max_bits};
 use crate::region::{flood, FloodScratch};
-use crate::t_evidence::{beam_profile, needle_shadow, reverberations, ShadowWindow};
+use crate::t_evidence::{beam_profile, comb_modulation, needle_shadow, reverberations, ShadowWindow};
+use crate::t_line::{line_sectors, split_from_line, SplitParams, RING_ANGLES, TAIL_SECTOR_COS};
 use crate::Detection;
 
-/// Largest gain of the contrast over the box-mean background over the contrast over the ring,
-/// noise levels (see [`TSpotOptions::background_contrast_weight`]).
-pub const BACKGROUND_CONTRAST_CAP: f64 = 1.5;
-
-/// Options of [`detect_t_spots`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct TSpotOptions {
-    /// Shift from the echo centre to the needle axis, radially away from the apex, pixels (the
-    /// needle radius in pixels). Default 0 (report the echo centre; right for thin wires).
-    pub axis_offset_px: f64,
-    /// Fan apex `(u, v)` in pixels (often above the image, `v < 0`). `None` (default): beams are
-    /// taken as running along `+v` (the shift and the tail direction are then vertical).
-    pub apex_px: Option<(f64, f64)>,
-    /// Spots returned at most, best first (default 1; e.g. 6 for a wire phantom).
-    pub max_spots: usize,
-    /// Spots closer than this to a better one are suppressed, pixels (default 10).
-    pub min_separation_px: f64,
-    /// Spots scoring below this are not returned (default 0.3).
-    pub min_score: f64,
-    /// Gaussian matched to the spot size, pixels (default 1.5).
-    pub spot_sigma_px: f32,
-    /// Half-size of the box giving the local background, pixels (default 12; near the frame's
-    /// borders the box is cut to the frame).
-    pub background_radius_px: usize,
-    /// Half-size of the window a spot's region must fit in, pixels (default 16).
-    pub max_spot_radius_px: usize,
-    /// Regions more elongated than this (ratio of principal axes at 20 % height) are rejected
-    /// (default 6).
-    pub max_elongation: f64,
-    /// Local maxima examined per frame, strongest first (default 64).
-    pub max_candidates: usize,
-    /// Echoes are blurred by the point-spread function, screen graphics are crisp: spots whose
-    /// peak over background after the spot-scale blur is below this fraction of the raw peak's are
-    /// penalised (linearly down to 0 at 0.15 below; default 0.65). Log-compressed echoes are at
-    /// least ~2 px thick; set lower for linear displays of very fine point-spread functions.
-    pub min_blur_ratio: f64,
-    /// The centre is the intensity-weighted centroid of the pixels above this fraction of the
-    /// peak's height over the local background (default 0.8: close to the peak, which stays on
-    /// the crossing when a tilted needle's cross-section smears to one side; still a centroid
-    /// for saturated spots).
-    pub core_level: f64,
-    /// The centroid uses pixels within this distance of the peak along the beam, pixels
-    /// (default 4: keeps reverberations one diameter deeper out of the centre).
-    pub core_half_depth_px: f64,
-    /// Weight of the near-wall arc correction (default 1): the echo of a needle's near wall is an
-    /// arc of radius `axis_offset_px` curving away from the apex, so the centre's radial shift is
-    /// reduced by `arc_correction * (lateral variance of the core) / (2 axis_offset_px)`, pixels.
-    /// 0 disables it; no effect when `axis_offset_px` is 0.
-    pub arc_correction: f64,
-    /// Tail factor floor for compact, clean spots without a shadow below (default 0.8): the
-    /// score's comet-tail factor runs from 0.2 (no reverberations one diameter apart) to 1; a
-    /// weak needle echo lost in speckle shows no reverberations either, so spots whose low-level
-    /// region has a major standard deviation of at most `compact_radius_px` and whose radial
-    /// segment below is not darker than the surroundings (no shadow: calcifications have one)
-    /// get at least this factor. 0.2 or less disables it; only used when `axis_offset_px > 0`.
-    pub weak_tail_floor: f64,
-    /// Largest major standard deviation of a spot's low-level region for the weak-tail floor,
-    /// pixels (default 2.4: a needle echo after the spot-scale blur; larger blobs are tissue).
-    pub compact_radius_px: f64,
-    /// Clutter (annulus samples around the spot above half its height, outside the tail sector)
-    /// beyond this fraction zeroes the score, linearly from 0 (default 0.1).
-    pub max_clutter: f64,
-    /// Clutter samples must also exceed the background by this many noise levels (default 3):
-    /// around a weak echo, half its height is reached by plain speckle.
-    pub clutter_noise_levels: f64,
-    /// Weight of the contrast over the box-mean background against the contrast over the ring
-    /// around the spot, in `[0, 1]` (default 0.5; the former is capped at the latter plus
-    /// [`BACKGROUND_CONTRAST_CAP`]).
-    pub background_contrast_weight: f64,
-    /// Contrast (noise levels) at which the contrast factor of the score is 0.5; it rises
-    /// toward 1 as `z^2 / (z^2 + this^2)` (default 4.8).
-    pub half_score_contrast: f64,
-    /// Weight of the needle's acoustic shadow as evidence for weak echoes, noise levels of
-    /// contrast per noise level of shadow (default 1; 0 disables; used when `axis_offset_px`, the
-    /// needle radius, is at least 1). Below a needle a dark streak one diameter wide runs
-    /// radially; for a weak echo in speckle it is often plainer than the echo. A spot that is
-    /// compact (`compact_radius_px`), thin along the beam (`max_shadowed_axial_sd_px`) and not
-    /// bright (`max_shadowed_contrast`), at the top of such a streak (`min_shadow_contrast`),
-    /// may score with `contrast + shadow_weight * shadow` as its contrast and no comet-tail or
-    /// blur factor (the shadow is the needle's evidence below the echo; screen graphics cast none).
-    pub shadow_weight: f64,
-    /// Least shadow, noise levels (default 1.2): the darker of two bands two to three radii
-    /// beside the beam through the spot minus a band within half a radius of it, averaged over
-    /// three depth sections of the window (each at least half this: a long streak, not a round
-    /// dark region), less the same darkening above the spot or in its comet tail just below
-    /// (the streak must start at the spot).
-    pub min_shadow_contrast: f64,
-    /// Spots more than this many noise levels over the box-mean background get no shadow
-    /// evidence (default 6.5: bright enough to score on their own; a bright spot over a shadow
-    /// is more likely a calcification).
-    pub max_shadowed_contrast: f64,
-    /// Largest standard deviation along the beam of a spot's low-level region for the shadow
-    /// evidence, pixels (default 1.5, about the spot-scale blur: a specular wall echo is one pulse
-    /// long; calcifications are clusters of scatterers, thicker along the beam).
-    pub max_shadowed_axial_sd_px: f64,
-    /// Start of the shadow window below the echo centre along the beam, needle radii (default 6:
-    /// past the far wall, two radii down, and the first reverberations and ring-down of the comet
-    /// tail, which fill the top of the shadow).
-    pub shadow_start_radii: f64,
-    /// Length of the shadow window along the beam, needle radii (default 12).
-    pub shadow_length_radii: f64,
-}
-
-impl Default for TSpotOptions {
-    fn default() -> Self {
-        TSpotOptions {
-            axis_offset_px: 0.0,
-            apex_px: None,
-            max_spots: 1,
-            min_separation_px: 10.0,
-            min_score: 0.3,
-            spot_sigma_px: 1.5,
-            background_radius_px: 12,
-            max_spot_radius_px: 16,
-            max_elongation: 6.0,
-            max_candidates: 64,
-            core_half_depth_px: 4.0,
-            core_level: 0.8,
-            min_blur_ratio: 0.65,
-            arc_correction: 1.0,
-            weak_tail_floor: 0.8,
-            compact_radius_px: 2.4,
-            max_clutter: 0.1,
-            clutter_noise_levels: 3.0,
-            background_contrast_weight: 0.5,
-            half_score_contrast: 4.8,
-            shadow_weight: 1.0,
-            min_shadow_contrast: 1.2,
-            max_shadowed_contrast: 6.5,
-            max_shadowed_axial_sd_px: 1.5,
-            shadow_start_radii: 6.0,
-            shadow_length_radii: 12.0,
-        }
-    }
-}
+pub use crate::t_spot_options::{TSpotOptions, BACKGROUND_CONTRAST_CAP};
 
 /// Reusable buffers of [`detect_t_spots`] (grown on demand).
 #[derive(Debug, Clone, Default)]
@@ -337,13 +209,26 @@ fn evaluate_in(
         Some(((du, dv), opts.core_half_depth_px + 2.0)),
         &mut s.flood,
     )?;
-    if outer.touches {
-        return None;
-    }
     let elong = (outer.eig.0 / outer.eig.1).sqrt();
-    if elong > opts.max_elongation {
-        return None;
-    }
+    // A needle's spot at the end of (or on) a line-like reflector: the low-level region joins the
+    // line; close to the peak the spot separates from a dimmer line (needles only: the comet tail
+    // is the evidence asked for then).
+    let on_line = outer.touches || elong > opts.max_elongation;
+    let outer = if on_line {
+        if !(opts.axis_offset_px > 0.0) {
+            return None;
+        }
+        let params = SplitParams {
+            level: opts.line_split_level,
+            window_px: r,
+            max_sd_px: opts.compact_radius_px,
+            max_elongation: 0.5 * opts.max_elongation,
+        };
+        split_from_line(g, (u0, v0), (peak, base), params, &mut s.flood)?
+    } else {
+        outer
+    };
+    let elong = (outer.eig.0 / outer.eig.1).sqrt();
     // centre: intensity-weighted centroid of the region above half height, within a slab across
     // the beam around the peak (reverberations a diameter further out may merge with the spot)
     let slab = Some(((du, dv), opts.core_half_depth_px));
@@ -369,9 +254,30 @@ fn evaluate_in(
     };
     // ring just outside the low-level region and an annulus further out, leaving out the tail
     // sector (within 35 deg of the radial direction away from the apex)
-    let ring_r = 2.0 * outer.eig.0.sqrt() + 3.0;
+    // (around a spot split from a line, at least the ring of the largest compact spot: the region
+    // near the peak is smaller than the low-level one the radius is meant for)
+    let ring_sd = if on_line {
+        outer.eig.0.sqrt().max(opts.compact_radius_px)
+    } else {
+        outer.eig.0.sqrt()
+    };
+    let ring_r = 2.0 * ring_sd + 3.0;
+    // (the directions a line leaves the spot in are left out too; the spot must stand clearly
+    // above the line beside it)
+    let line_mask = if on_line {
+        let max_run = opts.max_line_width_angles;
+        let ls = line_sectors(g, (cu, cv), (du, dv), ring_r, lo, max_run)?;
+        if !(peak - ls.level >= opts.min_line_margin * noise
+            && ls.level - base <= opts.max_line_height * (peak - base))
+        {
+            return None;
+        }
+        ls.mask
+    } else {
+        0
+    };
     s.ring.clear();
-    let n_ring = 32;
+    let n_ring = RING_ANGLES;
     let (mut clutter, mut n_ann) = (0usize, 0usize);
     let half = (base + 0.5 * (peak - base)) as f32;
     // (clutter is counted above half the spot's height, but at least `clutter_noise_levels` noise
@@ -380,7 +286,7 @@ fn evaluate_in(
     for k in 0..n_ring {
         let a = k as f64 * std::f64::consts::TAU / n_ring as f64;
         let (ru, rv) = (a.cos(), a.sin());
-        if ru * du + rv * dv > 0.82 {
+        if ru * du + rv * dv > TAIL_SECTOR_COS || line_mask & (1 << k) != 0 {
             continue;
         }
         if let Some(x) = g.sample(cu + ring_r * ru, cv + ring_r * rv) {
@@ -445,12 +351,28 @@ fn evaluate_in(
     };
     let clear = (1.0 - clutter / opts.max_clutter.max(1e-6)).clamp(0.0, 1.0);
     let tail = if tail_cont > 0.6 {
-        0.3
+        // (unless it is the needle's comb: strong reverberations one diameter apart that fill
+        // the tail above half the spot's height)
+        let z_comb = if opts.axis_offset_px > 0.0 && opts.min_comb_modulation > 0.0 {
+            comb_modulation(g, (cu, cv), (du, dv), 2.0 * opts.axis_offset_px, peak, noise)
+        } else {
+            f64::NEG_INFINITY
+        };
+        if z_comb >= opts.min_comb_modulation {
+            0.2 + 0.8 * sat(z_comb, 2.0)
+        } else if on_line {
+            return None;
+        } else {
+            0.3
+        }
     } else if opts.axis_offset_px > 0.0 {
         // the needle's comet tail: reverberations one diameter (2 x radius) apart along the beam;
         // calcifications and other compact reflectors cast a shadow there instead
         let step = 2.0 * opts.axis_offset_px;
         let (z_rev, z_mod) = reverberations(g, (cu, cv), (du, dv), step, (peak, base, ring_mean), noise);
+        if on_line && z_rev.max(z_mod) < opts.min_line_tail {
+            return None;
+        }
         0.2 + 0.8 * sat(z_rev.max(z_mod), 2.0)
     } else {
         0.75 + 0.25 * sat(z_tail, 1.5)
@@ -463,7 +385,8 @@ fn evaluate_in(
     let compact = outer.eig.0.sqrt() <= opts.compact_radius_px;
     // (and blurred well beyond `min_blur_ratio`: crisp screen glyphs are compact and clean too)
     let blurred = smooth_ratio >= opts.min_blur_ratio + 0.05;
-    let tail = if opts.axis_offset_px > 0.0 && tail_cont <= 0.6 && no_shadow && compact && blurred {
+    let tail = if opts.axis_offset_px > 0.0 && !on_line && tail_cont <= 0.6 && no_shadow && compact && blurred
+    {
         tail.max(opts.weak_tail_floor)
     } else {
         tail
@@ -480,6 +403,7 @@ fn evaluate_in(
     };
     let score = if opts.shadow_weight > 0.0
         && opts.axis_offset_px > 0.0
+        && !on_line
         && tail_cont <= 0.6
         && compact
         && axial_sd <= opts.max_shadowed_axial_sd_px
