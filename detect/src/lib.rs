@@ -31,6 +31,7 @@ pub mod integral;
 pub mod opencv_ref;
 pub mod peaks;
 pub mod region;
+mod s_end;
 mod s_evidence;
 pub mod s_tip;
 pub mod subpixel;

@@ -14,6 +14,7 @@
 
 use crate::frame::Plane;
 use crate::hough::HoughLine;
+use crate::s_end::profile_at;
 use crate::s_tip::STipOptions;
 use crate::subpixel::Line2;
 
@@ -34,6 +35,10 @@ pub(crate) struct ReadingFacts {
     pub entry: f64,
     /// See [`entry_shadow`] (NaN if not measured).
     pub entry_shadow_gray: f64,
+    /// Where the tip is the end of the needle's reverberations (the echo runs on past it, see
+    /// `s_end::reverb_end`): their fall there, gray levels; else 0. It stands for the echo's
+    /// own fall across the end, which the reflector running on past the tip hides.
+    pub reverb_fall_gray: f64,
 }
 
 /// A reading's score and what the shadow says of its tip.
@@ -44,6 +49,8 @@ pub(crate) struct Evidence {
     /// Arc length of the shadow's lateral end where it should place the tip (the echo's end is
     /// unclear and the shadow at least `shadow_noise_levels` deep), else NaN.
     pub shadow_end: f64,
+    /// Gray-level SD of the line's surroundings (see [`Echo::noise`]).
+    pub noise: f64,
 }
 
 /// Echo contrast (noise levels) from which the needle's reverberations must show: the shadow
@@ -82,7 +89,8 @@ pub(crate) fn score_reading(
         opts.min_length_px,
         bg,
     )?;
-    let (noise, z_shaft, z_edge) = (echo.noise, echo.z_shaft, echo.z_edge);
+    let (noise, z_shaft) = (echo.noise, echo.z_shaft);
+    let z_edge = echo.z_edge.max(f.reverb_fall_gray / noise);
     let len_factor = ((t_tip - t_first) / (2.0 * opts.min_length_px)).min(1.0);
     let sharp = if f.edge_width > WIDE_END_PX {
         WIDE_END_PX / f.edge_width
@@ -159,6 +167,7 @@ pub(crate) fn score_reading(
     Some(Evidence {
         score,
         shadow_end: if placed { shadow.t_end } else { f64::NAN },
+        noise,
     })
 }
 
@@ -280,17 +289,6 @@ pub(crate) fn measure_echo(
         z_edge,
         z_rev,
     })
-}
-
-/// Sample of the smoothed image averaged over perpendicular offsets -1, 0, 1 px at arc length `t`.
-pub(crate) fn profile_at(img: &Plane, line: &Line2, t: f64) -> Option<f64> {
-    let (nu, nv) = (-line.dir.1, line.dir.0);
-    let (u, v) = line.at(t);
-    let mut s = 0.0;
-    for k in [-1.0, 0.0, 1.0] {
-        s += f64::from(img.sample(u + k * nu, v + k * nv)?);
-    }
-    Some(s / 3.0)
 }
 
 /// Median (the upper one of an even count; 0 if empty); reorders `xs`.

@@ -20,6 +20,8 @@
 //!    acoustic shadow below the shaft (darker than the same depths beyond the tip and above the
 //!    line, ending with it; it stands in for a weak echo); where the echo's end is unclear (weak,
 //!    or spread over several falls) the tip is the shadow's lateral end less its overshoot;
+//!    where the echo runs on past the end of the needle's reverberations (lines one diameter
+//!    apart below it, see `s_end`), the tip is their end (a decoy crosses or touches the line);
 //!    the best candidate wins, preferring the topmost of parallel lines ending together
 //!    (reverberations repeat the echo below the needle; compared on the refined lines);
 //!    with the tip end automatic (`tip_toward_positive_u: None`, the default) each line is read
@@ -32,11 +34,14 @@ use image::GrayImage;
 use crate::filters::{downsample2, gaussian_blur, gaussian_blur_gray, ridge_strength};
 use crate::frame::Plane;
 use crate::hough::{hough_lines, HoughLine, HoughOptions, HoughScratch};
+use crate::s_end::{
+    echo_fall_near, profile_at, profile_lin, refine_local_edge, reverb_end, ReverbBuf, ReverbQuery,
+};
 use crate::s_evidence::{
-    distinct_lines, entry_shadow, median, profile_at, same_line, score_reading, shadow_edge, shadow_enabled,
+    distinct_lines, entry_shadow, median, same_line, score_reading, shadow_edge, shadow_enabled, Evidence,
     ReadingFacts, ShadowBuf,
 };
-use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, EdgeFit, Line2};
+use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, Line2};
 use crate::Detection;
 
 /// Options of [`detect_s_tip`].
@@ -100,6 +105,17 @@ pub struct STipOptions {
     /// shadow counts little). The shadow stands in for a weak echo, for reverberations and
     /// for an echo that fades before the border. 0: the shadow is not used.
     pub shadow_noise_levels: f64,
+    /// Fall of the needle's reverberations at their end, in noise levels, from which an echo
+    /// running on past that end is taken for another reflector's (a decoy crossing the line or
+    /// touching the tip) and the tip for the reverberations' end (default 2; 0: not used). The
+    /// reverberations (lines one needle diameter, `2 axis_offset_px`, apart below the echo)
+    /// repeat the needle's echo up to its tip and no further; the echo past their end must
+    /// also fall less than half as much (a needle fading out of the plane fades with them).
+    /// Needs `axis_offset_px > 0`.
+    pub reverb_end_noise_levels: f64,
+    /// Shortest stretch of echo past the reverberations' end that moves the tip back to it,
+    /// pixels of arc length (default 8: beyond the blur of both ends).
+    pub reverb_overrun_px: f64,
 }
 
 impl Default for STipOptions {
@@ -120,6 +136,8 @@ impl Default for STipOptions {
             shadow_candidates: 2,
             weak_echo_noise_levels: 2.0,
             shadow_overshoot_radii: 0.8,
+            reverb_end_noise_levels: 2.0,
+            reverb_overrun_px: 8.0,
         }
     }
 }
@@ -146,6 +164,8 @@ pub struct SScratch {
     bg: Vec<f64>,
     /// Buffers of the shadow measurements.
     shadow: ShadowBuf,
+    /// Buffers of the reverberations' end.
+    reverb: ReverbBuf,
     lut: Vec<f32>,
     /// The exponent factor `lut` was made for.
     lut_k: f64,
@@ -385,84 +405,6 @@ fn vote_threshold(ridge: &Plane) -> f32 {
     let m = s / n as f64;
     let sd = (s2 / n as f64 - m * m).max(0.0).sqrt();
     (m + 3.0 * sd) as f32
-}
-
-/// Linear amplitude of the raw frame at `(u, v)` (bilinear over the amplitudes of the four
-/// neighbouring pixels).
-fn sample_lin(raw: &GrayImage, lut: &[f32], u: f64, v: f64) -> Option<f64> {
-    let (w, h) = (raw.width() as usize, raw.height() as usize);
-    if !(u >= 0.0 && v >= 0.0) || u > (w - 1) as f64 || v > (h - 1) as f64 {
-        return None;
-    }
-    let (u0, v0) = (u.floor() as usize, v.floor() as usize);
-    let (u1, v1) = ((u0 + 1).min(w - 1), (v0 + 1).min(h - 1));
-    let (fu, fv) = (u - u0 as f64, v - v0 as f64);
-    let px = raw.as_raw();
-    let a = |uu: usize, vv: usize| f64::from(lut[usize::from(px[vv * w + uu])]);
-    let top = a(u0, v0) + (a(u1, v0) - a(u0, v0)) * fu;
-    let bot = a(u0, v1) + (a(u1, v1) - a(u0, v1)) * fu;
-    Some(top + (bot - top) * fv)
-}
-
-/// Linear amplitude profile across the echo (perpendicular offsets -2..2 px) at arc length `t`.
-fn profile_lin(raw: &GrayImage, lut: &[f32], line: &Line2, t: f64) -> Option<f64> {
-    let (nu, nv) = (-line.dir.1, line.dir.0);
-    let (u, v) = line.at(t);
-    let mut s = 0.0;
-    for k in [-2.0, -1.0, 0.0, 1.0, 2.0] {
-        s += sample_lin(raw, lut, u + k * nu, v + k * nv)?;
-    }
-    Some(s / 5.0)
-}
-
-/// Widest end (erf sigma, pixels) taken as one clean step: the lateral point-spread of the
-/// echo's end; wider fits span several falls.
-const MAX_STEP_WIDTH_PX: f64 = 4.0;
-/// Half-length of the window of the second, local edge fit, pixels.
-const LOCAL_EDGE_HALF_PX: f64 = 10.0;
-
-/// The shaft's echo level drifts along the needle (attenuation, speckle, a needle tilted out
-/// of the plane fading toward its tip), and may fall in stages (bright stretches before the
-/// end). One erf over the whole window averages the high level over the shaft and, over staged
-/// falls, comes out wide and centred between them: short of the tip either way. So the end is
-/// refitted within [`LOCAL_EDGE_HALF_PX`] of a local start: the first fit's position, or, if
-/// that fit is wider than [`MAX_STEP_WIDTH_PX`], the steepest fall inside its transition (means
-/// of 3 samples either side), the tip's own sharp step. `None` keeps the first fit.
-fn refine_local_edge(ts: &[f64], ys: &[f64], first: EdgeFit) -> Option<EdgeFit> {
-    if ts.len() < 8 {
-        return None;
-    }
-    let t0 = if first.width > MAX_STEP_WIDTH_PX {
-        let (lo, hi) = (
-            first.position - 2.0 * first.width,
-            first.position + 2.0 * first.width,
-        );
-        let mut steepest = (f64::NEG_INFINITY, 0.0);
-        for i in 3..ys.len() - 2 {
-            let t = 0.5 * (ts[i - 1] + ts[i]);
-            if t < lo || t > hi {
-                continue;
-            }
-            let drop = (ys[i - 3] + ys[i - 2] + ys[i - 1]) - (ys[i] + ys[i + 1] + ys[i + 2]);
-            if drop > steepest.0 {
-                steepest = (drop, t);
-            }
-        }
-        if !(steepest.0 > 0.0) {
-            return None;
-        }
-        steepest.1
-    } else {
-        first.position
-    };
-    // the samples are in increasing `t` (one `y` each): those within the window, `|t - t0| <=
-    // LOCAL_EDGE_HALF_PX`, are a run of them
-    let near = |t: f64| (t - t0).abs() <= LOCAL_EDGE_HALF_PX;
-    let lo = ts.partition_point(|&t| t < t0 && !near(t));
-    let hi = ts.partition_point(|&t| t <= t0 || near(t)).min(ys.len());
-    let local = fit_falling_edge(&ts[lo..hi], &ys[lo..hi], t0, first.width.min(MAX_STEP_WIDTH_PX))?;
-    // a local step that is itself wide, or wandered off, is no better than the first fit
-    (local.width <= MAX_STEP_WIDTH_PX && (local.position - t0).abs() < 5.0).then_some(local)
 }
 
 /// Column-wise ridge peaks of the smoothed image within [`SEARCH_HALF_PX`] rows of the Hough line
@@ -708,12 +650,44 @@ fn finish(
         inlier_frac,
         entry,
         entry_shadow_gray,
+        reverb_fall_gray: 0.0,
     };
-    let ev = score_reading(img, &facts, opts, &mut s.bg, &mut s.shadow)?;
+    let mut ev = score_reading(img, &facts, opts, &mut s.bg, &mut s.shadow)?;
+    let mut tip = tip;
+    // The needle's reverberations end at its tip: an echo running on past their end at its
+    // level is another reflector's (a decoy crossing the line or touching the tip), and the
+    // reading ends where they do, a clear end (the shadow does not place it).
+    if opts.axis_offset_px > 0.0 && opts.reverb_end_noise_levels > 0.0 {
+        let q = ReverbQuery {
+            span: (t_first, t_tip),
+            edge_width_px: edge.width,
+            depth_px: 2.0 * opts.axis_offset_px,
+            noise: ev.noise,
+            min_fall_noise_levels: opts.reverb_end_noise_levels,
+            min_overrun_px: opts.reverb_overrun_px,
+        };
+        if let Some(end) = reverb_end(img, frame, &s.lut, &line, &q, &mut s.reverb) {
+            // where the echo itself falls there, its fall is the sharper end
+            let t_end = echo_fall_near(frame, &s.lut, &line, &end.edge, &mut s.ts, &mut s.ys)
+                .unwrap_or(end.edge.position);
+            let cut = ReadingFacts {
+                t_tip: t_end,
+                edge_width: end.edge.width,
+                reverb_fall_gray: end.fall_gray,
+                ..facts
+            };
+            if let Some(e) = score_reading(img, &cut, opts, &mut s.bg, &mut s.shadow) {
+                ev = Evidence {
+                    shadow_end: f64::NAN,
+                    ..e
+                };
+                tip = line.at(t_end);
+            }
+        }
+    }
     let score = ev.score;
     // A weak echo's end, or one spread over several falls, is not the tip's best estimate: the
     // shadow's lateral end is, less the shadow's overshoot.
-    let mut tip = tip;
     if ev.shadow_end.is_finite() {
         let t = ev.shadow_end - opts.shadow_overshoot_radii * opts.axis_offset_px;
         let p = line.at(t);
