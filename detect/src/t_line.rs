@@ -209,7 +209,7 @@ mod spot_tests {
     use image::GrayImage;
 
     use crate::t_spot::{detect_t_spots, TScratch, TSpotOptions};
-    use crate::test_rng::Rng;
+    use crate::test_rng::{Grain, Rng};
 
     /// How a straight reflector meets the spot.
     #[derive(Clone, Copy)]
@@ -227,20 +227,11 @@ mod spot_tests {
     fn render(spot: (f64, f64), amp: f64, tail: f64, line: Line, line_amp: f64, seed: u64) -> GrayImage {
         let (w, h) = (320usize, 240usize);
         let mut rng = Rng(seed | 1);
-        let white: Vec<f64> = (0..w * h).map(|_| rng.next() - 0.5).collect();
-        let grain = |x: usize, y: usize| {
-            let mut acc = 0.0;
-            for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                for xx in x.saturating_sub(2)..=(x + 2).min(w - 1) {
-                    acc += white[yy * w + xx];
-                }
-            }
-            acc
-        };
+        let grain = Grain::new(w, h, &mut rng);
         let dir = (-(14.0f64.to_radians().cos()), 14.0f64.to_radians().sin());
         GrayImage::from_fn(w as u32, h as u32, |x, y| {
             let (du, dv) = (x as f64 - spot.0, y as f64 - spot.1);
-            let tissue = 70.0 + 12.0 * grain(x as usize, y as usize);
+            let tissue = 70.0 + 12.0 * grain.at(x as usize, y as usize);
             let bead =
                 |depth: f64| (-du * du / (2.0 * 2.5 * 2.5) - (dv - depth).powi(2) / (2.0 * 2.0 * 2.0)).exp();
             let echo = amp * (bead(0.0) + tail * (0.5 * bead(10.0) + 0.3 * bead(20.0)));

@@ -435,7 +435,7 @@ fn evaluate_in(
 mod tests {
     use super::*;
 
-    use crate::test_rng::Rng;
+    use crate::test_rng::{Grain, Rng};
 
     /// Gaussian spots (lateral sigma 2.5, axial 2.0: a log-compressed echo) with a comet tail
     /// along +v, over noise.
@@ -622,19 +622,10 @@ mod tests {
     ) -> GrayImage {
         let (w, h) = (320usize, 240usize);
         let mut rng = Rng(seed | 1);
-        let white: Vec<f64> = (0..w * h).map(|_| rng.next() - 0.5).collect();
-        let grain = |x: usize, y: usize| {
-            let mut acc = 0.0;
-            for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                for xx in x.saturating_sub(2)..=(x + 2).min(w - 1) {
-                    acc += white[yy * w + xx];
-                }
-            }
-            acc
-        };
+        let grain = Grain::new(w, h, &mut rng);
         GrayImage::from_fn(w as u32, h as u32, |x, y| {
             let (du, dv) = (x as f64 - spot.0, y as f64 - spot.1);
-            let tissue = dark(du, dv) * (70.0 + 12.0 * grain(x as usize, y as usize));
+            let tissue = dark(du, dv) * (70.0 + 12.0 * grain.at(x as usize, y as usize));
             let line =
                 |depth: f64| (-du * du / (2.0 * 2.5 * 2.5) - (dv - depth).powi(2) / (2.0 * 1.2 * 1.2)).exp();
             let echo = amp * (line(0.0) + tail * (0.3 * line(10.0) + 0.15 * line(20.0)));
