@@ -30,7 +30,7 @@
 //! Frames: `P_t(0)`, `v_n` in `R`; `L_T_img(0,0)` plane (mm) to `L`; `v_p`, `n`, `c0` in `L`;
 //! pixel `(u, v)` -> plane `(u sx, v sy, 0)` mm. Residuals are whitened (dimensionless).
 //!
-//! Parameters (see [`crate::joint_model`] for the exact parameterisation and the analytic
+//! Parameters (see `joint_model` for the exact parameterisation and the analytic
 //! Jacobian): rotations by local axis-angle increments on the right of the current estimate,
 //! unit vectors by two tangent increments, `c0` only across `n` (a point on the axis is free
 //! along it: that gauge is fixed), pixel spacings only with [`JointOptions::refine_spacing`].

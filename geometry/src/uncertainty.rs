@@ -3,7 +3,7 @@
 //! At the solution of [`crate::joint::refine_joint`] each observation `b` has a whitened
 //! residual block `r_b` (divided by the assumed sigmas of [`crate::joint::JointOptions`]) with
 //! Jacobian `J_b` (increments of the parameterisation about the solution, see
-//! [`crate::joint_model`]), and the estimate solves `sum_b J_b^T psi(r_b) = 0`, `psi(r) =
+//! `joint_model`), and the estimate solves `sum_b J_b^T psi(r_b) = 0`, `psi(r) =
 //! w(|r|) r` the IRLS-weighted residual of the robust loss. Its covariance is the sandwich of
 //! that estimator linearised in the data (delta method),
 //!
@@ -60,7 +60,7 @@ use crate::GeometryError;
 /// Number of row kinds with their own variance component.
 pub const KINDS: usize = 4;
 /// The row kinds, in the order of [`ParameterCovariance::variance_factors`] and of
-/// [`RowBlock::kinds`]'s indices.
+/// `RowBlock::kinds`'s indices.
 pub const VARIANCE_KINDS: [&str; KINDS] = ["in-plane S", "in-plane T", "elevation", "pivot"];
 
 /// Step of the central differences, in each parameter's unit (mm, rad, mm/px).
