@@ -44,7 +44,19 @@ fn run() -> anyhow::Result<ExitCode> {
     }
 }
 
+/// A closed stdout (`truscal evaluate ... | head`) ends the process quietly, as it does any
+/// Unix filter, instead of a panic in `println!`: Rust starts programs with SIGPIPE ignored.
+fn restore_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in `main`, before any other thread exists; SIG_DFL is a valid
+    // disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    restore_sigpipe();
     match run() {
         Ok(code) => code,
         Err(err) => {

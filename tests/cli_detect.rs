@@ -185,3 +185,27 @@ fn evaluate_writes_every_frame_with_its_label_detection_and_error() {
         .count();
     assert!((1..=4).contains(&overlays), "{overlays} overlays");
 }
+
+/// A closed stdout (`truscal evaluate ... | head -1`) ends the process by SIGPIPE, quietly, as
+/// it does any Unix filter: no panic message from `println!`.
+#[cfg(unix)]
+#[test]
+fn a_closed_stdout_ends_the_run_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::Stdio;
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_truscal"))
+        .args(["evaluate", "fixtures/sim", "--quiet", "--out"])
+        .arg(tmp.path().join("eval"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run truscal");
+    // the reader goes away before the first line (detection takes a while)
+    drop(child.stdout.take());
+    let o = child.wait_with_output().expect("wait");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    // (13: SIGPIPE on Linux and the BSDs)
+    assert_eq!(o.status.signal(), Some(13), "{:?}", o.status);
+}
