@@ -277,7 +277,7 @@ fn fill_sweep_gaps(jobs: &[DetectJob], outcomes: &mut [JobOutcome], opts: &Detec
                 })
             })
             .ok()?;
-            pick_near(&cands, g, opts.sweep.min_score).map(|c| (g.index, c))
+            pick_near(&cands, g).map(|c| (g.index, c))
         })
         .collect();
     for &(i, (u, v, score)) in &hits {

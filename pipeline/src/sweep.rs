@@ -9,7 +9,11 @@
 //! [`SweepOptions::min_score`]: the sweep is the extra evidence. Only steady motion predicts:
 //! the neighbours at most [`SweepOptions::max_step_px`] apart per frame, and a third found frame
 //! next to them on their line (within the window); random poses such as the probe-init stage's
-//! do not. Multi-spot T detection (wire phantoms) is left alone.
+//! do not. The first or last frame of a run of found frames is predicted too, by extrapolating
+//! the next two by one frame (a third further on checking their line); one-sided, that is
+//! weaker evidence, so its candidate must score at least
+//! [`SweepOptions::min_score_extrapolated`]. Multi-spot T detection (wire phantoms) is left
+//! alone.
 
 use truscal_geometry::Plane;
 
@@ -28,6 +32,10 @@ pub struct SweepOptions {
     /// Lowest score a candidate near the prediction may have (default 0.1; the detectors' own
     /// threshold, for a whole frame, is 0.3).
     pub min_score: f64,
+    /// Lowest score a candidate near an extrapolated prediction (the first or last frame of a
+    /// run of found frames) may have (default 0.2: halfway from [`SweepOptions::min_score`] to
+    /// the detectors' own 0.3).
+    pub min_score_extrapolated: f64,
     /// Neighbours looked for on each side, frames (default 2).
     pub max_gap_frames: usize,
 }
@@ -39,6 +47,7 @@ impl Default for SweepOptions {
             max_step_px: 80.0,
             window_px: 8.0,
             min_score: 0.1,
+            min_score_extrapolated: 0.2,
             max_gap_frames: 2,
         }
     }
@@ -69,6 +78,8 @@ pub struct GapSearch {
     pub predicted: (f64, f64),
     /// Half-size of the search window, pixels.
     pub radius_px: f64,
+    /// Lowest score a candidate may have (interpolated or extrapolated prediction).
+    pub min_score: f64,
 }
 
 /// The gaps of every sweep in `frames` (in job order: a stage's frames of one plane, in
@@ -101,46 +112,60 @@ pub fn gap_searches(frames: &[SweepFrame<'_>], opts: &SweepOptions) -> Vec<GapSe
         let after = |k: usize| {
             (k + 1..(k + 1).saturating_add(opts.max_gap_frames).min(g.len())).find(|&q| found(q).is_some())
         };
-        for (k, &i) in g.iter().enumerate() {
-            let f = &frames[i];
-            if f.found.is_some() || !f.readable {
-                continue;
-            }
-            let (Some(ka), Some(kb)) = (before(k), after(k)) else {
-                continue;
-            };
-            let (Some((fa, pa)), Some((fb, pb))) = (found(ka), found(kb)) else {
-                continue;
-            };
+        // the position predicted at `frame` by the found pair (qa, qb) on the line through them,
+        // checked by a third found frame `q3` (a sweep moves steadily; random poses do not)
+        let predict = |frame: i64, qa: usize, qb: usize, q3: usize| -> Option<((f64, f64), f64)> {
+            let ((fa, pa), (fb, pb), (f3, p3)) = (found(qa)?, found(qb)?, found(q3)?);
             let span = (fb - fa) as f64;
             if span <= 0.0 {
-                continue;
+                return None;
             }
             let step = (pb.0 - pa.0).hypot(pb.1 - pa.1) / span;
             // (NaN positions predict nothing)
             if step.is_nan() || step > opts.max_step_px {
-                continue;
+                return None;
             }
             let at = |frame: i64| {
                 let x = (frame - fa) as f64 / span;
                 (pa.0 + x * (pb.0 - pa.0), pa.1 + x * (pb.1 - pa.1))
             };
             let radius_px = opts.window_px.max(0.25 * step);
-            // a sweep moves steadily: a third found frame next to the pair must lie on the
-            // pair's line (random poses do not; without a third frame nothing is predicted)
-            let Some((f3, p3)) = before(ka).or_else(|| after(kb)).and_then(found) else {
-                continue;
-            };
             let q = at(f3);
             let off = (p3.0 - q.0).hypot(p3.1 - q.1);
-            if off.is_nan() || off > radius_px {
+            (!off.is_nan() && off <= radius_px).then(|| (at(frame), radius_px))
+        };
+        for (k, &i) in g.iter().enumerate() {
+            let f = &frames[i];
+            if f.found.is_some() || !f.readable {
                 continue;
             }
-            out.push(GapSearch {
-                index: i,
-                predicted: at(f.frame),
-                radius_px,
-            });
+            let (interpolated, extrapolated) = (opts.min_score, opts.min_score_extrapolated);
+            let prediction = match (before(k), after(k)) {
+                // between found neighbours: interpolated, the third next to the pair
+                (Some(ka), Some(kb)) => before(ka)
+                    .or_else(|| after(kb))
+                    .and_then(|q3| predict(f.frame, ka, kb, q3))
+                    .map(|p| (p, interpolated)),
+                // the first or last frame of a run, found frames next to it on one side only:
+                // extrapolated by one frame from the next two, the third further on checking
+                (None, Some(kb)) if kb == k + 1 => after(kb)
+                    .and_then(|kc| Some((kc, after(kc)?)))
+                    .and_then(|(kc, kd)| predict(f.frame, kb, kc, kd))
+                    .map(|p| (p, extrapolated)),
+                (Some(ka), None) if ka + 1 == k => before(ka)
+                    .and_then(|kc| Some((kc, before(kc)?)))
+                    .and_then(|(kc, kd)| predict(f.frame, kc, ka, kd))
+                    .map(|p| (p, extrapolated)),
+                _ => None,
+            };
+            if let Some(((predicted, radius_px), min_score)) = prediction {
+                out.push(GapSearch {
+                    index: i,
+                    predicted,
+                    radius_px,
+                    min_score,
+                });
+            }
         }
     }
     out.sort_by_key(|g| g.index);
@@ -148,12 +173,9 @@ pub fn gap_searches(frames: &[SweepFrame<'_>], opts: &SweepOptions) -> Vec<GapSe
 }
 
 /// The best of `candidates` `(u, v, score)` (pixels) within the search's window that scores at
-/// least `min_score`.
-pub fn pick_near(
-    candidates: &[(f64, f64, f64)],
-    search: &GapSearch,
-    min_score: f64,
-) -> Option<(f64, f64, f64)> {
+/// least the search's `min_score`.
+pub fn pick_near(candidates: &[(f64, f64, f64)], search: &GapSearch) -> Option<(f64, f64, f64)> {
+    let min_score = search.min_score;
     candidates
         .iter()
         .copied()
@@ -273,11 +295,65 @@ mod tests {
     }
 
     #[test]
+    fn the_ends_of_a_run_are_extrapolated_by_one_frame_with_the_stricter_floor() {
+        let opts = SweepOptions::default();
+        // first and last frames missing, three found in between moving 10 px per frame
+        let f = sweep(
+            "needle-translation",
+            &[
+                None,
+                Some((110.0, 50.0)),
+                Some((120.0, 51.0)),
+                Some((130.0, 52.0)),
+                None,
+            ],
+        );
+        let g = gap_searches(&f, &opts);
+        assert_eq!(g.iter().map(|g| g.index).collect::<Vec<_>>(), vec![0, 4], "{g:?}");
+        assert!((g[0].predicted.0 - 100.0).abs() < 1e-9 && (g[0].predicted.1 - 49.0).abs() < 1e-9);
+        assert!((g[1].predicted.0 - 140.0).abs() < 1e-9 && (g[1].predicted.1 - 53.0).abs() < 1e-9);
+        assert!(g.iter().all(|g| g.min_score == opts.min_score_extrapolated));
+        // only one frame beyond the run: two missing frames, the nearer one is searched
+        let f = sweep(
+            "s",
+            &[
+                None,
+                None,
+                Some((110.0, 50.0)),
+                Some((120.0, 50.0)),
+                Some((130.0, 50.0)),
+            ],
+        );
+        let g = gap_searches(&f, &opts);
+        assert_eq!(g.iter().map(|g| g.index).collect::<Vec<_>>(), vec![1], "{g:?}");
+        // a third frame off the pair's line predicts nothing
+        let f = sweep(
+            "s",
+            &[
+                None,
+                Some((110.0, 50.0)),
+                Some((120.0, 50.0)),
+                Some((160.0, 90.0)),
+            ],
+        );
+        assert!(gap_searches(&f, &opts).is_empty());
+        // interpolated gaps keep the gap floor
+        let f = sweep(
+            "s",
+            &[Some((98.0, 50.0)), Some((100.0, 50.0)), None, Some((104.0, 50.0))],
+        );
+        let g = gap_searches(&f, &opts);
+        assert_eq!(g.len(), 1);
+        assert_eq!(g[0].min_score, opts.min_score);
+    }
+
+    #[test]
     fn the_best_candidate_in_the_window_above_the_floor_wins() {
         let s = GapSearch {
             index: 0,
             predicted: (100.0, 50.0),
             radius_px: 8.0,
+            min_score: 0.1,
         };
         let c = [
             (300.0, 50.0, 0.9),  // strong but far: a decoy elsewhere
@@ -285,8 +361,9 @@ mod tests {
             (98.0, 49.0, 0.25),  // near, better
             (101.0, 50.0, 0.05), // near, below the floor
         ];
-        assert_eq!(pick_near(&c, &s, 0.1), Some((98.0, 49.0, 0.25)));
-        assert_eq!(pick_near(&c, &s, 0.3), None);
-        assert_eq!(pick_near(&[], &s, 0.1), None);
+        assert_eq!(pick_near(&c, &s), Some((98.0, 49.0, 0.25)));
+        let strict = GapSearch { min_score: 0.3, ..s };
+        assert_eq!(pick_near(&c, &strict), None);
+        assert_eq!(pick_near(&[], &s), None);
     }
 }
