@@ -52,6 +52,16 @@ pub use t_spot::{detect_t_spots, t_spot_candidates, TScratch, TSpotOptions};
 /// beyond this (or not finite) make the detectors report nothing found.
 pub const MAX_AXIS_OFFSET_PX: f64 = 1000.0;
 
+/// Saturating evidence map of both detectors' scores: `z^2 / (z^2 + z0^2)` for `z > 0` (0.5 at
+/// `z = z0`, toward 1 above), else 0.
+pub(crate) fn sat(z: f64, z0: f64) -> f64 {
+    if z > 0.0 {
+        z * z / (z * z + z0 * z0)
+    } else {
+        0.0
+    }
+}
+
 /// A detected needle axis point.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Detection {

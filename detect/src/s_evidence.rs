@@ -16,6 +16,7 @@ use crate::frame::Plane;
 use crate::hough::HoughLine;
 use crate::s_end::profile_at;
 use crate::s_tip::STipOptions;
+use crate::sat;
 use crate::subpixel::Line2;
 
 /// What a reading of a candidate line gives the score (see [`score_reading`]).
@@ -311,15 +312,6 @@ pub(crate) fn steep(z: f64, z0: f64) -> f64 {
     }
 }
 
-/// Saturating evidence map `z^2 / (z^2 + z0^2)` for `z > 0`, else 0.
-pub(crate) fn sat(z: f64, z0: f64) -> f64 {
-    if z > 0.0 {
-        z * z / (z * z + z0 * z0)
-    } else {
-        0.0
-    }
-}
-
 /// Acoustic shadow of a reading (see [`measure_shadow`]).
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Shadow {
@@ -366,31 +358,7 @@ fn band_halves(
     (d_lo, d_mid, d_hi): (f64, f64, f64),
     step: usize,
 ) -> (f64, f64) {
-    let (u, v) = line.at(t);
-    let (w, h) = (img.width(), img.height());
-    let u = u.round();
-    if !(u >= 0.0 && u < w as f64) {
-        return (f64::NAN, f64::NAN);
-    }
-    let data = img.data();
-    let half = |a: f64, b: f64| {
-        let r0 = (v + a).ceil().max(0.0);
-        let r1 = (v + b).floor().min((h - 1) as f64);
-        if !(r1 - r0 >= SHADOW_MIN_SPAN_PX) {
-            return f64::NAN;
-        }
-        let (r0, r1) = (r0 as usize, r1 as usize);
-        let (mut acc, mut n) = (0.0f32, 0usize);
-        let mut i = r0 * w + u as usize;
-        let mut r = r0;
-        while r <= r1 {
-            acc += data[i];
-            n += 1;
-            r += step;
-            i += step * w;
-        }
-        f64::from(acc) / n as f64
-    };
+    let half = |a: f64, b: f64| band_mean(img, line, t, a, b, step).unwrap_or(f64::NAN);
     (half(d_lo, d_mid), half(d_mid, d_hi))
 }
 

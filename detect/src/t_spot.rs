@@ -36,6 +36,7 @@ use crate::frame::Plane;
 use crate::integral::{integral_image, IntegralImage};
 use crate::peaks::{for_each_set_bit, local_max_bits};
 use crate::region::{flood, FloodScratch};
+use crate::sat;
 use crate::t_evidence::{beam_profile, comb_modulation, needle_shadow, reverberations, ShadowWindow};
 use crate::t_line::{line_sectors, split_from_line, SplitParams, RING_ANGLES, TAIL_SECTOR_COS};
 use crate::Detection;
@@ -151,14 +152,6 @@ fn radial(opts: &TSpotOptions, u: f64, v: f64) -> (f64, f64) {
             }
         }
         None => (0.0, 1.0),
-    }
-}
-
-fn sat(z: f64, z0: f64) -> f64 {
-    if z > 0.0 {
-        z * z / (z * z + z0 * z0)
-    } else {
-        0.0
     }
 }
 

@@ -139,23 +139,22 @@ pub fn gap_searches(frames: &[SweepFrame<'_>], opts: &SweepOptions) -> Vec<GapSe
             if f.found.is_some() || !f.readable {
                 continue;
             }
-            let (interpolated, extrapolated) = (opts.min_score, opts.min_score_extrapolated);
             let prediction = match (before(k), after(k)) {
                 // between found neighbours: interpolated, the third next to the pair
                 (Some(ka), Some(kb)) => before(ka)
                     .or_else(|| after(kb))
                     .and_then(|q3| predict(f.frame, ka, kb, q3))
-                    .map(|p| (p, interpolated)),
+                    .map(|p| (p, opts.min_score)),
                 // the first or last frame of a run, found frames next to it on one side only:
                 // extrapolated by one frame from the next two, the third further on checking
                 (None, Some(kb)) if kb == k + 1 => after(kb)
                     .and_then(|kc| Some((kc, after(kc)?)))
                     .and_then(|(kc, kd)| predict(f.frame, kb, kc, kd))
-                    .map(|p| (p, extrapolated)),
+                    .map(|p| (p, opts.min_score_extrapolated)),
                 (Some(ka), None) if ka + 1 == k => before(ka)
                     .and_then(|kc| Some((kc, before(kc)?)))
                     .and_then(|(kc, kd)| predict(f.frame, kc, ka, kd))
-                    .map(|p| (p, extrapolated)),
+                    .map(|p| (p, opts.min_score_extrapolated)),
                 _ => None,
             };
             if let Some(((predicted, radius_px), min_score)) = prediction {

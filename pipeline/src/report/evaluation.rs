@@ -3,7 +3,7 @@
 //! and false positives in the caption.
 
 use super::chart::{render_grid, Panel, Series, BLUE, ORANGE, RED};
-use crate::evaluate::{quantile, PlaneEvaluation};
+use crate::evaluate::PlaneEvaluation;
 
 /// Size of the figure, px.
 const FIGURE_PX: (u32, u32) = (960, 420);
@@ -28,7 +28,8 @@ pub fn evaluation_figure(evals: &[PlaneEvaluation]) -> Result<String, String> {
         }
         errors.sort_by(f64::total_cmp);
         let n = errors.len() as f64;
-        let (median, p95) = (quantile(&errors, 0.5), quantile(&errors, 0.95));
+        // the evaluation's own figures (the table's)
+        let (median, p95) = (e.median_px, e.p95_px);
         let x_max = (AXIS_P95_FACTOR * p95).max(3.0);
         let beyond = errors.iter().filter(|&&x| x > x_max).count();
         let mut curve = vec![(0.0, 0.0)];
@@ -83,7 +84,7 @@ pub fn evaluation_figure(evals: &[PlaneEvaluation]) -> Result<String, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::evaluate::FrameOutcome;
+    use crate::evaluate::{quantile, FrameOutcome};
     use truscal_geometry::Plane;
 
     fn plane_eval(plane: Plane, errors: &[f64], misses: usize) -> PlaneEvaluation {
@@ -97,15 +98,17 @@ mod tests {
         };
         let mut frames: Vec<FrameOutcome> = errors.iter().map(|&e| frame(Some(e))).collect();
         frames.extend((0..misses).map(|_| frame(None)));
+        let mut sorted = errors.to_vec();
+        sorted.sort_by(f64::total_cmp);
         PlaneEvaluation {
             plane,
             visible: frames.len(),
             found: errors.len(),
             needle_free: 0,
             false_positives: 0,
-            median_px: 0.0,
-            p95_px: 0.0,
-            max_px: 0.0,
+            median_px: quantile(&sorted, 0.5),
+            p95_px: quantile(&sorted, 0.95),
+            max_px: sorted.last().copied().unwrap_or(f64::NAN),
             mm_per_px: None,
             frames,
         }
