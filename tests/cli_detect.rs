@@ -186,6 +186,63 @@ fn evaluate_writes_every_frame_with_its_label_detection_and_error() {
     assert!((1..=4).contains(&overlays), "{overlays} overlays");
 }
 
+/// Frames that cannot be read (truncated, not an image, missing) are left out of the figures,
+/// not counted as the detector's misses or its correct "not found"s: the table's visible and
+/// needle-free counts hold only the frames read, a line says how many were left out, and
+/// `frames.csv` lists them first as `left-out`.
+#[test]
+fn evaluate_leaves_unreadable_frames_out_of_the_figures() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = tmp.path().join("set");
+    std::fs::create_dir_all(dir.join("T")).expect("mkdir");
+    std::fs::copy("fixtures/sim/session.toml", dir.join("session.toml")).expect("copy");
+    std::fs::copy("fixtures/sim/T/clean_00.png", dir.join("T/ok.png")).expect("copy");
+    let png = std::fs::read("fixtures/sim/T/clean_01.png").expect("read");
+    std::fs::write(dir.join("T/truncated.png"), &png[..png.len() / 3]).expect("write");
+    std::fs::write(dir.join("T/text.png"), b"not an image").expect("write");
+    let labels = std::fs::read_to_string("fixtures/sim/labels.csv").expect("labels");
+    let ok = labels
+        .lines()
+        .find(|l| l.starts_with("T/clean_00.png,"))
+        .expect("label")
+        .replacen("T/clean_00.png", "T/ok.png", 1);
+    let rows = format!(
+        "image,plane,u,v\n{ok}\nT/truncated.png,T,300,200\nT/text.png,T,,\nT/missing.png,T,100,100\n"
+    );
+    std::fs::write(dir.join("labels.csv"), rows).expect("write");
+    let out = tmp.path().join("eval");
+    let o = Command::new(env!("CARGO_BIN_EXE_truscal"))
+        .args(["evaluate", "--quiet", "--out"])
+        .arg(&out)
+        .arg(&dir)
+        .output()
+        .expect("run truscal");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let row = stdout.lines().find(|l| l.starts_with("T ")).expect("T row");
+    let cols: Vec<&str> = row.split_whitespace().collect();
+    // visible 1, found 1, rate 100 %, ..., needle-free 0, false-pos 0, left-out 3
+    assert_eq!((cols[1], cols[2], cols[3]), ("1", "1", "100.0%"), "{row}");
+    assert_eq!(&cols[cols.len() - 3..], ["0", "0", "3"], "{row}");
+    assert!(stdout.contains("3 labelled frame(s) left out"), "{stdout}");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    for name in ["truncated.png", "text.png", "missing.png"] {
+        assert!(stderr.contains(name), "no warning names {name}:\n{stderr}");
+    }
+    let csv = std::fs::read_to_string(out.join("frames.csv")).expect("frames.csv");
+    let outcomes: Vec<(String, String)> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[1].to_string(), f[3].to_string())
+        })
+        .collect();
+    assert_eq!(outcomes.len(), 4, "{csv}");
+    assert!(outcomes[..3].iter().all(|(_, o)| o == "left-out"), "{csv}");
+    assert_eq!(outcomes[3], ("T/ok.png".to_string(), "hit".to_string()), "{csv}");
+}
+
 /// A closed stdout (`truscal evaluate ... | head -1`) ends the process by SIGPIPE, quietly, as
 /// it does any Unix filter: no panic message from `println!`.
 #[cfg(unix)]

@@ -124,6 +124,9 @@ pub struct FrameOutcome {
     pub detection: Option<(f64, f64)>,
     /// Distance between them, pixels (`None` when either is missing).
     pub error_px: Option<f64>,
+    /// The frame was left out of detection (unreadable, or not the plane's frame size): it
+    /// counts in none of the plane's figures.
+    pub left_out: bool,
 }
 
 /// Accuracy of one plane's detector on a labelled set.
@@ -131,7 +134,7 @@ pub struct FrameOutcome {
 pub struct PlaneEvaluation {
     /// The plane.
     pub plane: Plane,
-    /// Frames whose label marks a visible needle.
+    /// Frames whose label marks a visible needle (frames left out not counted).
     pub visible: usize,
     /// Of those, frames with a detection.
     pub found: usize,
@@ -139,6 +142,9 @@ pub struct PlaneEvaluation {
     pub needle_free: usize,
     /// Of those, frames with a detection (false positives).
     pub false_positives: usize,
+    /// Labelled frames left out of detection (unreadable, or the wrong size): not in the
+    /// figures above.
+    pub left_out: usize,
     /// Median error over found frames, pixels.
     pub median_px: f64,
     /// 95th percentile error, pixels.
@@ -147,8 +153,8 @@ pub struct PlaneEvaluation {
     pub max_px: f64,
     /// Pixel spacing used for the millimetre figures (mean of sx, sy), when known.
     pub mm_per_px: Option<f64>,
-    /// Every frame, worst first: misses and false positives, then by decreasing error, then
-    /// needle-free frames left empty (in set order among equals).
+    /// Every frame, worst first: frames left out, misses and false positives, then by
+    /// decreasing error, then needle-free frames left empty (in set order among equals).
     pub frames: Vec<FrameOutcome>,
 }
 
@@ -191,6 +197,10 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks) -> Vec<PlaneEvaluation> {
     let mut by_plane: BTreeMap<Plane, Vec<FrameOutcome>> = BTreeMap::new();
     for (job, label) in set.jobs.iter().zip(&set.labels) {
         let key = image_key(&job.image);
+        // (a frame the detector never saw has no point, or only points without a score)
+        let left_out = tracks
+            .at_image(&job.stage, &key, job.plane)
+            .all(|p| p.score.is_none());
         let detection = tracks.at_image(&job.stage, &key, job.plane).find_map(|p| p.uv);
         let error_px = match (label, detection) {
             (Some(l), Some(d)) => Some(((l.0 - d.0).powi(2) + (l.1 - d.1).powi(2)).sqrt()),
@@ -203,31 +213,36 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks) -> Vec<PlaneEvaluation> {
             label: *label,
             detection,
             error_px,
+            left_out,
         });
     }
     by_plane
         .into_iter()
         .map(|(plane, mut frames)| {
-            let visible = frames.iter().filter(|f| f.label.is_some()).count();
-            let found = frames
-                .iter()
+            let seen = || frames.iter().filter(|f| !f.left_out);
+            let visible = seen().filter(|f| f.label.is_some()).count();
+            let found = seen()
                 .filter(|f| f.label.is_some() && f.detection.is_some())
                 .count();
-            let needle_free = frames.iter().filter(|f| f.label.is_none()).count();
-            let false_positives = frames
-                .iter()
+            let needle_free = seen().filter(|f| f.label.is_none()).count();
+            let false_positives = seen()
                 .filter(|f| f.label.is_none() && f.detection.is_some())
                 .count();
+            let left_out = frames.len() - visible - needle_free;
             let mut errors: Vec<f64> = frames.iter().filter_map(|f| f.error_px).collect();
             errors.sort_by(f64::total_cmp);
-            // Misses and false positives first, then by error (a stable sort: set order among
-            // equals), then the frames correctly left empty.
+            // Frames left out, misses and false positives first, then by error (a stable sort:
+            // set order among equals), then the frames correctly left empty.
             let badness = |f: &FrameOutcome| match (f.label.is_some(), f.detection.is_some()) {
-                (true, false) | (false, true) => f64::INFINITY,
-                (true, true) => f.error_px.unwrap_or(0.0),
-                (false, false) => -1.0,
+                _ if f.left_out => (3, 0.0),
+                (true, false) | (false, true) => (2, 0.0),
+                (true, true) => (1, f.error_px.unwrap_or(0.0)),
+                (false, false) => (0, 0.0),
             };
-            frames.sort_by(|a, b| badness(b).total_cmp(&badness(a)));
+            frames.sort_by(|a, b| {
+                let (ka, kb) = (badness(a), badness(b));
+                kb.0.cmp(&ka.0).then(kb.1.total_cmp(&ka.1))
+            });
             let mm_per_px: Option<f64> = set
                 .config
                 .spacing(plane)
@@ -238,6 +253,7 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks) -> Vec<PlaneEvaluation> {
                 found,
                 needle_free,
                 false_positives,
+                left_out,
                 median_px: quantile(&errors, 0.5),
                 p95_px: quantile(&errors, 0.95),
                 max_px: errors.last().copied().unwrap_or(f64::NAN),
@@ -249,8 +265,12 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks) -> Vec<PlaneEvaluation> {
 }
 
 /// What became of a frame: `hit` (labelled and detected), `miss` (labelled, not detected),
-/// `false-positive` (needle-free, detected) or `empty` (needle-free, not detected).
+/// `false-positive` (needle-free, detected), `empty` (needle-free, not detected) or `left-out`
+/// (not read, see [`FrameOutcome::left_out`]).
 pub fn outcome(f: &FrameOutcome) -> &'static str {
+    if f.left_out {
+        return "left-out";
+    }
     match (f.label.is_some(), f.detection.is_some()) {
         (true, true) => "hit",
         (true, false) => "miss",

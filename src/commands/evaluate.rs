@@ -42,11 +42,11 @@ fn mm(e: &PlaneEvaluation, px: f64) -> String {
 /// The evaluation table, one row per plane.
 pub fn table(evals: &[PlaneEvaluation]) -> String {
     let mut s = String::from(
-        "plane  visible  found   rate   median_px  p95_px  max_px  median_mm  p95_mm  needle-free  false-pos\n",
+        "plane  visible  found   rate   median_px  p95_px  max_px  median_mm  p95_mm  needle-free  false-pos  left-out\n",
     );
     for e in evals {
         s += &format!(
-            "{:<6} {:>7} {:>6} {:>6.1}% {:>10.3} {:>7.3} {:>7.2} {:>10} {:>7} {:>12} {:>10}\n",
+            "{:<6} {:>7} {:>6} {:>6.1}% {:>10.3} {:>7.3} {:>7.2} {:>10} {:>7} {:>12} {:>10} {:>9}\n",
             e.plane.as_str(),
             e.visible,
             e.found,
@@ -57,7 +57,8 @@ pub fn table(evals: &[PlaneEvaluation]) -> String {
             mm(e, e.median_px),
             mm(e, e.p95_px),
             e.needle_free,
-            e.false_positives
+            e.false_positives,
+            e.left_out
         );
     }
     s
@@ -83,6 +84,12 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let evals = evaluate(&set, &tracks);
     println!("{}", summary::detect_stats(&stats));
     print!("{}", table(&evals));
+    let left_out: usize = evals.iter().map(|e| e.left_out).sum();
+    if left_out > 0 {
+        println!(
+            "{left_out} labelled frame(s) left out (unreadable, or not their plane's frame size; see the warnings): in no figure above"
+        );
+    }
     let out = OutputDir::prepare(&args.out, true)?;
     let csv_path = out.path("frames.csv")?;
     write_atomic(&csv_path, frames_csv(&evals).as_bytes())?;
@@ -100,7 +107,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let bad = e
             .frames
             .iter()
-            .filter(|f| f.label.is_some() || f.detection.is_some());
+            .filter(|f| !f.left_out && (f.label.is_some() || f.detection.is_some()));
         for (rank, f) in bad.take(args.worst).enumerate() {
             let Ok(frame) = load_frame(&f.path) else { continue };
             let img = overlay(&frame, f.label, f.detection.as_slice());

@@ -95,6 +95,7 @@ mod tests {
             label: Some((1.0, 1.0)),
             detection: e.map(|e| (1.0 + e, 1.0)),
             error_px: e,
+            left_out: false,
         };
         let mut frames: Vec<FrameOutcome> = errors.iter().map(|&e| frame(Some(e))).collect();
         frames.extend((0..misses).map(|_| frame(None)));
@@ -106,6 +107,7 @@ mod tests {
             found: errors.len(),
             needle_free: 0,
             false_positives: 0,
+            left_out: 0,
             median_px: quantile(&sorted, 0.5),
             p95_px: quantile(&sorted, 0.95),
             max_px: sorted.last().copied().unwrap_or(f64::NAN),
