@@ -266,3 +266,83 @@ fn a_closed_stdout_ends_the_run_quietly() {
     // (13: SIGPIPE on Linux and the BSDs)
     assert_eq!(o.status.signal(), Some(13), "{:?}", o.status);
 }
+
+/// A PLUS sequence whose pixel data breaks off (a recording cut short) keeps what was read:
+/// exit 0, a warning naming the file and the first frame lost, the frames read with the same
+/// rows as from the whole file, and every frame after the break a row without a score. Cut
+/// inside the first frame, nothing can be salvaged: exit 2, naming the file.
+#[test]
+fn a_truncated_sequence_keeps_the_frames_read_before_the_break() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let full = std::path::Path::new("fixtures/plus/USTC_FrameGrabber_ProbeRotationData.igs.mha");
+    let bytes = std::fs::read(full).expect("read the fixture");
+    let data = bytes
+        .windows(24)
+        .position(|w| w == b"ElementDataFile = LOCAL\n")
+        .expect("header end")
+        + 24;
+    let run = |input: &std::path::Path, out: &str| {
+        Command::new(env!("CARGO_BIN_EXE_truscal"))
+            .args(["detect", "--plane", "T", "--max-spots", "6", "--quiet", "--out"])
+            .arg(tmp.path().join(out))
+            .arg(input)
+            .output()
+            .expect("run truscal")
+    };
+    let rows = |out: &str| -> Vec<Vec<String>> {
+        std::fs::read_to_string(tmp.path().join(out).join("tracks.csv"))
+            .expect("tracks.csv")
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect()
+    };
+    let o = run(full, "full");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let whole = rows("full");
+    // about a tenth of the compressed pixel data
+    let cut = tmp.path().join("cut.mha");
+    std::fs::write(&cut, &bytes[..data + (bytes.len() - data) / 10]).expect("write");
+    let o = run(&cut, "cut");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("cut.mha") && stderr.contains("not read (left out)"),
+        "{stderr}"
+    );
+    let got = rows("cut");
+    let frame = |r: &Vec<String>| r[1].parse::<usize>().expect("frame");
+    let lost = got
+        .iter()
+        .filter(|r| r[6].is_empty())
+        .map(frame)
+        .collect::<Vec<_>>();
+    let first_lost = *lost.first().expect("some frames are lost");
+    assert!(first_lost > 0 && first_lost < 199, "{first_lost}");
+    assert_eq!(
+        lost,
+        (first_lost..200).collect::<Vec<_>>(),
+        "every frame after the break, once"
+    );
+    assert!(
+        stderr.contains(&format!("frames {first_lost} to 199")),
+        "{stderr}"
+    );
+    let kept: Vec<&Vec<String>> = got.iter().filter(|r| frame(r) < first_lost).collect();
+    let want: Vec<&Vec<String>> = whole.iter().filter(|r| frame(r) < first_lost).collect();
+    assert_eq!(kept.len(), want.len());
+    for (k, w) in kept.iter().zip(&want) {
+        // (stage and image are the file's name)
+        assert_eq!(
+            (&k[1..3], &k[4..]),
+            (&w[1..3], &w[4..]),
+            "frames read agree with the whole file's"
+        );
+    }
+    // cut inside the first frame: nothing to keep
+    std::fs::write(&cut, &bytes[..data + 1000]).expect("write");
+    let o = run(&cut, "none");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("cut.mha"), "{stderr}");
+}

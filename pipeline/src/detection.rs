@@ -506,12 +506,18 @@ pub const SEQUENCE_CHUNK_FRAMES: usize = 64;
 /// Detects in every frame of a PLUS sequence (`.mha`) of one plane, streaming it in chunks
 /// of [`SEQUENCE_CHUNK_FRAMES`]; `stage` is the sequence's file name and `frame` its index,
 /// as the spec says for sequences. Pixels are in PLUS's MF orientation.
+///
+/// A header that cannot be read is an error, and so is pixel data that breaks off before the
+/// first frame is complete. Later, it is not: the frames read before it keep their
+/// detections, the frames after it get rows without a score (left out, as unreadable frames of
+/// a folder), and a warning says from which frame on and why; a corrupt stream found only
+/// after the last frame (its checksum) is a warning too.
 pub fn detect_sequence(
     path: &std::path::Path,
     plane: Plane,
     opts: &DetectOptions,
     progress: &dyn Progress,
-) -> Result<(Tracks, DetectStats), crate::mha::MhaError> {
+) -> Result<(Tracks, DetectStats, Vec<Warning>), crate::mha::MhaError> {
     let started = Instant::now();
     let mut reader = crate::mha::SequenceReader::open(path)?;
     let name = path
@@ -523,14 +529,28 @@ pub fn detect_sequence(
     let mut stats = DetectStats::default();
     let clock = PlaneClock::default();
     let mut index = 0usize;
+    let mut warnings = Vec::new();
+    let frame_count = reader.header.frame_count;
+    let point = |frame: usize, uv, score| TrackPoint {
+        stage: name.clone(),
+        frame: i64::try_from(frame).unwrap_or(i64::MAX),
+        plane,
+        image: name.clone(),
+        uv,
+        score,
+    };
     loop {
         let t0 = Instant::now();
         let mut chunk = Vec::with_capacity(SEQUENCE_CHUNK_FRAMES);
+        let mut broken = None;
         for frame in reader.by_ref().take(SEQUENCE_CHUNK_FRAMES) {
-            chunk.push(frame?);
+            match frame {
+                Ok(f) => chunk.push(f),
+                Err(e) => broken = Some(e),
+            }
         }
         stats.decode_s += t0.elapsed().as_secs_f64();
-        if chunk.is_empty() {
+        if chunk.is_empty() && broken.is_none() {
             break;
         }
         let found: Vec<Vec<(f64, f64, f64)>> = chunk
@@ -545,25 +565,42 @@ pub fn detect_sequence(
             })
             .collect();
         for spots in found {
-            let frame = i64::try_from(index).unwrap_or(i64::MAX);
-            let point = |uv, score| TrackPoint {
-                stage: name.clone(),
-                frame,
-                plane,
-                image: name.clone(),
-                uv,
-                score,
-            };
             stats.frames += 1;
             if spots.is_empty() {
-                tracks.push(point(None, Some(0.0)));
+                tracks.push(point(index, None, Some(0.0)));
             } else {
                 stats.found += 1;
                 for (u, v, s) in spots {
-                    tracks.push(point(Some((u, v)), Some(s)));
+                    tracks.push(point(index, Some((u, v)), Some(s)));
                 }
             }
             index += 1;
+        }
+        if let Some(e) = broken {
+            // nothing to salvage: the sequence cannot be read
+            if index == 0 {
+                return Err(e);
+            }
+            // the reader yields nothing after an error: the frames not read are left out
+            let lost = frame_count.saturating_sub(index);
+            let what = if lost > 0 {
+                format!("frames {index} to {} not read (left out)", frame_count - 1)
+            } else {
+                "the frames' pixels may be damaged".to_string()
+            };
+            // (the warning names the file: the error's own message without it)
+            let why = match e {
+                crate::mha::MhaError::Data { message, .. } => format!("pixel data: {message}"),
+                other => other.to_string(),
+            };
+            warnings.push(Warning::new(path, None, format!("{why}: {what}")));
+            for frame in index..frame_count {
+                stats.frames += 1;
+                stats.unreadable += 1;
+                tracks.push(point(frame, None, None));
+                progress.tick();
+            }
+            break;
         }
     }
     progress.finish();
@@ -574,5 +611,5 @@ pub fn detect_sequence(
         Plane::S => stats.s_plane = times,
         Plane::T => stats.t_plane = times,
     }
-    Ok((tracks, stats))
+    Ok((tracks, stats, warnings))
 }

@@ -189,12 +189,17 @@ pub fn read_header(path: &Path) -> Result<SequenceHeader, MhaError> {
 }
 
 /// Streaming reader: yields frames one at a time (MF orientation), decompressing on the fly.
+///
+/// After an error it yields nothing more. A compressed stream is read to its end after the
+/// last frame, so that a corrupt tail (the zlib checksum) is reported: as the last frame's
+/// `Err`, or as one more item after it, depending on where the decoder meets it.
 pub struct SequenceReader {
     /// The parsed header.
     pub header: SequenceHeader,
     data: Box<dyn Read>,
     next: usize,
     failed: bool,
+    tail_checked: bool,
 }
 
 impl std::fmt::Debug for SequenceReader {
@@ -223,6 +228,7 @@ impl SequenceReader {
                 source,
             })?)),
         };
+        let header_compressed = header.compressed;
         let data: Box<dyn Read> = if header.compressed {
             match header.compressed_size {
                 Some(n) => Box::new(ZlibDecoder::new(raw.take(n))),
@@ -236,6 +242,7 @@ impl SequenceReader {
             data,
             next: 0,
             failed: false,
+            tail_checked: !header_compressed,
         })
     }
 
@@ -263,23 +270,6 @@ impl SequenceReader {
                 ),
             });
         }
-        if h.compressed && self.next + 1 == h.frame_count {
-            // Finish the zlib stream so a truncated or corrupt tail (checksum) is reported.
-            let mut tail = [0u8; 64];
-            loop {
-                match self.data.read(&mut tail) {
-                    Ok(0) => break,
-                    Ok(_) => continue, // extra bytes after the last frame: ignored
-                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                    Err(e) => {
-                        return Err(MhaError::Data {
-                            path: h.path.clone(),
-                            message: format!("zlib stream after the last frame: {e}"),
-                        })
-                    }
-                }
-            }
-        }
         let (fx, fy) = h.orientation.flips();
         let w = h.width as usize;
         if fy {
@@ -301,12 +291,40 @@ impl SequenceReader {
     }
 }
 
+impl SequenceReader {
+    /// Reads the compressed stream to its end, so that a truncated or corrupt tail (checksum)
+    /// is reported; bytes after the last frame are ignored.
+    fn check_tail(&mut self) -> Result<(), MhaError> {
+        let mut tail = [0u8; 64];
+        loop {
+            match self.data.read(&mut tail) {
+                Ok(0) => return Ok(()),
+                Ok(_) => continue,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => {
+                    return Err(MhaError::Data {
+                        path: self.header.path.clone(),
+                        message: format!("zlib stream after the last frame: {e}"),
+                    })
+                }
+            }
+        }
+    }
+}
+
 impl Iterator for SequenceReader {
     type Item = Result<GrayImage, MhaError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        if self.failed || self.next >= self.header.frame_count {
+        if self.failed {
             return None;
+        }
+        if self.next >= self.header.frame_count {
+            if self.tail_checked {
+                return None;
+            }
+            self.tail_checked = true;
+            return self.check_tail().err().map(Err);
         }
         let r = self.read_frame();
         if r.is_err() {

@@ -141,6 +141,49 @@ fn streaming_reader_yields_frames() {
     assert_eq!(h.fields.len(), N);
 }
 
+/// A zlib stream whose checksum is wrong, over frames larger than the decoder's buffers: the
+/// frames before the end come out, then one `Err` naming the file (with the last frame, or
+/// after it: where the decoder meets the checksum), then nothing; `read_sequence` fails on
+/// it. Raw pixels cut inside the second frame yield the first frame, then the error, then
+/// nothing.
+#[test]
+fn a_bad_stream_tail_comes_after_the_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h, n) = (256usize, 256usize, 3usize);
+    let mut x = 1u32;
+    let px: Vec<u8> = (0..w * h * n)
+        .map(|_| {
+            x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (x >> 24) as u8
+        })
+        .collect();
+    let mut z = zlib(&px);
+    let last = z.len() - 1;
+    z[last] ^= 0xff; // the Adler-32 checksum's last byte
+    let head = format!(
+        "NDims = 3\nCompressedData = True\nCompressedDataSize = {}\nDimSize = {w} {h} {n}\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n",
+        z.len()
+    );
+    let p = write(dir.path(), "c.mha", &[head.into_bytes(), z].concat());
+    let items: Vec<_> = SequenceReader::open(&p).unwrap().collect();
+    let errors: Vec<String> = items
+        .iter()
+        .filter_map(|r| r.as_ref().err().map(ToString::to_string))
+        .collect();
+    assert!(items.len() == n || items.len() == n + 1, "{errors:?}");
+    assert!(items[..n - 1].iter().all(Result::is_ok), "{errors:?}");
+    assert!(items.last().is_some_and(Result::is_err), "{errors:?}");
+    assert!(errors.len() == 1 && errors[0].contains("c.mha"), "{errors:?}");
+    assert!(matches!(read_sequence(&p), Err(MhaError::Data { .. })));
+    // raw pixels, cut inside frame 1
+    let mut raw = header("MF", None).into_bytes();
+    raw.extend_from_slice(&pixels()[..(W * H) as usize + 3]);
+    let p = write(dir.path(), "r.mha", &raw);
+    let items: Vec<_> = SequenceReader::open(&p).unwrap().collect();
+    assert_eq!(items.len(), 2);
+    assert!(items[0].is_ok() && items[1].is_err());
+}
+
 #[test]
 fn truncated_raw_and_zlib_are_errors() {
     let dir = tempfile::tempdir().unwrap();

@@ -192,11 +192,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             .plane
             .context("a PLUS sequence holds one plane: say which with --plane S or --plane T")?;
         let opts = args.apply(DetectOptions::default());
-        let (tracks, stats) = detect_sequence(&args.input, plane, &opts, &bar)?;
+        let (tracks, stats, warnings) = detect_sequence(&args.input, plane, &opts, &bar)?;
         if args.overlays {
             eprintln!("note: --overlays is not supported for sequence files yet");
         }
-        (tracks, stats, Vec::new())
+        (tracks, stats, warnings)
     } else {
         let (jobs, opts, mut warnings) = folder_jobs(args)?;
         let (tracks, w, stats) = detect_jobs(&jobs, &opts, &bar);
