@@ -269,7 +269,8 @@ fn a_closed_stdout_ends_the_run_quietly() {
 
 /// A PLUS sequence whose pixel data breaks off (a recording cut short) keeps what was read:
 /// exit 0, a warning naming the file and the first frame lost, the frames read with the same
-/// rows as from the whole file, and every frame after the break a row without a score. Cut
+/// rows as from the whole file (and an overlay each), and every frame after the break a row
+/// without a score. Cut
 /// inside the first frame, nothing can be salvaged: exit 2, naming the file.
 #[test]
 fn a_truncated_sequence_keeps_the_frames_read_before_the_break() {
@@ -283,11 +284,24 @@ fn a_truncated_sequence_keeps_the_frames_read_before_the_break() {
         + 24;
     let run = |input: &std::path::Path, out: &str| {
         Command::new(env!("CARGO_BIN_EXE_truscal"))
-            .args(["detect", "--plane", "T", "--max-spots", "6", "--quiet", "--out"])
+            .args([
+                "detect",
+                "--plane",
+                "T",
+                "--max-spots",
+                "6",
+                "--overlays",
+                "--quiet",
+                "--out",
+            ])
             .arg(tmp.path().join(out))
             .arg(input)
             .output()
             .expect("run truscal")
+    };
+    let overlays = |out: &str, file: &str| {
+        std::fs::read_dir(tmp.path().join(out).join("overlays").join(file))
+            .map_or(0, |d| d.filter(|e| e.is_ok()).count())
     };
     let rows = |out: &str| -> Vec<Vec<String>> {
         std::fs::read_to_string(tmp.path().join(out).join("tracks.csv"))
@@ -300,6 +314,10 @@ fn a_truncated_sequence_keeps_the_frames_read_before_the_break() {
     let o = run(full, "full");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let whole = rows("full");
+    assert_eq!(
+        overlays("full", "USTC_FrameGrabber_ProbeRotationData.igs.mha"),
+        200
+    );
     // about a tenth of the compressed pixel data
     let cut = tmp.path().join("cut.mha");
     std::fs::write(&cut, &bytes[..data + (bytes.len() - data) / 10]).expect("write");

@@ -11,6 +11,7 @@ use truscal_pipeline::detection::{
 };
 use truscal_pipeline::error::Warning;
 use truscal_pipeline::evaluate::labelled_folder;
+use truscal_pipeline::mha::SequenceReader;
 use truscal_pipeline::overlay::overlay;
 use truscal_pipeline::session::{load_frame, load_session};
 use truscal_pipeline::tracks::Tracks;
@@ -183,6 +184,36 @@ fn write_overlays(out: &OutputDir, tracks: &Tracks, jobs: &[DetectJob]) -> anyho
     Ok(n)
 }
 
+/// Overlays of a PLUS sequence's frames, `overlays/<file name>/<plane>_<frame>.png`: the file
+/// is streamed a second time (the detection pass keeps no frames); frames that could not be
+/// read then (see the detection's warnings) get no overlay.
+fn write_sequence_overlays(
+    out: &OutputDir,
+    tracks: &Tracks,
+    input: &Path,
+    plane: Plane,
+) -> anyhow::Result<usize> {
+    let reader = SequenceReader::open(input)?;
+    let name = input
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let dir = out.path(&format!("overlays/{}", name.replace(['/', '\\'], "_")))?;
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create folder", dir.display()))?;
+    let mut n = 0;
+    for (index, frame) in reader.enumerate() {
+        let Ok(frame) = frame else { break };
+        let id = i64::try_from(index).unwrap_or(i64::MAX);
+        let dets: Vec<(f64, f64)> = tracks.at_frame(&name, id, plane).filter_map(|p| p.uv).collect();
+        let path = dir.join(format!("{plane}_{index:04}.png"));
+        overlay(&frame, None, &dets)
+            .save(&path)
+            .with_context(|| format!("{}: cannot write overlay", path.display()))?;
+        n += 1;
+    }
+    Ok(n)
+}
+
 /// Runs `truscal detect`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let out = OutputDir::prepare(&args.out, args.force)?;
@@ -194,7 +225,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let opts = args.apply(DetectOptions::default());
         let (tracks, stats, warnings) = detect_sequence(&args.input, plane, &opts, &bar)?;
         if args.overlays {
-            eprintln!("note: --overlays is not supported for sequence files yet");
+            let n = write_sequence_overlays(&out, &tracks, &args.input, plane)?;
+            eprintln!("{n} overlays written to {}", out.dir().join("overlays").display());
         }
         (tracks, stats, warnings)
     } else {
