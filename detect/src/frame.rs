@@ -77,19 +77,23 @@ impl Plane {
     }
 
     /// Bilinear sample at `(u, v)` (pixel centres at integers); `None` outside the pixel-centre hull.
-    #[inline]
+    #[inline(always)]
     pub fn sample(&self, u: f64, v: f64) -> Option<f32> {
         if !(u >= 0.0 && v >= 0.0) || self.width == 0 || self.height == 0 {
             return None;
         }
-        let (wm, hm) = ((self.width - 1) as f64, (self.height - 1) as f64);
-        if u > wm || v > hm {
+        // (sizes and cells as `i64`, exact: a plane's pixel count fits in `isize`; cheaper
+        // conversions than from `usize`)
+        let (wm, hm) = ((self.width - 1) as i64, (self.height - 1) as i64);
+        if u > wm as f64 || v > hm as f64 {
             return None;
         }
-        let u0 = (u.floor() as usize).min(self.width.saturating_sub(2));
-        let v0 = (v.floor() as usize).min(self.height.saturating_sub(2));
+        // (within `0..=wm`, truncation is the floor)
+        let u0 = (u as i64).min(wm - 1).max(0);
+        let v0 = (v as i64).min(hm - 1).max(0);
         let fu = (u - u0 as f64) as f32;
         let fv = (v - v0 as f64) as f32;
+        let (u0, v0) = (u0 as usize, v0 as usize);
         let i = v0 * self.width + u0;
         let d = &self.data;
         let (u1, v1) = (
@@ -132,6 +136,65 @@ mod tests {
         assert!(p.sample(f64::NAN, 1.0).is_none());
         assert_eq!(p.get(4, 3), Some(2.0 * 4.0 + 9.0));
         assert_eq!(p.get(5, 0), None);
+    }
+
+    /// The former `sample` (floors through `f64::floor`, indices and sizes as `usize`).
+    fn sample_ref(p: &Plane, u: f64, v: f64) -> Option<f32> {
+        if !(u >= 0.0 && v >= 0.0) || p.width == 0 || p.height == 0 {
+            return None;
+        }
+        let (wm, hm) = ((p.width - 1) as f64, (p.height - 1) as f64);
+        if u > wm || v > hm {
+            return None;
+        }
+        let u0 = (u.floor() as usize).min(p.width.saturating_sub(2));
+        let v0 = (v.floor() as usize).min(p.height.saturating_sub(2));
+        let fu = (u - u0 as f64) as f32;
+        let fv = (v - v0 as f64) as f32;
+        let i = v0 * p.width + u0;
+        let d = &p.data;
+        let (u1, v1) = (usize::from(p.width > 1), if p.height > 1 { p.width } else { 0 });
+        let a = d[i] + (d[i + u1] - d[i]) * fu;
+        let b = d[i + v1] + (d[i + v1 + u1] - d[i + v1]) * fu;
+        Some(a + (b - a) * fv)
+    }
+
+    #[test]
+    fn sampling_equals_the_former_code_bit_for_bit() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for (w, h) in [(1usize, 1usize), (1, 5), (5, 1), (2, 2), (7, 4), (64, 48)] {
+            let mut p = Plane::new(w, h);
+            for x in p.data_mut() {
+                *x = (next() * 255.0) as f32;
+            }
+            let (wf, hf) = (w as f64, h as f64);
+            let mut pts = vec![(0.0, 0.0), (wf - 1.0, hf - 1.0), (-0.0, 0.5), (f64::NAN, 0.0)];
+            pts.extend([
+                (f64::INFINITY, 0.0),
+                (0.0, -1e-300),
+                (wf - 1.0 + 1e-12, 0.0),
+                (1e30, 1.0),
+            ]);
+            for _ in 0..2000 {
+                pts.push((next() * (wf + 1.0) - 0.5, next() * (hf + 1.0) - 0.5));
+                // (on pixel centres and cell edges)
+                pts.push(((next() * wf).floor(), (next() * hf).floor() + 0.5));
+            }
+            for (u, v) in pts {
+                let (got, want) = (p.sample(u, v), sample_ref(&p, u, v));
+                assert_eq!(
+                    got.map(f32::to_bits),
+                    want.map(f32::to_bits),
+                    "{w}x{h} at ({u}, {v})"
+                );
+            }
+        }
     }
 
     #[test]

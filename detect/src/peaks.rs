@@ -54,7 +54,8 @@ fn local_max_bits_portable(up: &[f32], mid: &[f32], dn: &[f32], from: usize, n: 
     }
 }
 
-/// [`local_max_bits`] with AVX2: eight pixels per compare, their bits from one movemask.
+/// [`local_max_bits`] with AVX2: eight pixels per compare, their bits from one movemask, eight
+/// movemasks to a word built in a register.
 ///
 /// # Safety
 /// AVX2 must be available; `up`, `mid` and `dn` hold at least `n + 2` values and `bits` at least
@@ -62,33 +63,64 @@ fn local_max_bits_portable(up: &[f32], mid: &[f32], dn: &[f32], from: usize, n: 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn local_max_bits_avx2(up: &[f32], mid: &[f32], dn: &[f32], n: usize, bits: &mut [u64]) {
-    use std::arch::x86_64::{
-        _mm256_and_ps, _mm256_cmp_ps, _mm256_loadu_ps, _mm256_movemask_ps, _CMP_GE_OQ, _CMP_GT_OQ,
-    };
+    let words = n / 64;
+    for (k, word) in bits[..words].iter_mut().enumerate() {
+        let mut acc = 0u64;
+        for j in 0..8 {
+            // SAFETY: AVX2 (caller); `64 k + 8 j + 8 <= 64 words <= n`.
+            acc |= unsafe { local_max_mask8(up, mid, dn, 64 * k + 8 * j) } << (8 * j);
+        }
+        *word = acc;
+    }
     let nb = n - n % 8;
-    let (a, m, d) = (up.as_ptr(), mid.as_ptr(), dn.as_ptr());
-    let mut i = 0;
+    let mut i = 64 * words;
     while i < nb {
-        // SAFETY: `i + 8 + 2 <= n + 2` values of each row (caller's contract); unaligned loads.
-        let mask = unsafe {
-            let c = _mm256_loadu_ps(m.add(i + 1));
-            let gt = |p: *const f32| _mm256_cmp_ps::<_CMP_GT_OQ>(c, _mm256_loadu_ps(p));
-            let ge = |p: *const f32| _mm256_cmp_ps::<_CMP_GE_OQ>(c, _mm256_loadu_ps(p));
-            let above = _mm256_and_ps(
-                _mm256_and_ps(gt(m.add(i)), gt(a.add(i))),
-                _mm256_and_ps(gt(a.add(i + 1)), gt(a.add(i + 2))),
-            );
-            let below = _mm256_and_ps(
-                _mm256_and_ps(ge(m.add(i + 2)), ge(d.add(i))),
-                _mm256_and_ps(ge(d.add(i + 1)), ge(d.add(i + 2))),
-            );
-            _mm256_movemask_ps(_mm256_and_ps(above, below)) as u32 as u64
-        };
+        // SAFETY: AVX2 (caller); `i + 8 <= n`.
+        let mask = unsafe { local_max_mask8(up, mid, dn, i) };
         // eight-bit groups never straddle a word (64 is a multiple of 8)
         bits[i / 64] |= mask << (i % 64);
         i += 8;
     }
-    local_max_bits_portable(up, mid, dn, nb, n, bits);
+    let rest = n - nb;
+    if rest > 0 && n >= 8 {
+        // the last `rest` pixels: the eight ending at `n`, less those done already (all in the
+        // word of `nb`: `nb % 64 + rest <= 64`)
+        // SAFETY: AVX2 (caller); `n - 8 + 10 <= n + 2`.
+        let mask = unsafe { local_max_mask8(up, mid, dn, n - 8) } >> (8 - rest);
+        bits[nb / 64] |= mask << (nb % 64);
+    } else {
+        local_max_bits_portable(up, mid, dn, nb, n, bits);
+    }
+}
+
+/// The bits of `i..i + 8` of [`local_max_bits`] (bit `j` for `i + j`).
+///
+/// # Safety
+/// AVX2 must be available; `up`, `mid` and `dn` hold at least `i + 10` values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn local_max_mask8(up: &[f32], mid: &[f32], dn: &[f32], i: usize) -> u64 {
+    use std::arch::x86_64::{
+        _mm256_and_ps, _mm256_cmp_ps, _mm256_loadu_ps, _mm256_movemask_ps, _CMP_GE_OQ, _CMP_GT_OQ,
+    };
+    debug_assert!(i + 10 <= up.len().min(mid.len()).min(dn.len()));
+    let (a, m, d) = (up.as_ptr(), mid.as_ptr(), dn.as_ptr());
+    // SAFETY: `i + 8 + 2` values of each row (caller's contract); unaligned loads.
+    unsafe {
+        let c = _mm256_loadu_ps(m.add(i + 1));
+        let gt = |p: *const f32| _mm256_cmp_ps::<_CMP_GT_OQ>(c, _mm256_loadu_ps(p));
+        let ge = |p: *const f32| _mm256_cmp_ps::<_CMP_GE_OQ>(c, _mm256_loadu_ps(p));
+        let above = _mm256_and_ps(
+            _mm256_and_ps(gt(m.add(i)), gt(a.add(i))),
+            _mm256_and_ps(gt(a.add(i + 1)), gt(a.add(i + 2))),
+        );
+        let below = _mm256_and_ps(
+            _mm256_and_ps(ge(m.add(i + 2)), ge(d.add(i))),
+            _mm256_and_ps(ge(d.add(i + 1)), ge(d.add(i + 2))),
+        );
+        _mm256_movemask_ps(_mm256_and_ps(above, below)) as u32 as u64
+    }
 }
 
 #[cfg(test)]
@@ -123,7 +155,7 @@ mod tests {
     fn vector_path_matches_the_scalar_test_on_every_length() {
         // coarse levels make ties and plateaus common; NaN is never a maximum
         let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
-        for n in [0usize, 1, 7, 8, 9, 63, 64, 65, 130, 638] {
+        for n in [0usize, 1, 7, 8, 9, 63, 64, 65, 127, 128, 129, 130, 193, 638] {
             let mut row = || -> Vec<f32> {
                 (0..n + 2)
                     .map(|_| {

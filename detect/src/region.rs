@@ -71,16 +71,23 @@ pub fn flood(
         suu += wt * fu * fu;
         svv += wt * fv * fv;
         suv += wt * fu * fv;
-        if u == ulo || u == uhi || v == vlo || v == vhi {
+        // (`(u, v)` lies in the window: a neighbour leaves it only across the side it steps to)
+        let inside = [u > ulo, u < uhi, v > vlo, v < vhi];
+        if inside.contains(&false) {
             touches = true;
         }
-        for (nu, nv) in [
+        for (ok, (nu, nv)) in inside.into_iter().zip([
             (u.wrapping_sub(1), v),
             (u + 1, v),
             (u, v.wrapping_sub(1)),
             (u, v + 1),
-        ] {
-            if nu < ulo || nu > uhi || nv < vlo || nv > vhi {
+        ]) {
+            if !ok {
+                continue;
+            }
+            // (the cheap tests first: most neighbours are visited already or below the level)
+            let i = nv * w + nu;
+            if fs.mark[i] == epoch || !(g.row(nv)[nu] > level) {
                 continue;
             }
             if let Some(((du, dv), half)) = slab {
@@ -89,11 +96,8 @@ pub fn flood(
                     continue;
                 }
             }
-            let i = nv * w + nu;
-            if fs.mark[i] != epoch && g.row(nv)[nu] > level {
-                fs.mark[i] = epoch;
-                fs.stack.push((nu, nv));
-            }
+            fs.mark[i] = epoch;
+            fs.stack.push((nu, nv));
         }
     }
     if !(sw > 0.0) {

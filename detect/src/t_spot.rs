@@ -49,6 +49,8 @@ pub struct TScratch {
     tmp: Plane,
     smooth: Plane,
     integral: IntegralImage,
+    /// Box means of one row.
+    back_row: Vec<f32>,
     bits: Vec<u64>,
     peaks: Vec<(f32, usize, usize)>,
     flood: FloodScratch,
@@ -83,11 +85,14 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
     integral_image(frame, &mut s.integral);
     let rb = opts.background_radius_px.max(2);
     let back = |u: usize, v: usize| s.integral.box_mean(u, v, rb).unwrap_or(0.0);
-    // robust noise of the response (mean absolute value ~ 0.8 sd for Gaussian noise)
+    // robust noise of the response (mean absolute value ~ 0.8 sd for Gaussian noise), over
+    // every third pixel of every third row (the row's box means at once; the sum in scan order)
     let (mut acc, mut cnt) = (0.0f64, 0usize);
+    s.back_row.resize(w, 0.0);
     for v in (0..h).step_by(3) {
-        for (u, x) in s.smooth.row(v).iter().enumerate().step_by(3) {
-            acc += f64::from((x - back(u, v)).abs());
+        s.integral.box_mean_row(v, rb, &mut s.back_row);
+        for (x, b) in s.smooth.row(v).chunks(3).zip(s.back_row.chunks(3)) {
+            acc += f64::from((x[0] - b[0]).abs());
             cnt += 1;
         }
     }
