@@ -17,7 +17,9 @@ use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Samp
 use image::GrayImage;
 use nalgebra::Vector3;
 use rayon::prelude::*;
-use truscal_detect::filters::{box_blur, downsample2, gaussian_blur, gaussian_blur_gray, ridge_strength};
+use truscal_detect::filters::{
+    box_blur, downsample2, gaussian_blur, gaussian_blur_gray, gaussian_blur_gray_and_half, ridge_strength,
+};
 use truscal_detect::frame::Plane;
 use truscal_detect::hough::{hough_lines, HoughOptions, HoughScratch};
 use truscal_detect::integral::{integral_image, IntegralImage};
@@ -257,6 +259,19 @@ fn stages(c: &mut Criterion) {
     g.bench_function("gaussian_blur_u8_sigma1.5", |b| {
         let (mut t, mut d) = (Plane::default(), Plane::default());
         b.iter(|| gaussian_blur_gray(black_box(s_img), f.s_opts.smooth_sigma_px, &mut t, &mut d))
+    });
+    // what `detect_s_tip` runs: the blur and its 2x2 block mean in one pass
+    g.bench_function("gaussian_blur_u8_sigma1.5_and_half", |b| {
+        let (mut t, mut d, mut hf) = (Plane::default(), Plane::default(), Plane::default());
+        b.iter(|| {
+            gaussian_blur_gray_and_half(
+                black_box(s_img),
+                f.s_opts.smooth_sigma_px,
+                &mut t,
+                &mut d,
+                &mut hf,
+            )
+        })
     });
     g.bench_function("downsample2", |b| {
         let mut d = Plane::default();

@@ -84,6 +84,62 @@ impl HoughLine {
     }
 }
 
+/// Bit `b` set where bin `b + 1` of `w` (at most 66 bins) passes the quick row test of a peak:
+/// not `<= 0` and above its left neighbour, at least its right one (NaN passes, as the 3x3 test).
+fn row_candidates(w: &[f32]) -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { row_candidates_avx2(w) };
+    }
+    row_candidates_scalar(w, 0, 0)
+}
+
+/// [`row_candidates`] from bit `b0` on, starting with `mask` (bins past the 64th are ignored).
+fn row_candidates_scalar(w: &[f32], b0: usize, mut mask: u64) -> u64 {
+    for (b, w3) in w.windows(3).enumerate().take(64).skip(b0) {
+        let v0 = w3[1];
+        let cand = !(v0 <= 0.0) & !(w3[0] >= v0) & !(w3[2] > v0);
+        mask |= u64::from(cand) << b;
+    }
+    mask
+}
+
+/// [`row_candidates`] eight bins per compare (the same tests: unordered comparisons keep NaN).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn row_candidates_avx2(w: &[f32]) -> u64 {
+    use std::arch::x86_64::{
+        _mm256_and_ps, _mm256_cmp_ps, _mm256_loadu_ps, _mm256_movemask_ps, _mm256_setzero_ps, _CMP_NGE_UQ,
+        _CMP_NGT_UQ, _CMP_NLE_UQ,
+    };
+    let n = w.len().saturating_sub(2).min(64);
+    let mut mask = 0u64;
+    let mut b = 0;
+    let p = w.as_ptr();
+    while b + 8 <= n {
+        // SAFETY: bins b..b + 8 and their neighbours, `w[b..b + 10]`, lie within `w`
+        // (`b + 8 <= w.len() - 2`); unaligned loads.
+        let m = unsafe {
+            let (l, c, r) = (
+                _mm256_loadu_ps(p.add(b)),
+                _mm256_loadu_ps(p.add(b + 1)),
+                _mm256_loadu_ps(p.add(b + 2)),
+            );
+            let pos = _mm256_cmp_ps::<_CMP_NLE_UQ>(c, _mm256_setzero_ps());
+            let above_left = _mm256_cmp_ps::<_CMP_NGE_UQ>(l, c);
+            let not_below_right = _mm256_cmp_ps::<_CMP_NGT_UQ>(r, c);
+            _mm256_movemask_ps(_mm256_and_ps(pos, _mm256_and_ps(above_left, not_below_right)))
+        };
+        mask |= u64::from(m as u8) << b;
+        b += 8;
+    }
+    row_candidates_scalar(w, b, mask)
+}
+
 /// Reusable accumulator of [`hough_lines`].
 #[derive(Debug, Clone, Default)]
 pub struct HoughScratch {
@@ -130,56 +186,100 @@ pub fn hough_lines(weights: &Plane, opts: &HoughOptions, scratch: &mut HoughScra
     scratch.voters.clear();
     for v in 0..h {
         let dv = (v as f64 - vc) as f32;
-        for (u, &wt) in weights.row(v).iter().enumerate() {
+        let row = weights.row(v);
+        // 16 pixels at a time are skipped when none votes (a branch-free test that vectorises)
+        for (b, chunk) in row.chunks(16).enumerate() {
             // `!(wt <= thr)` keeps NaN weights voting, as before
-            if !(wt <= thr) {
-                scratch.voters.push(((u as f64 - uc) as f32, dv, wt - thr));
+            if !chunk.iter().fold(false, |a, &wt| a | !(wt <= thr)) {
+                continue;
+            }
+            for (k, &wt) in chunk.iter().enumerate() {
+                if !(wt <= thr) {
+                    let u = 16 * b + k;
+                    scratch.voters.push(((u as f64 - uc) as f32, dv, wt - thr));
+                }
             }
         }
     }
-    for (acc_row, &(s, c)) in scratch.acc.chunks_exact_mut(n_r).zip(&scratch.trig) {
-        for &(du, dv, wt) in &scratch.voters {
-            let r = (c * dv - s * du) * inv + off;
-            // r >= 0 in practice (off covers the image's half diagonal): truncation is floor
-            // there and avoids a libm call; the fallback keeps negative r exact.
-            let (i, f) = if r >= 0.0 {
-                let i = r as usize;
-                (i, r - i as f32)
-            } else {
-                let r0 = r.floor();
-                (r0 as usize, r - r0)
-            };
-            if let Some(pair) = acc_row.get_mut(i..i + 2) {
-                pair[0] += wt * (1.0 - f);
-                pair[1] += wt * f;
+    // r >= 0 in practice (off covers the image's half diagonal): truncation is floor there and
+    // avoids a libm call; the fallback keeps negative r exact.
+    let bin = |r: f32| -> (usize, f32) {
+        if r >= 0.0 {
+            let i = r as usize;
+            (i, r - i as f32)
+        } else {
+            let r0 = r.floor();
+            (r0 as usize, r - r0)
+        }
+    };
+    let vote = |acc_row: &mut [f32], (i, f): (usize, f32), wt: f32| {
+        if let Some(pair) = acc_row.get_mut(i..i + 2) {
+            pair[0] += wt * (1.0 - f);
+            pair[1] += wt * f;
+        }
+    };
+    // Four angles at a time: neighbouring voters often hit the same bin of one angle (a chain
+    // of dependent read-modify-writes); four independent rows overlap their latencies. Each
+    // bin still receives its votes in scan order.
+    const GROUP: usize = 4;
+    let voters = &scratch.voters;
+    for (rows, trig) in scratch
+        .acc
+        .chunks_mut(GROUP * n_r)
+        .zip(scratch.trig.chunks(GROUP))
+    {
+        if let (true, &[(s0, c0), (s1, c1), (s2, c2), (s3, c3)]) = (rows.len() == GROUP * n_r, trig) {
+            let (r0, rest) = rows.split_at_mut(n_r);
+            let (r1, rest) = rest.split_at_mut(n_r);
+            let (r2, r3) = rest.split_at_mut(n_r);
+            for &(du, dv, wt) in voters {
+                let b0 = bin((c0 * dv - s0 * du) * inv + off);
+                let b1 = bin((c1 * dv - s1 * du) * inv + off);
+                let b2 = bin((c2 * dv - s2 * du) * inv + off);
+                let b3 = bin((c3 * dv - s3 * du) * inv + off);
+                vote(r0, b0, wt);
+                vote(r1, b1, wt);
+                vote(r2, b2, wt);
+                vote(r3, b3, wt);
+            }
+            continue;
+        }
+        for (acc_row, &(s, c)) in rows.chunks_exact_mut(n_r).zip(trig) {
+            for &(du, dv, wt) in voters {
+                vote(acc_row, bin((c * dv - s * du) * inv + off), wt);
             }
         }
     }
     // Peaks: local maxima of the accumulator (3x3, ties broken by index), strongest first.
     let at = |t: usize, r: usize| scratch.acc[t * n_r + r] as f64;
     let mut order: Vec<usize> = Vec::new();
+    // Whether a bin is a maximum is unpredictable: the row test runs branch-free into a bit mask
+    // of 64 bins, whose set bits get the 3x3 test (branch-free too); the same tests as before.
+    let acc = &scratch.acc;
     for t in 0..n_t {
-        for r in 1..n_r - 1 {
-            let i0 = t * n_r + r;
-            let v0 = scratch.acc[i0];
-            // quick rejects by the row neighbours (the same test as the full 3x3 loop below)
-            if v0 <= 0.0 || scratch.acc[i0 - 1] >= v0 || scratch.acc[i0 + 1] > v0 {
-                continue;
-            }
-            let v0 = f64::from(v0);
-            let mut is_max = true;
-            'nb: for tt in t.saturating_sub(1)..(t + 2).min(n_t) {
-                for rr in r - 1..=r + 1 {
-                    let x = at(tt, rr);
-                    if x > v0 || (x == v0 && (tt * n_r + rr) < t * n_r + r) {
-                        is_max = false;
-                        break 'nb;
+        let row = &acc[t * n_r..(t + 1) * n_r];
+        let mut r0 = 1;
+        while r0 < n_r - 1 {
+            let r1 = (r0 + 64).min(n_r - 1);
+            let mut mask = row_candidates(&row[r0 - 1..r1 + 1]);
+            while mask != 0 {
+                let r = r0 + mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let i0 = t * n_r + r;
+                let v0 = acc[i0];
+                let mut is_max = true;
+                for tt in t.saturating_sub(1)..(t + 2).min(n_t) {
+                    for rr in r - 1..=r + 1 {
+                        let j = tt * n_r + rr;
+                        let x = acc[j];
+                        is_max &= !((x > v0) | ((x == v0) & (j < i0)));
                     }
                 }
+                if is_max {
+                    order.push(i0);
+                }
             }
-            if is_max {
-                order.push(t * n_r + r);
-            }
+            r0 = r1;
         }
     }
     order.sort_unstable_by(|&a, &b| scratch.acc[b].total_cmp(&scratch.acc[a]).then(a.cmp(&b)));
@@ -353,6 +453,40 @@ mod tests {
             }
         }
         peaks
+    }
+
+    /// The vector row test equals the scalar one bit for bit, NaN, zeros and ties included,
+    /// at every row length.
+    #[test]
+    fn row_candidates_vector_and_scalar_agree() {
+        let mut x = 12345u64;
+        let vals: Vec<f32> = (0..400)
+            .map(|i| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                match x % 11 {
+                    0 => f32::NAN,
+                    1 => 0.0,
+                    2 => -1.0,
+                    3 => 2.0, // ties
+                    _ => (x % 5) as f32 + (i % 3) as f32 * 0.5,
+                }
+            })
+            .collect();
+        for len in 0..=66 {
+            for start in [0usize, 1, 7, 100, 300] {
+                let w = &vals[start..start + len];
+                let want = row_candidates_scalar(w, 0, 0);
+                assert_eq!(row_candidates(w), want, "len {len} start {start}");
+                // and the plain definition
+                for b in 0..len.saturating_sub(2) {
+                    let (l, c, r) = (w[b], w[b + 1], w[b + 2]);
+                    let cand = !(c <= 0.0) && !(l >= c) && !(r > c);
+                    assert_eq!(want >> b & 1 == 1, cand, "len {len} start {start} bin {b}");
+                }
+            }
+        }
     }
 
     #[test]

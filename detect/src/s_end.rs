@@ -33,7 +33,8 @@ pub(crate) fn sample_lin(raw: &GrayImage, lut: &[f32], u: f64, v: f64) -> Option
     if !(u >= 0.0 && v >= 0.0) || u > (w - 1) as f64 || v > (h - 1) as f64 {
         return None;
     }
-    let (u0, v0) = (u.floor() as usize, v.floor() as usize);
+    // (truncation is the floor here, `u, v >= 0`, without a library call)
+    let (u0, v0) = (u as usize, v as usize);
     let (u1, v1) = ((u0 + 1).min(w - 1), (v0 + 1).min(h - 1));
     let (fu, fv) = (u - u0 as f64, v - v0 as f64);
     let px = raw.as_raw();

@@ -292,6 +292,50 @@ pub(crate) fn measure_echo(
     })
 }
 
+/// Below this (2^52) a positive `f64`'s integer part converts exactly through `u64`.
+const EXACT_INT: f64 = 4_503_599_627_370_496.0;
+
+/// `x.floor()`, without a library call for positive `x` below 2^52 (the build targets plain
+/// x86-64, which has no rounding instruction): the integer part by truncation, exact there.
+#[inline]
+pub(crate) fn floor_pos(x: f64) -> f64 {
+    if x > 0.0 && x < EXACT_INT {
+        (x as u64) as f64
+    } else {
+        x.floor()
+    }
+}
+
+/// `x.ceil()`, as [`floor_pos`].
+#[inline]
+pub(crate) fn ceil_pos(x: f64) -> f64 {
+    if x > 0.0 && x < EXACT_INT {
+        let t = (x as u64) as f64;
+        if t < x {
+            t + 1.0
+        } else {
+            t
+        }
+    } else {
+        x.ceil()
+    }
+}
+
+/// `x.round()` (half away from zero), as [`floor_pos`]: the fraction `x - trunc(x)` is exact.
+#[inline]
+pub(crate) fn round_pos(x: f64) -> f64 {
+    if x > 0.0 && x < EXACT_INT {
+        let t = (x as u64) as f64;
+        if x - t >= 0.5 {
+            t + 1.0
+        } else {
+            t
+        }
+    } else {
+        x.round()
+    }
+}
+
 /// Median (the upper one of an even count; 0 if empty); reorders `xs`.
 pub(crate) fn median(xs: &mut [f64]) -> f64 {
     if xs.is_empty() {
@@ -328,12 +372,12 @@ pub(crate) struct Shadow {
 fn band_mean(img: &Plane, line: &Line2, t: f64, d_lo: f64, d_hi: f64, step: usize) -> Option<f64> {
     let (u, v) = line.at(t);
     let (w, h) = (img.width(), img.height());
-    let u = u.round();
+    let u = round_pos(u);
     if !(u >= 0.0 && u < w as f64) {
         return None;
     }
-    let r0 = (v + d_lo).ceil().max(0.0);
-    let r1 = (v + d_hi).floor().min((h - 1) as f64);
+    let r0 = ceil_pos(v + d_lo).max(0.0);
+    let r1 = floor_pos(v + d_hi).min((h - 1) as f64);
     if !(r1 - r0 >= SHADOW_MIN_SPAN_PX) {
         return None;
     }
@@ -679,12 +723,13 @@ pub(crate) fn shadow_edge(img: &Plane, dst: &mut Plane) {
     for v in ka..h - kb - 1 {
         let (head, tail) = dst.data_mut().split_at_mut((v + 1) * w);
         let (row, next) = (&mut head[v * w..], &tail[..w]);
+        // branch-free (a select, not a conditional store): whether a pixel is kept is
+        // unpredictable, and the loop vectorises
         for ((x, p), &n) in row.iter_mut().zip(prev.iter_mut()).zip(next) {
-            let keep = *x > 0.0 && *x >= *p && *x > n;
-            *p = *x;
-            if !keep {
-                *x = 0.0;
-            }
+            let xv = *x;
+            let keep = (xv > 0.0) & (xv >= *p) & (xv > n);
+            *p = xv;
+            *x = if keep { xv } else { 0.0 };
         }
     }
 }
@@ -739,7 +784,7 @@ pub(crate) fn distinct_lines(ridge: &Plane, thr: f32, peaks: &[HoughLine], max: 
             if !(v >= 0.0 && v <= (h - 1) as f64) {
                 continue;
             }
-            let vi = v.round() as usize;
+            let vi = round_pos(v) as usize;
             let mut x = 0.0f32;
             for vv in vi.saturating_sub(1)..=(vi + 1).min(h - 1) {
                 x += (ridge.row(vv)[u] - thr).max(0.0);

@@ -309,3 +309,44 @@ fn hough_peaks_on_one_segment_count_once() {
     assert!((kept[1].v_at(200.0) - 210.0).abs() < 2.0, "{kept:?}");
     assert!(same_line(&kept[0], &kept[0], 400.0) && !same_line(&kept[0], &kept[1], 400.0));
 }
+
+/// The library-call-free floor, ceil and round equal the standard ones bit for bit, signs of
+/// zero, halves, the 2^52 boundary and non-finite values included.
+#[test]
+fn positive_rounding_equals_the_standard_functions() {
+    let mut xs = vec![
+        0.0,
+        -0.0,
+        0.5,
+        -0.5,
+        1.5,
+        2.5,
+        0.49999999999999994,
+        1.0 - f64::EPSILON / 2.0,
+        4_503_599_627_370_495.5,
+        4_503_599_627_370_496.0,
+        4_503_599_627_370_497.0,
+        9.0e15,
+        1e300,
+        f64::MIN_POSITIVE,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+        -3.7,
+        123.0,
+    ];
+    let mut x = 0x9E37_79B9_7F4A_7C15u64;
+    for _ in 0..20_000 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let f = (x >> 11) as f64 / (1u64 << 53) as f64;
+        xs.push(f * 1000.0 - 100.0);
+        xs.push((x % 2000) as f64 * 0.5 - 50.0);
+    }
+    for &x in &xs {
+        assert_eq!(floor_pos(x).to_bits(), x.floor().to_bits(), "floor {x}");
+        assert_eq!(ceil_pos(x).to_bits(), x.ceil().to_bits(), "ceil {x}");
+        assert_eq!(round_pos(x).to_bits(), x.round().to_bits(), "round {x}");
+    }
+}

@@ -31,15 +31,15 @@
 
 use image::GrayImage;
 
-use crate::filters::{downsample2, gaussian_blur, gaussian_blur_gray, ridge_strength};
+use crate::filters::{downsample2, gaussian_blur, gaussian_blur_gray_and_half, ridge_strength};
 use crate::frame::Plane;
 use crate::hough::{hough_lines, HoughLine, HoughOptions, HoughScratch};
 use crate::s_end::{
     echo_fall_near, profile_at, profile_lin, refine_local_edge, reverb_end, ReverbBuf, ReverbQuery,
 };
 use crate::s_evidence::{
-    distinct_lines, entry_shadow, median, same_line, score_reading, shadow_edge, shadow_enabled, Evidence,
-    ReadingFacts, ShadowBuf,
+    distinct_lines, entry_shadow, median, round_pos, same_line, score_reading, shadow_edge, shadow_enabled,
+    Evidence, ReadingFacts, ShadowBuf,
 };
 use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, Line2};
 use crate::Detection;
@@ -162,6 +162,12 @@ pub struct SScratch {
     ts: Vec<f64>,
     ys: Vec<f64>,
     bg: Vec<f64>,
+    /// Prefix sums of the current reading's column peaks, `0, 1, 2, ...` as floats, the split
+    /// statistics and the levels after the shaft.
+    pre: Vec<f64>,
+    counts: Vec<f64>,
+    stats: Vec<f64>,
+    tail: Vec<f64>,
     /// Buffers of the shadow measurements.
     shadow: ShadowBuf,
     /// Buffers of the reverberations' end.
@@ -224,14 +230,20 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
         }));
         scratch.lut_k = k;
     }
-    gaussian_blur_gray(frame, opts.smooth_sigma_px, &mut scratch.tmp, &mut scratch.smooth);
+    // the smoothed frame and its 2x2 block mean (below) in one pass
+    gaussian_blur_gray_and_half(
+        frame,
+        opts.smooth_sigma_px,
+        &mut scratch.tmp,
+        &mut scratch.smooth,
+        &mut scratch.half,
+    );
     let max_abs = opts.angle_range_deg.0.abs().max(opts.angle_range_deg.1.abs());
     let cos2 = ((max_abs + 10.0).min(80.0).to_radians().cos().powi(2)) as f32;
     // The line search runs at half resolution: the ridge filter works at the echo's scale
     // (coarser than speckle grains), which the 2x2 block mean does not harm, and a quarter of the
     // pixels filter and vote. The extra blur brings the total to `ridge_sigma_px` (full-resolution
     // pixels: the smoothing, the block mean's 0.25 px^2 and the rest), in half-resolution pixels.
-    downsample2(&scratch.smooth, &mut scratch.half);
     let extra = (opts.ridge_sigma_px.powi(2) - opts.smooth_sigma_px.powi(2) - 0.25)
         .max(0.0)
         .sqrt();
@@ -392,11 +404,12 @@ fn vote_threshold(ridge: &Plane) -> f32 {
     let (mut s, mut s2, mut n) = (0.0f64, 0.0f64, 0usize);
     for v in (0..ridge.height()).step_by(2) {
         for &x in ridge.row(v).iter().step_by(2) {
-            if x > 0.0 {
-                s += f64::from(x);
-                s2 += f64::from(x) * f64::from(x);
-                n += 1;
-            }
+            // branch-free: adding 0 leaves the sums' bits as skipping would (they start at +0)
+            let pos = x > 0.0;
+            let xf = if pos { f64::from(x) } else { 0.0 };
+            s += xf;
+            s2 += xf * xf;
+            n += usize::from(pos);
         }
     }
     if n == 0 {
@@ -414,22 +427,26 @@ fn column_peaks(img: &Plane, hl: &HoughLine, cols: &mut Vec<ColumnPeak>) {
     let (w, h) = (img.width(), img.height());
     cols.clear();
     let m = SEARCH_HALF_PX;
+    // `hl.v_at(u)` with the line's sine and cosine taken once (the same operations, so the
+    // same values)
+    let (sn, cs) = hl.angle_deg.to_radians().sin_cos();
+    let (uc, vc0) = hl.centre_px;
     for u in 0..w {
-        let vl = hl.v_at(u as f64);
+        let vl = vc0 + (hl.rho_px + sn * (u as f64 - uc)) / cs;
         // Outside the rows (or not finite: a near-vertical line) before any integer cast.
         if !(vl >= (m + 1) as f64 && vl < (h as isize - m - 2) as f64) {
             continue;
         }
-        let vc = vl.round() as isize;
+        let vc = round_pos(vl) as isize;
         if vc - m - 1 < 0 || vc + m + 1 >= h as isize {
             continue;
         }
         let mut best = (f32::NEG_INFINITY, 0isize);
         for v in vc - m..=vc + m {
             let x = img.row(v as usize)[u];
-            if x > best.0 {
-                best = (x, v);
-            }
+            // selects, not branches (the peak's row is unpredictable)
+            let gt = x > best.0;
+            best = (if gt { x } else { best.0 }, if gt { v } else { best.1 });
         }
         let vb = best.1;
         let at = |v: isize| f64::from(img.row(v as usize)[u]);
@@ -477,27 +494,24 @@ fn read_line(
         return None;
     }
     // 2. change point: the shaft's end maximises the t statistic of (before - after)
-    let vals: Vec<f64> = cols
-        .iter()
-        .map(|c| if c.value.is_nan() { 0.0 } else { c.value })
-        .collect();
-    let mut pre = Vec::with_capacity(n + 1);
-    pre.push(0.0);
-    for &x in &vals {
-        pre.push(pre[pre.len() - 1] + x);
+    s.pre.clear();
+    s.pre.resize(n + 1, 0.0);
+    let mut acc = 0.0;
+    for (p, c) in s.pre[1..].iter_mut().zip(cols) {
+        acc += if c.value.is_nan() { 0.0 } else { c.value };
+        *p = acc;
+    }
+    // sample counts as floats, for the statistics' vectorised loop
+    if s.counts.len() <= n {
+        s.counts.clear();
+        s.counts.extend((0..=n).map(|k| k as f64));
     }
     let kmin = opts.min_length_px.max(5.0) as usize;
-    let split = |lo: usize, hi: usize, k: usize| -> f64 {
-        let (nl, nr) = ((k - lo) as f64, (hi - k) as f64);
-        let ml = (pre[k] - pre[lo]) / nl;
-        let mr = (pre[hi] - pre[k]) / nr;
-        (ml - mr) * (nl * nr / (nl + nr)).sqrt()
-    };
+    split_stats(&s.pre, &s.counts, n, kmin..n.saturating_sub(5), &mut s.stats);
     let mut end = (f64::NEG_INFINITY, 0usize);
-    for k in kmin..n.saturating_sub(5) {
-        let t = split(0, n, k);
+    for (i, &t) in s.stats.iter().enumerate() {
         if t > end.0 {
-            end = (t, k);
+            end = (t, kmin + i);
         }
     }
     // no brighter run before a darker one: this reading has no shaft ending in a tip
@@ -508,10 +522,11 @@ fn read_line(
     // where the shaft starts (the needle may fade near the entry side): a rising split before the end
     let mut start = (0.0, 0usize);
     if k_end > kmin + 10 {
-        for k in 5..k_end - kmin {
-            let t = -split(0, k_end, k);
+        split_stats(&s.pre, &s.counts, k_end, 5..k_end - kmin, &mut s.stats);
+        for (i, &t) in s.stats.iter().enumerate() {
+            let t = -t;
             if t > start.0 {
-                start = (t, k);
+                start = (t, 5 + i);
             }
         }
     }
@@ -519,13 +534,14 @@ fn read_line(
     // 3. robust line through the shaft's ridge points
     s.pts.clear();
     s.wts.clear();
-    let mut tail = Vec::with_capacity(n - k_end);
+    let tail = &mut s.tail;
+    tail.clear();
     for c in &cols[k_end..] {
         if !c.value.is_nan() {
             tail.push(c.value);
         }
     }
-    let bg_level = median(&mut tail);
+    let bg_level = median(tail);
     for c in &cols[k_start..k_end.saturating_sub(3)] {
         if !c.value.is_nan() && c.value > bg_level {
             s.pts.push((c.u, c.v));
@@ -587,6 +603,53 @@ fn read_line(
         entry_shadow_gray,
         bound,
     })
+}
+
+/// The t statistics of splitting the samples `0..hi` (prefix sums `pre`) at each `k` in `ks`
+/// (`1 <= k < hi`): `(mean before - mean after) * sqrt(nl nr / (nl + nr))`, into `out`.
+/// `counts[i]` is `i` as a float (`counts.len() > hi`). Compiled for AVX2 where the CPU has it
+/// (four splits per vector; the same IEEE operations, so the same bits).
+fn split_stats(pre: &[f64], counts: &[f64], hi: usize, ks: std::ops::Range<usize>, out: &mut Vec<f64>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { split_stats_avx2(pre, counts, hi, ks, out) };
+    }
+    split_stats_body(pre, counts, hi, ks, out);
+}
+
+/// [`split_stats`] compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn split_stats_avx2(
+    pre: &[f64],
+    counts: &[f64],
+    hi: usize,
+    ks: std::ops::Range<usize>,
+    out: &mut Vec<f64>,
+) {
+    split_stats_body(pre, counts, hi, ks, out);
+}
+
+#[inline(always)]
+fn split_stats_body(pre: &[f64], counts: &[f64], hi: usize, ks: std::ops::Range<usize>, out: &mut Vec<f64>) {
+    out.clear();
+    let (k0, k1) = (ks.start.max(1), ks.end.min(hi));
+    if k0 >= k1 {
+        return;
+    }
+    out.resize(k1 - k0, 0.0);
+    let (p0, ph) = (pre[0], pre[hi]);
+    // nl = k, nr = hi - k (the latter runs backwards through `counts`)
+    let (nls, nrs) = (&counts[k0..k1], &counts[hi - k1 + 1..hi - k0 + 1]);
+    for (((o, &pk), &nl), &nr) in out.iter_mut().zip(&pre[k0..k1]).zip(nls).zip(nrs.iter().rev()) {
+        let ml = (pk - p0) / nl;
+        let mr = (ph - pk) / nr;
+        *o = (ml - mr) * (nl * nr / (nl + nr)).sqrt();
+    }
 }
 
 /// Steps 4-5 of a reading: the subpixel end and the evidence, the candidate with its score.
@@ -793,6 +856,35 @@ mod tests {
         };
         let d = detect_s_tip(&mirrored, &right, &mut sc).expect("found");
         assert!((d.u - want.0).abs() < 0.7, "{d:?}");
+    }
+
+    /// The vectorised split statistics are the scalar formula's, bit for bit.
+    #[test]
+    fn split_stats_equal_the_formula() {
+        let mut rng = Rng(7);
+        let n = 301;
+        let mut pre = vec![0.0f64];
+        for _ in 0..n {
+            let x = if rng.next() < 0.1 { 0.0 } else { 200.0 * rng.next() };
+            pre.push(pre[pre.len() - 1] + x);
+        }
+        let counts: Vec<f64> = (0..=n).map(|k| k as f64).collect();
+        let mut out = Vec::new();
+        for (hi, ks) in [(n, 40..n - 5), (n, 1..n), (120, 5..80), (10, 5..10), (n, 0..4)] {
+            split_stats(&pre, &counts, hi, ks.clone(), &mut out);
+            let want: Vec<f64> = ks
+                .clone()
+                .filter(|&k| k >= 1 && k < hi)
+                .map(|k| {
+                    let (nl, nr) = (k as f64, (hi - k) as f64);
+                    let ml = (pre[k] - pre[0]) / nl;
+                    let mr = (pre[hi] - pre[k]) / nr;
+                    (ml - mr) * (nl * nr / (nl + nr)).sqrt()
+                })
+                .collect();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&out), bits(&want), "hi {hi} ks {ks:?}");
+        }
     }
 
     #[test]

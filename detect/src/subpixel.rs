@@ -314,26 +314,40 @@ pub fn fit_falling_edge(ts: &[f64], ys: &[f64], position0: f64, width0: f64) -> 
         hi / nh as f64 - lo / nl as f64,
         lo / nl as f64,
     ];
-    let cost = |p: &[f64; 4]| {
-        ts[..n]
-            .iter()
-            .zip(&ys[..n])
-            .map(|(&t, &y)| (edge_model(t, p).0 - y).powi(2))
-            .sum::<f64>()
+    // The model and its Jacobian at the current parameters, kept from the cost evaluation that
+    // accepted them (the next step's normal equations need exactly these values: computing
+    // them once halves the erf evaluations).
+    let eval = |p: &[f64; 4], out: &mut Vec<(f64, [f64; 4])>| -> f64 {
+        out.clear();
+        // a sequential sum from -0 (as `Iterator::sum`)
+        let mut c = -0.0;
+        for (&t, &y) in ts[..n].iter().zip(&ys[..n]) {
+            let (f, j) = edge_model(t, p);
+            c += (f - y).powi(2);
+            out.push((f, j));
+        }
+        c
     };
-    let mut c = cost(&p);
+    let (mut cur, mut trial) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let mut c = eval(&p, &mut cur);
     let mut lambda = 1e-3;
     for _ in 0..60 {
         let mut jtj = [[0.0; 4]; 4];
         let mut jtr = [0.0; 4];
-        for (&t, &y) in ts[..n].iter().zip(&ys[..n]) {
-            let (f, j) = edge_model(t, &p);
+        for (&(f, j), &y) in cur.iter().zip(&ys[..n]) {
             let r = y - f;
             for a in 0..4 {
                 jtr[a] += j[a] * r;
-                for b in 0..4 {
+                // the upper triangle (j[a] j[b] and j[b] j[a] are the same products)
+                for b in a..4 {
                     jtj[a][b] += j[a] * j[b];
                 }
+            }
+        }
+        let upper = jtj;
+        for (a, row) in jtj.iter_mut().enumerate() {
+            for (b, x) in row.iter_mut().enumerate().take(a) {
+                *x = upper[b][a];
             }
         }
         let mut improved = false;
@@ -353,8 +367,9 @@ pub fn fit_falling_edge(ts: &[f64], ys: &[f64], position0: f64, width0: f64) -> 
                 p[2] + d[2],
                 p[3] + d[3],
             ];
-            let cq = cost(&q);
+            let cq = eval(&q, &mut trial);
             if cq.is_finite() && cq < c {
+                std::mem::swap(&mut cur, &mut trial);
                 let rel = (c - cq) / c.max(1e-300);
                 // converged once the cost stalls or the edge moves by less than 1e-4 px
                 let moved = (q[0] - p[0]).abs() > 1e-4 || (q[1] - p[1]).abs() > 1e-4;
