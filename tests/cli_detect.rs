@@ -53,8 +53,8 @@ fn detect_on_a_labelled_folder_writes_one_row_per_image() {
 }
 
 /// `--stats` prints the throughput, the time shares of decode and of each plane's detection, and
-/// each plane's detection time per frame against a plain copy of its frames, all measured in
-/// the run (positive, and the shares add up to 100 %).
+/// each plane's detection time per frame against a plain copy of its frames, and the shares of
+/// each detector's stages, all measured in the run (positive, and the shares add up to 100 %).
 #[test]
 fn stats_print_throughput_shares_and_the_copy_floor() {
     let tmp = tempfile::tempdir().expect("tempdir");
@@ -94,6 +94,22 @@ fn stats_print_throughput_shares_and_the_copy_floor() {
         let ms: f64 = words[2].parse().expect("ms per frame");
         let ratio: f64 = words[6].trim_end_matches('x').parse().expect("copy ratio");
         assert!(ms > 0.0 && ratio > 1.0, "{line}");
+        // the detector's stages, named, with shares that add up to 100 % (each rounded)
+        let line = text
+            .lines()
+            .find(|l| l.trim_start().starts_with(&format!("{plane} stages:")))
+            .unwrap_or_else(|| panic!("no {plane} stages line in:\n{text}"));
+        let shares: Vec<f64> = line
+            .split(',')
+            .map(|item| {
+                let pct = item.trim().rsplit(' ').next().expect("share");
+                pct.trim_end_matches('%').parse().expect("percent")
+            })
+            .collect();
+        let want = if plane == "S" { 3 } else { 4 };
+        assert_eq!(shares.len(), want, "{line}");
+        let sum: f64 = shares.iter().sum();
+        assert!((sum - 100.0).abs() <= 2.0, "{line}");
     }
 }
 

@@ -41,6 +41,7 @@ use crate::s_evidence::{
     distinct_lines, entry_shadow, median, round_pos, same_line, score_reading, shadow_edge, shadow_enabled,
     Evidence, ReadingFacts, ShadowBuf,
 };
+use crate::stage_clock::{StageClock, MAX_STAGES};
 use crate::subpixel::{fit_falling_edge, fit_line_robust, parabolic_peak, Line2};
 use crate::Detection;
 
@@ -175,6 +176,16 @@ pub struct SScratch {
     lut: Vec<f32>,
     /// The exponent factor `lut` was made for.
     lut_k: f64,
+    /// Time per stage ([`crate::stage_clock::S_STAGES`]).
+    clock: StageClock,
+}
+
+impl SScratch {
+    /// Nanoseconds spent in each of [`crate::stage_clock::S_STAGES`] (in order; the rest 0)
+    /// since the last call, over every frame detected with this scratch.
+    pub fn take_stage_ns(&mut self) -> [u64; MAX_STAGES] {
+        self.clock.take()
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -230,6 +241,7 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
         }));
         scratch.lut_k = k;
     }
+    scratch.clock.start();
     // the smoothed frame and its 2x2 block mean (below) in one pass
     gaussian_blur_gray_and_half(
         frame,
@@ -238,6 +250,7 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
         &mut scratch.smooth,
         &mut scratch.half,
     );
+    scratch.clock.lap(0);
     let max_abs = opts.angle_range_deg.0.abs().max(opts.angle_range_deg.1.abs());
     let cos2 = ((max_abs + 10.0).min(80.0).to_radians().cos().powi(2)) as f32;
     // The line search runs at half resolution: the ridge filter works at the echo's scale
@@ -286,6 +299,7 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
             }
         }
     }
+    scratch.clock.lap(1);
     let mut cands: Vec<Candidate> = Vec::new();
     let dirs: &[bool] = match opts.tip_toward_positive_u {
         Some(true) => &[true],
@@ -334,6 +348,7 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
     }
     scratch.line_cols = fwd;
     scratch.cols = rev;
+    scratch.clock.lap(2);
     cands
 }
 

@@ -37,6 +37,7 @@ use crate::integral::{integral_image, IntegralImage};
 use crate::peaks::{for_each_set_bit, local_max_bits};
 use crate::region::{flood, FloodScratch};
 use crate::sat;
+use crate::stage_clock::{StageClock, MAX_STAGES};
 use crate::t_evidence::{beam_profile, comb_modulation, needle_shadow, reverberations, ShadowWindow};
 use crate::t_line::{line_sectors, split_from_line, SplitParams, RING_ANGLES, TAIL_SECTOR_COS};
 use crate::Detection;
@@ -55,6 +56,16 @@ pub struct TScratch {
     peaks: Vec<(f32, usize, usize)>,
     flood: FloodScratch,
     ring: Vec<f64>,
+    /// Time per stage ([`crate::stage_clock::T_STAGES`]).
+    clock: StageClock,
+}
+
+impl TScratch {
+    /// Nanoseconds spent in each of [`crate::stage_clock::T_STAGES`] (in order) since the last
+    /// call, over every frame detected with this scratch.
+    pub fn take_stage_ns(&mut self) -> [u64; MAX_STAGES] {
+        self.clock.take()
+    }
 }
 
 /// Finds up to `opts.max_spots` spots scoring at least `opts.min_score`, best first, as axis
@@ -80,7 +91,9 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
         return Vec::new();
     }
     let s = scratch;
+    s.clock.start();
     gaussian_blur_gray(frame, opts.spot_sigma_px, &mut s.tmp, &mut s.smooth);
+    s.clock.lap(0);
     // the local background: box means of the frame at the points that need one
     integral_image(frame, &mut s.integral);
     let rb = opts.background_radius_px.max(2);
@@ -98,6 +111,7 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
     }
     let noise = (1.25 * acc / cnt.max(1) as f64).max(1.0);
     let thr = (3.0 * noise) as f32;
+    s.clock.lap(1);
     s.peaks.clear();
     let n = w - 2;
     for v in 1..h - 1 {
@@ -116,6 +130,7 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
     s.peaks
         .sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then((a.2, a.1).cmp(&(b.2, b.1))));
     s.peaks.truncate(opts.max_candidates.max(1));
+    s.clock.lap(2);
     s.flood.prepare(w * h);
     let mut found: Vec<Detection> = Vec::new();
     let peaks = std::mem::take(&mut s.peaks);
@@ -141,6 +156,7 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
             out.push(d);
         }
     }
+    s.clock.lap(3);
     out
 }
 

@@ -7,6 +7,7 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
+use truscal_detect::stage_clock::MAX_STAGES;
 use truscal_detect::{
     detect_s_tip, detect_t_spots, s_tip_candidates, t_spot_candidates, with_thread_scratch, SScratch,
     STipOptions, TScratch, TSpotOptions,
@@ -153,6 +154,11 @@ pub struct PlaneTime {
     pub detect_s: f64,
     /// Fastest plain copy of one frame, seconds (0 without frames).
     pub copy_s: f64,
+    /// Detector time per stage, summed over workers, seconds: the plane's stages in order
+    /// ([`truscal_detect::stage_clock::S_STAGES`] or [`truscal_detect::stage_clock::T_STAGES`]),
+    /// the rest 0. Their sum is a little under `detect_s` (the result's assembly is in no
+    /// stage).
+    pub stage_s: [f64; MAX_STAGES],
 }
 
 impl PlaneTime {
@@ -175,6 +181,7 @@ impl PlaneTime {
 struct PlaneClock {
     frames: AtomicUsize,
     detect_ns: AtomicU64,
+    stage_ns: [AtomicU64; MAX_STAGES],
     /// Fastest copy so far (`u64::MAX`: none yet).
     copy_min_ns: AtomicU64,
 }
@@ -184,14 +191,16 @@ impl Default for PlaneClock {
         PlaneClock {
             frames: AtomicUsize::new(0),
             detect_ns: AtomicU64::new(0),
+            stage_ns: Default::default(),
             copy_min_ns: AtomicU64::new(u64::MAX),
         }
     }
 }
 
 impl PlaneClock {
-    /// Copies `img` into this thread's reused buffer (timed), then runs and times `detect`.
-    fn run<R>(&self, img: &image::GrayImage, detect: impl FnOnce() -> R) -> R {
+    /// Copies `img` into this thread's reused buffer (timed), then runs and times `detect`,
+    /// which returns its result and its stages' nanoseconds.
+    fn run<R>(&self, img: &image::GrayImage, detect: impl FnOnce() -> (R, [u64; MAX_STAGES])) -> R {
         thread_local! {
             static COPY: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
         }
@@ -203,7 +212,10 @@ impl PlaneClock {
             std::hint::black_box(&*b);
         });
         let t1 = Instant::now();
-        let r = detect();
+        let (r, stages) = detect();
+        for (acc, ns) in self.stage_ns.iter().zip(stages) {
+            acc.fetch_add(ns, Ordering::Relaxed);
+        }
         self.copy_min_ns.fetch_min(nanos(t1 - t0), Ordering::Relaxed);
         self.detect_ns.fetch_add(nanos(t1.elapsed()), Ordering::Relaxed);
         self.frames.fetch_add(1, Ordering::Relaxed);
@@ -218,6 +230,7 @@ impl PlaneClock {
                 u64::MAX => 0.0,
                 ns => ns as f64 * 1e-9,
             },
+            stage_s: std::array::from_fn(|i| self.stage_ns[i].load(Ordering::Relaxed) as f64 * 1e-9),
         }
     }
 }
@@ -333,22 +346,32 @@ fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<
 
 /// One frame's detections `(u, v, score)` (pixels) with the plane's detector: at most one tip in
 /// S, up to `max_spots` spots in T, best first.
+/// The frame's detections `(u, v, score)` and the detector's time per stage (nanoseconds).
 fn detect_frame(
     img: &image::GrayImage,
     plane: Plane,
     opts: &DetectOptions,
     ss: &mut SScratch,
     ts: &mut TScratch,
-) -> Vec<(f64, f64, f64)> {
+) -> (Vec<(f64, f64, f64)>, [u64; MAX_STAGES]) {
     match plane {
-        Plane::S => detect_s_tip(img, &opts.s, ss)
-            .map(|d| (d.u, d.v, d.score))
-            .into_iter()
-            .collect(),
-        Plane::T => detect_t_spots(img, &opts.t, ts)
-            .iter()
-            .map(|d| (d.u, d.v, d.score))
-            .collect(),
+        Plane::S => {
+            // (and nothing the sweep-gap searches left on this thread's clock)
+            ss.take_stage_ns();
+            let found = detect_s_tip(img, &opts.s, ss)
+                .map(|d| (d.u, d.v, d.score))
+                .into_iter()
+                .collect();
+            (found, ss.take_stage_ns())
+        }
+        Plane::T => {
+            ts.take_stage_ns();
+            let found = detect_t_spots(img, &opts.t, ts)
+                .iter()
+                .map(|d| (d.u, d.v, d.score))
+                .collect();
+            (found, ts.take_stage_ns())
+        }
     }
 }
 

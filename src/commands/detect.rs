@@ -47,8 +47,9 @@ pub struct Args {
     /// neighbouring frames predict.
     #[arg(long)]
     pub independent_frames: bool,
-    /// Print frames/s, the time shares of decode and of S and T detection, and each plane's
-    /// detection time per frame against a plain copy of the frame (the memory-bandwidth floor).
+    /// Print frames/s, the time shares of decode and of S and T detection, each plane's
+    /// detection time per frame against a plain copy of the frame (the memory-bandwidth floor),
+    /// and the shares of each detector's stages.
     #[arg(long)]
     pub stats: bool,
     /// Write into an existing non-empty output folder.

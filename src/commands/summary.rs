@@ -2,6 +2,7 @@
 
 use std::fmt::Write as _;
 
+use truscal_detect::stage_clock::{S_STAGES, T_STAGES};
 use truscal_geometry::joint::JointReport;
 use truscal_pipeline::detection::DetectStats;
 use truscal_pipeline::refine::{main_sigmas, variance_factors, PixelUncertainty, UncertaintyBasis};
@@ -263,6 +264,16 @@ pub fn detect_stats(st: &DetectStats) -> String {
                 p.over_copy(),
                 1e6 * p.copy_s,
             ));
+        }
+        let names: &[&str] = if name == "S" { &S_STAGES } else { &T_STAGES };
+        let total: f64 = p.stage_s.iter().sum();
+        if p.frames > 0 && total > 0.0 {
+            let shares: Vec<String> = names
+                .iter()
+                .zip(p.stage_s)
+                .map(|(n, t)| format!("{n} {:.0}%", 100.0 * t / total))
+                .collect();
+            out.push_str(&format!("\n    {name} stages: {}", shares.join(", ")));
         }
     }
     out
