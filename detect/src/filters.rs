@@ -101,6 +101,25 @@ const LANES: usize = 8;
 #[cfg(target_arch = "x86_64")]
 const LANES_AVX2: usize = 16;
 
+/// `return $f::<R>(args)` for the radii with an unrolled vector loop (1 to 8); other radii
+/// fall through.
+#[cfg(target_arch = "x86_64")]
+macro_rules! unrolled_radius {
+    ($r:expr, $f:ident($($a:expr),*)) => {
+        match $r {
+            1 => return $f::<1>($($a),*),
+            2 => return $f::<2>($($a),*),
+            3 => return $f::<3>($($a),*),
+            4 => return $f::<4>($($a),*),
+            5 => return $f::<5>($($a),*),
+            6 => return $f::<6>($($a),*),
+            7 => return $f::<7>($($a),*),
+            8 => return $f::<8>($($a),*),
+            _ => {}
+        }
+    };
+}
+
 /// A 1-D kernel prepared for [`Taps::apply`]: symmetric odd kernels are folded (one multiply per
 /// tap pair).
 struct Taps<'a> {
@@ -157,17 +176,7 @@ impl<'a> Taps<'a> {
             // SAFETY (all arms): AVX2 is enabled here, and every row `offs[j]..offs[j] + w` lies
             // within `base` (checked just above).
             unsafe {
-                match k.len() / 2 {
-                    1 => return symmetric_avx2::<1>(k, base, offs, out),
-                    2 => return symmetric_avx2::<2>(k, base, offs, out),
-                    3 => return symmetric_avx2::<3>(k, base, offs, out),
-                    4 => return symmetric_avx2::<4>(k, base, offs, out),
-                    5 => return symmetric_avx2::<5>(k, base, offs, out),
-                    6 => return symmetric_avx2::<6>(k, base, offs, out),
-                    7 => return symmetric_avx2::<7>(k, base, offs, out),
-                    8 => return symmetric_avx2::<8>(k, base, offs, out),
-                    _ => {}
-                }
+                unrolled_radius!(k.len() / 2, symmetric_avx2(k, base, offs, out));
             }
         }
         self.apply_lanes::<LANES_AVX2>(base, offs, out);
@@ -185,17 +194,7 @@ impl<'a> Taps<'a> {
             // SAFETY (all arms): AVX-512F is enabled here, and every row `offs[j]..offs[j] + w`
             // lies within `base` (checked just above).
             unsafe {
-                match k.len() / 2 {
-                    1 => return symmetric_avx512::<1>(k, base, offs, out),
-                    2 => return symmetric_avx512::<2>(k, base, offs, out),
-                    3 => return symmetric_avx512::<3>(k, base, offs, out),
-                    4 => return symmetric_avx512::<4>(k, base, offs, out),
-                    5 => return symmetric_avx512::<5>(k, base, offs, out),
-                    6 => return symmetric_avx512::<6>(k, base, offs, out),
-                    7 => return symmetric_avx512::<7>(k, base, offs, out),
-                    8 => return symmetric_avx512::<8>(k, base, offs, out),
-                    _ => {}
-                }
+                unrolled_radius!(k.len() / 2, symmetric_avx512(k, base, offs, out));
             }
         }
         // SAFETY: AVX2 is enabled here.
