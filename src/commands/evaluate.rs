@@ -1,5 +1,6 @@
 //! `truscal evaluate`: detection accuracy against labels.
 
+use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -7,7 +8,9 @@ use anyhow::Context;
 use truscal_pipeline::atomic::write_atomic;
 use truscal_pipeline::atomic::OutputDir;
 use truscal_pipeline::detection::detect_jobs;
-use truscal_pipeline::evaluate::{evaluate, frames_csv, labelled_folder, labelled_session, PlaneEvaluation};
+use truscal_pipeline::evaluate::{
+    evaluate, frames_csv, labelled_folder, labelled_session, quantile, FrameOutcome, PlaneEvaluation,
+};
 use truscal_pipeline::overlay::overlay;
 use truscal_pipeline::report::evaluation_figure;
 use truscal_pipeline::session::{load_frame, load_session};
@@ -64,6 +67,61 @@ pub fn table(evals: &[PlaneEvaluation]) -> String {
     s
 }
 
+/// The figures per plane and stage, when the set has frames of more than one stage (a
+/// session): a plane's stages differ in what the needle does (S: tip in the plane or seen
+/// through the probe's sweep; T: tip ending in the plane, or the needle crossing it), and so in
+/// their errors. Frames left out count in no row.
+pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
+    let stages: BTreeSet<&str> = evals
+        .iter()
+        .flat_map(|e| e.frames.iter().map(|f| f.stage.as_str()))
+        .collect();
+    if stages.len() < 2 {
+        return None;
+    }
+    let mut s = String::from("by stage:\nplane  stage                          visible  found   rate   median_px  p95_px  false-pos\n");
+    for e in evals {
+        for stage in &stages {
+            let frames: Vec<&FrameOutcome> = e
+                .frames
+                .iter()
+                .filter(|f| f.stage == *stage && !f.left_out)
+                .collect();
+            if frames.is_empty() {
+                continue;
+            }
+            let visible = frames.iter().filter(|f| f.label.is_some()).count();
+            let found = frames
+                .iter()
+                .filter(|f| f.label.is_some() && f.detection.is_some())
+                .count();
+            let fp = frames
+                .iter()
+                .filter(|f| f.label.is_none() && f.detection.is_some())
+                .count();
+            let mut errors: Vec<f64> = frames.iter().filter_map(|f| f.error_px).collect();
+            errors.sort_by(f64::total_cmp);
+            let rate = if visible == 0 {
+                100.0
+            } else {
+                100.0 * found as f64 / visible as f64
+            };
+            s += &format!(
+                "{:<6} {:<30} {:>7} {:>6} {:>6.1}% {:>10.3} {:>7.3} {:>10}\n",
+                e.plane.as_str(),
+                stage,
+                visible,
+                found,
+                rate,
+                quantile(&errors, 0.5),
+                quantile(&errors, 0.95),
+                fp
+            );
+        }
+    }
+    Some(s)
+}
+
 /// Runs `truscal evaluate`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let set = if args.dir.join("labels.csv").is_file() {
@@ -84,6 +142,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let evals = evaluate(&set, &tracks);
     println!("{}", summary::detect_stats(&stats));
     print!("{}", table(&evals));
+    if let Some(t) = stage_table(&evals) {
+        print!("{t}");
+    }
     let left_out: usize = evals.iter().map(|e| e.left_out).sum();
     if left_out > 0 {
         println!(
@@ -127,4 +188,69 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     println!("{written} worst-frame overlays in {}", out.dir().display());
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use truscal_geometry::Plane;
+
+    fn frame(stage: &str, label: bool, error_px: Option<f64>, left_out: bool) -> FrameOutcome {
+        FrameOutcome {
+            stage: stage.into(),
+            image: "T/0000.png".into(),
+            path: "T/0000.png".into(),
+            label: label.then_some((10.0, 10.0)),
+            detection: error_px.map(|e| (10.0 + e, 10.0)),
+            error_px: if label { error_px } else { None },
+            left_out,
+        }
+    }
+
+    fn plane(frames: Vec<FrameOutcome>) -> PlaneEvaluation {
+        PlaneEvaluation {
+            plane: Plane::T,
+            visible: 0,
+            found: 0,
+            needle_free: 0,
+            false_positives: 0,
+            left_out: 0,
+            median_px: f64::NAN,
+            p95_px: f64::NAN,
+            max_px: f64::NAN,
+            mm_per_px: None,
+            frames,
+        }
+    }
+
+    /// One row per plane and stage with that stage's own counts and quantiles (frames left out
+    /// in none); no table for a single stage.
+    #[test]
+    fn stage_rows_hold_each_stages_own_figures() {
+        let e = plane(vec![
+            frame("probe-init", true, Some(1.0), false),
+            frame("probe-init", true, Some(3.0), false),
+            frame("probe-init", true, None, false),
+            frame("probe-init", true, None, true),
+            frame("probe-rotation", true, Some(0.5), false),
+            frame("probe-rotation", false, Some(2.0), false),
+        ]);
+        let t = stage_table(std::slice::from_ref(&e)).expect("two stages");
+        let row = |stage: &str| -> Vec<String> {
+            t.lines()
+                .find(|l| l.split_whitespace().nth(1) == Some(stage))
+                .unwrap_or_else(|| panic!("no {stage} row in\n{t}"))
+                .split_whitespace()
+                .map(str::to_string)
+                .collect()
+        };
+        // plane, stage, visible, found, rate, median, p95, false-pos
+        assert_eq!(row("probe-init")[2..], ["3", "2", "66.7%", "2.000", "2.900", "0"]);
+        assert_eq!(
+            row("probe-rotation")[2..],
+            ["1", "1", "100.0%", "0.500", "0.500", "1"]
+        );
+        let single = plane(vec![frame("sim", true, Some(1.0), false)]);
+        assert!(stage_table(&[single]).is_none());
+    }
 }
