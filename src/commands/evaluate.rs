@@ -101,20 +101,28 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
                 .count();
             let mut errors: Vec<f64> = frames.iter().filter_map(|f| f.error_px).collect();
             errors.sort_by(f64::total_cmp);
+            // (a stage of needle-free frames only has no rate and no errors)
+            let num = |x: f64, prec: usize| {
+                if x.is_finite() {
+                    format!("{x:.prec$}")
+                } else {
+                    "-".to_string()
+                }
+            };
             let rate = if visible == 0 {
-                100.0
+                "-".to_string()
             } else {
-                100.0 * found as f64 / visible as f64
+                format!("{:.1}%", 100.0 * found as f64 / visible as f64)
             };
             s += &format!(
-                "{:<6} {:<30} {:>7} {:>6} {:>6.1}% {:>10.3} {:>7.3} {:>10}\n",
+                "{:<6} {:<30} {:>7} {:>6} {:>7} {:>10} {:>7} {:>10}\n",
                 e.plane.as_str(),
                 stage,
                 visible,
                 found,
                 rate,
-                quantile(&errors, 0.5),
-                quantile(&errors, 0.95),
+                num(quantile(&errors, 0.5), 3),
+                num(quantile(&errors, 0.95), 3),
                 fp
             );
         }
@@ -234,6 +242,7 @@ mod tests {
             frame("probe-init", true, None, true),
             frame("probe-rotation", true, Some(0.5), false),
             frame("probe-rotation", false, Some(2.0), false),
+            frame("pivot-free", false, None, false),
         ]);
         let t = stage_table(std::slice::from_ref(&e)).expect("two stages");
         let row = |stage: &str| -> Vec<String> {
