@@ -218,50 +218,59 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks) -> Vec<PlaneEvaluation> {
     }
     by_plane
         .into_iter()
-        .map(|(plane, mut frames)| {
-            let seen = || frames.iter().filter(|f| !f.left_out);
-            let visible = seen().filter(|f| f.label.is_some()).count();
-            let found = seen()
-                .filter(|f| f.label.is_some() && f.detection.is_some())
-                .count();
-            let needle_free = seen().filter(|f| f.label.is_none()).count();
-            let false_positives = seen()
-                .filter(|f| f.label.is_none() && f.detection.is_some())
-                .count();
-            let left_out = frames.len() - visible - needle_free;
-            let mut errors: Vec<f64> = frames.iter().filter_map(|f| f.error_px).collect();
-            errors.sort_by(f64::total_cmp);
-            // Frames left out, misses and false positives first, then by error (a stable sort:
-            // set order among equals), then the frames correctly left empty.
-            let badness = |f: &FrameOutcome| match (f.label.is_some(), f.detection.is_some()) {
-                _ if f.left_out => (3, 0.0),
-                (true, false) | (false, true) => (2, 0.0),
-                (true, true) => (1, f.error_px.unwrap_or(0.0)),
-                (false, false) => (0, 0.0),
-            };
-            frames.sort_by(|a, b| {
-                let (ka, kb) = (badness(a), badness(b));
-                kb.0.cmp(&ka.0).then(kb.1.total_cmp(&ka.1))
-            });
+        .map(|(plane, frames)| {
             let mm_per_px: Option<f64> = set
                 .config
                 .spacing(plane)
                 .map(|s: PixelSpacing| 0.5 * (s.sx_mm + s.sy_mm));
-            PlaneEvaluation {
-                plane,
-                visible,
-                found,
-                needle_free,
-                false_positives,
-                left_out,
-                median_px: quantile(&errors, 0.5),
-                p95_px: quantile(&errors, 0.95),
-                max_px: errors.last().copied().unwrap_or(f64::NAN),
-                mm_per_px,
-                frames,
-            }
+            PlaneEvaluation::of_frames(plane, frames, mm_per_px)
         })
         .collect()
+}
+
+impl PlaneEvaluation {
+    /// The figures of `frames` (one plane's, or any subset of them such as one stage's), the
+    /// frames sorted worst first (see [`PlaneEvaluation::frames`]); frames left out count in
+    /// none of the figures.
+    pub fn of_frames(plane: Plane, mut frames: Vec<FrameOutcome>, mm_per_px: Option<f64>) -> Self {
+        let seen = || frames.iter().filter(|f| !f.left_out);
+        let visible = seen().filter(|f| f.label.is_some()).count();
+        let found = seen()
+            .filter(|f| f.label.is_some() && f.detection.is_some())
+            .count();
+        let needle_free = seen().filter(|f| f.label.is_none()).count();
+        let false_positives = seen()
+            .filter(|f| f.label.is_none() && f.detection.is_some())
+            .count();
+        let left_out = frames.len() - visible - needle_free;
+        let mut errors: Vec<f64> = frames.iter().filter_map(|f| f.error_px).collect();
+        errors.sort_by(f64::total_cmp);
+        // Frames left out, misses and false positives first, then by error (a stable sort:
+        // set order among equals), then the frames correctly left empty.
+        let badness = |f: &FrameOutcome| match (f.label.is_some(), f.detection.is_some()) {
+            _ if f.left_out => (3, 0.0),
+            (true, false) | (false, true) => (2, 0.0),
+            (true, true) => (1, f.error_px.unwrap_or(0.0)),
+            (false, false) => (0, 0.0),
+        };
+        frames.sort_by(|a, b| {
+            let (ka, kb) = (badness(a), badness(b));
+            kb.0.cmp(&ka.0).then(kb.1.total_cmp(&ka.1))
+        });
+        PlaneEvaluation {
+            plane,
+            visible,
+            found,
+            needle_free,
+            false_positives,
+            left_out,
+            median_px: quantile(&errors, 0.5),
+            p95_px: quantile(&errors, 0.95),
+            max_px: errors.last().copied().unwrap_or(f64::NAN),
+            mm_per_px,
+            frames,
+        }
+    }
 }
 
 /// What became of a frame: `hit` (labelled and detected), `miss` (labelled, not detected),

@@ -8,9 +8,7 @@ use anyhow::Context;
 use truscal_pipeline::atomic::write_atomic;
 use truscal_pipeline::atomic::OutputDir;
 use truscal_pipeline::detection::detect_jobs;
-use truscal_pipeline::evaluate::{
-    evaluate, frames_csv, labelled_folder, labelled_session, quantile, FrameOutcome, PlaneEvaluation,
-};
+use truscal_pipeline::evaluate::{evaluate, frames_csv, labelled_folder, labelled_session, PlaneEvaluation};
 use truscal_pipeline::overlay::overlay;
 use truscal_pipeline::report::evaluation_figure;
 use truscal_pipeline::session::{load_frame, load_session};
@@ -70,7 +68,8 @@ pub fn table(evals: &[PlaneEvaluation]) -> String {
 /// The figures per plane and stage, when the set has frames of more than one stage (a
 /// session): a plane's stages differ in what the needle does (S: tip in the plane or seen
 /// through the probe's sweep; T: tip ending in the plane, or the needle crossing it), and so in
-/// their errors. Frames left out count in no row.
+/// their errors. Frames left out count in no row (the figures are
+/// [`PlaneEvaluation::of_frames`] of the stage's frames).
 pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
     let stages: BTreeSet<&str> = evals
         .iter()
@@ -82,25 +81,11 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
     let mut s = String::from("by stage:\nplane  stage                          visible  found   rate   median_px  p95_px  false-pos\n");
     for e in evals {
         for stage in &stages {
-            let frames: Vec<&FrameOutcome> = e
-                .frames
-                .iter()
-                .filter(|f| f.stage == *stage && !f.left_out)
-                .collect();
-            if frames.is_empty() {
+            let frames = e.frames.iter().filter(|f| f.stage == *stage).cloned().collect();
+            let st = PlaneEvaluation::of_frames(e.plane, frames, e.mm_per_px);
+            if st.visible + st.needle_free == 0 {
                 continue;
             }
-            let visible = frames.iter().filter(|f| f.label.is_some()).count();
-            let found = frames
-                .iter()
-                .filter(|f| f.label.is_some() && f.detection.is_some())
-                .count();
-            let fp = frames
-                .iter()
-                .filter(|f| f.label.is_none() && f.detection.is_some())
-                .count();
-            let mut errors: Vec<f64> = frames.iter().filter_map(|f| f.error_px).collect();
-            errors.sort_by(f64::total_cmp);
             // (a stage of needle-free frames only has no rate and no errors)
             let num = |x: f64, prec: usize| {
                 if x.is_finite() {
@@ -109,21 +94,21 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
                     "-".to_string()
                 }
             };
-            let rate = if visible == 0 {
+            let rate = if st.visible == 0 {
                 "-".to_string()
             } else {
-                format!("{:.1}%", 100.0 * found as f64 / visible as f64)
+                format!("{:.1}%", 100.0 * st.found_rate())
             };
             s += &format!(
                 "{:<6} {:<30} {:>7} {:>6} {:>7} {:>10} {:>7} {:>10}\n",
                 e.plane.as_str(),
                 stage,
-                visible,
-                found,
+                st.visible,
+                st.found,
                 rate,
-                num(quantile(&errors, 0.5), 3),
-                num(quantile(&errors, 0.95), 3),
-                fp
+                num(st.median_px, 3),
+                num(st.p95_px, 3),
+                st.false_positives
             );
         }
     }
@@ -202,6 +187,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
 mod tests {
     use super::*;
     use truscal_geometry::Plane;
+    use truscal_pipeline::evaluate::FrameOutcome;
 
     fn frame(stage: &str, label: bool, error_px: Option<f64>, left_out: bool) -> FrameOutcome {
         FrameOutcome {
@@ -216,19 +202,7 @@ mod tests {
     }
 
     fn plane(frames: Vec<FrameOutcome>) -> PlaneEvaluation {
-        PlaneEvaluation {
-            plane: Plane::T,
-            visible: 0,
-            found: 0,
-            needle_free: 0,
-            false_positives: 0,
-            left_out: 0,
-            median_px: f64::NAN,
-            p95_px: f64::NAN,
-            max_px: f64::NAN,
-            mm_per_px: None,
-            frames,
-        }
+        PlaneEvaluation::of_frames(Plane::T, frames, None)
     }
 
     /// One row per plane and stage with that stage's own counts and quantiles (frames left out
