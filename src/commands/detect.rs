@@ -166,23 +166,34 @@ fn write_overlays(out: &OutputDir, tracks: &Tracks, jobs: &[DetectJob]) -> anyho
             .at_image(&job.stage, &key, job.plane)
             .filter_map(|p| p.uv)
             .collect();
-        let img = overlay(&frame, None, &dets);
         let name = format!(
             "overlays/{}/{}_{}.png",
             job.stage.replace('/', "_"),
             job.plane,
             key.replace('/', "_")
         );
-        let path = out.path(&name)?;
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("{}: cannot create folder", parent.display()))?;
-        }
-        img.save(&path)
-            .with_context(|| format!("{}: cannot write overlay", path.display()))?;
+        save_overlay(out, &name, &frame, &dets)?;
         n += 1;
     }
     Ok(n)
+}
+
+/// `frame` with `dets` drawn, written to `name` (relative to the output folder; its folder is
+/// created).
+fn save_overlay(
+    out: &OutputDir,
+    name: &str,
+    frame: &image::GrayImage,
+    dets: &[(f64, f64)],
+) -> anyhow::Result<()> {
+    let path = out.path(name)?;
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("{}: cannot create folder", parent.display()))?;
+    }
+    overlay(frame, None, dets)
+        .save(&path)
+        .with_context(|| format!("{}: cannot write overlay", path.display()))
 }
 
 /// Overlays of a PLUS sequence's frames, `overlays/<file name>/<plane>_<frame>.png`: the file
@@ -199,17 +210,13 @@ fn write_sequence_overlays(
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let dir = out.path(&format!("overlays/{}", name.replace(['/', '\\'], "_")))?;
-    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create folder", dir.display()))?;
+    let dir = format!("overlays/{}", name.replace(['/', '\\'], "_"));
     let mut n = 0;
     for (index, frame) in reader.enumerate() {
         let Ok(frame) = frame else { break };
         let id = i64::try_from(index).unwrap_or(i64::MAX);
         let dets: Vec<(f64, f64)> = tracks.at_frame(&name, id, plane).filter_map(|p| p.uv).collect();
-        let path = dir.join(format!("{plane}_{index:04}.png"));
-        overlay(&frame, None, &dets)
-            .save(&path)
-            .with_context(|| format!("{}: cannot write overlay", path.display()))?;
+        save_overlay(out, &format!("{dir}/{plane}_{index:04}.png"), &frame, &dets)?;
         n += 1;
     }
     Ok(n)
