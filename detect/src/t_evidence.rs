@@ -85,10 +85,13 @@ pub(crate) fn reverberations(
 /// Regular comet-tail modulation below a spot centred at `c` (pixels) along the unit beam
 /// direction `d`, noise levels: the least, over the first two reverberations (one and two
 /// diameters, `step` pixels, below the centre), of a reverberation's peak (the largest sample
-/// within 1.5 pixels of `k step`) over the troughs half a step before and after it (the smallest
-/// samples within a pixel of `(k -+ 0.5) step`). A bright tail above half the spot's height all
-/// along is a radial line unless it is such a comb of the needle's period; 0 when a sample
-/// leaves the frame or a peak is brighter than the spot (`peak`) itself.
+/// within 1.5 pixels of `k step`) over the mean of the troughs half a step before and after it
+/// (the smallest samples within a pixel of `(k -+ 0.5) step`; their mean is the straight line
+/// between them, so a tail whose reverberations fade with depth is measured against its own
+/// slope, and a smooth line, straight or fading, has no modulation). A bright tail above half the
+/// spot's height all along is a radial line unless it is such a comb of the needle's period; 0
+/// when a sample leaves the frame, a peak is brighter than the spot (`peak`) itself, or a peak
+/// lies at the end of its window (a comb of another period, or a slope).
 pub(crate) fn comb_modulation(
     g: &Plane,
     c: (f64, f64),
@@ -119,10 +122,13 @@ pub(crate) fn comb_modulation(
         ) else {
             return 0.0;
         };
-        if m > peak {
+        let (Some(first), Some(last)) = (at(kf * step - 1.5), at(kf * step + 1.5)) else {
+            return 0.0;
+        };
+        if m > peak || first >= m || last >= m {
             return 0.0;
         }
-        least = least.min((m - before.max(after)) / noise);
+        least = least.min((m - 0.5 * (before + after)) / noise);
     }
     least.max(0.0)
 }
@@ -296,6 +302,27 @@ mod tests {
         assert!(z(&other, 200.0) < 2.0, "{}", z(&other, 200.0));
         let bead = paint(&|t| if (8.0..=12.0).contains(&t) { 190.0 } else { 150.0 });
         assert_eq!(z(&bead, 200.0), 0.0);
+        // a strong crossing echo's comb (fixtures/sim T/clean_02.png, blurred, sampled along
+        // the beam from the spot's centre every pixel; the reverberations fade with depth and
+        // the spot's own tail fills the first trough): over the higher trough beside each bead
+        // it would be 2.1 and 1.8 noise levels of 10, under the needle comb's 2.2; over their
+        // mean 3.3 and 3.2
+        const CLEAN_02: [f32; 35] = [
+            190.7, 188.3, 180.3, 169.2, 157.6, 149.0, 146.5, 149.8, 156.2, 163.2, 167.7, 166.7, 160.7, 150.9,
+            139.2, 128.6, 122.5, 122.3, 126.7, 133.2, 138.8, 140.3, 137.0, 129.4, 118.6, 107.0, 98.0, 93.9,
+            94.3, 99.0, 105.4, 109.9, 110.3, 106.2, 97.9,
+        ];
+        let measured = paint(&|t| {
+            let i = t.floor().clamp(0.0, 33.0);
+            let f = (t - i).clamp(0.0, 1.0) as f32;
+            let i = i as usize;
+            CLEAN_02[i] * (1.0 - f) + CLEAN_02[i + 1] * f
+        });
+        let zm = comb_modulation(&measured, (32.0, 20.0), (0.0, 1.0), 10.58, 190.7, 10.0);
+        assert!((zm - 3.2).abs() < 0.2, "{zm}");
+        let fade = |t: f64| 0.7f64.powf(t / 10.0);
+        // a smooth line fading the same way has no modulation
+        assert_eq!(z(&paint(&|t| (160.0 * fade(t)) as f32), 200.0), 0.0);
         // the comb leaving the frame; a degenerate step
         assert_eq!(
             comb_modulation(&comb, (32.0, 100.0), (0.0, 1.0), 10.0, 200.0, 10.0),

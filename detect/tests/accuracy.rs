@@ -249,6 +249,84 @@ fn session_hint(session: &Path, plane: &str, key: &str) -> Option<Vec<f64>> {
     None
 }
 
+/// A detection next to its labels.csv row: image, plane, label, detection.
+type Labelled = (String, String, Px, Px);
+
+/// Runs the detectors over the frames of one `labels.csv`, with the spacing, needle diameter and
+/// fan apex of the nearest session.toml above it.
+fn detect_labelled(f: &Path) -> Vec<Labelled> {
+    let stage = f.parent().expect("stage dir").to_path_buf();
+    // the session folder is the first ancestor with a session.toml
+    let session = stage
+        .ancestors()
+        .find(|a| a.join("session.toml").exists())
+        .map(Path::to_path_buf);
+    let spacing = |p: &str| {
+        session
+            .as_ref()
+            .and_then(|s| session_hint(s, p, "spacing_mm"))
+            .and_then(|v| v.get(1).copied())
+    };
+    let diameter = session.as_ref().and_then(|s| {
+        let text = std::fs::read_to_string(s.join("session.toml")).ok()?;
+        let line = text.lines().find(|l| l.trim().starts_with("diameter_mm"))?;
+        line.split('=')
+            .nth(1)?
+            .split('#')
+            .next()?
+            .trim()
+            .parse::<f64>()
+            .ok()
+    });
+    let d = diameter.unwrap_or(1.27);
+    let so = STipOptions {
+        axis_offset_px: 0.5 * d / spacing("S").unwrap_or(0.1),
+        ..STipOptions::default()
+    };
+    let apex = session
+        .as_ref()
+        .and_then(|s| session_hint(s, "T", "apex_px"))
+        .map(|v| (v[0], v[1]));
+    let to = TSpotOptions {
+        axis_offset_px: 0.5 * d / spacing("T").unwrap_or(0.12),
+        apex_px: apex.or(Some(APEX)),
+        ..TSpotOptions::default()
+    };
+    let text = std::fs::read_to_string(f).expect("labels.csv");
+    let rows: Vec<LabelRow> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            if c.len() < 4 {
+                return None;
+            }
+            let uv = match (c[2].trim().parse::<f64>(), c[3].trim().parse::<f64>()) {
+                (Ok(u), Ok(v)) => Some((u, v)),
+                _ => None,
+            };
+            Some((c[0].to_string(), c[1].trim().to_string(), uv))
+        })
+        .collect();
+    rows.par_iter()
+        .map_init(
+            || (SScratch::default(), TScratch::default()),
+            |(ss, tsc), (img, plane, label)| {
+                let Ok(im) = image::open(stage.join(img)) else {
+                    return (img.clone(), plane.clone(), *label, None);
+                };
+                let g = im.to_luma8();
+                let d = if plane == "S" {
+                    detect_s_tip(&g, &so, ss).map(|d| (d.u, d.v))
+                } else {
+                    detect_t_spots(&g, &to, tsc).first().map(|d| (d.u, d.v))
+                };
+                (img.clone(), plane.clone(), *label, d)
+            },
+        )
+        .collect()
+}
+
 /// Simulator fixtures: every `labels.csv` under fixtures/sim (skipped, with a note, if none).
 #[test]
 fn sim_fixture_accuracy() {
@@ -261,78 +339,7 @@ fn sim_fixture_accuracy() {
     }
     let (mut ts, mut tt) = (Tally::new(), Tally::new());
     for f in files {
-        let stage = f.parent().expect("stage dir").to_path_buf();
-        // the session folder is the first ancestor with a session.toml
-        let session = stage
-            .ancestors()
-            .find(|a| a.join("session.toml").exists())
-            .map(Path::to_path_buf);
-        let spacing = |p: &str| {
-            session
-                .as_ref()
-                .and_then(|s| session_hint(s, p, "spacing_mm"))
-                .and_then(|v| v.get(1).copied())
-        };
-        let diameter = session.as_ref().and_then(|s| {
-            let text = std::fs::read_to_string(s.join("session.toml")).ok()?;
-            let line = text.lines().find(|l| l.trim().starts_with("diameter_mm"))?;
-            line.split('=')
-                .nth(1)?
-                .split('#')
-                .next()?
-                .trim()
-                .parse::<f64>()
-                .ok()
-        });
-        let d = diameter.unwrap_or(1.27);
-        let so = STipOptions {
-            axis_offset_px: 0.5 * d / spacing("S").unwrap_or(0.1),
-            ..STipOptions::default()
-        };
-        let apex = session
-            .as_ref()
-            .and_then(|s| session_hint(s, "T", "apex_px"))
-            .map(|v| (v[0], v[1]));
-        let to = TSpotOptions {
-            axis_offset_px: 0.5 * d / spacing("T").unwrap_or(0.12),
-            apex_px: apex.or(Some(APEX)),
-            ..TSpotOptions::default()
-        };
-        let text = std::fs::read_to_string(&f).expect("labels.csv");
-        let rows: Vec<LabelRow> = text
-            .lines()
-            .skip(1)
-            .filter_map(|l| {
-                let c: Vec<&str> = l.split(',').collect();
-                if c.len() < 4 {
-                    return None;
-                }
-                let uv = match (c[2].trim().parse::<f64>(), c[3].trim().parse::<f64>()) {
-                    (Ok(u), Ok(v)) => Some((u, v)),
-                    _ => None,
-                };
-                Some((c[0].to_string(), c[1].trim().to_string(), uv))
-            })
-            .collect();
-        let res: Vec<(String, Px, Px)> = rows
-            .par_iter()
-            .map_init(
-                || (SScratch::default(), TScratch::default()),
-                |(ss, tsc), (img, plane, label)| {
-                    let Ok(im) = image::open(stage.join(img)) else {
-                        return (plane.clone(), *label, None);
-                    };
-                    let g = im.to_luma8();
-                    let d = if plane == "S" {
-                        detect_s_tip(&g, &so, ss).map(|d| (d.u, d.v))
-                    } else {
-                        detect_t_spots(&g, &to, tsc).first().map(|d| (d.u, d.v))
-                    };
-                    (plane.clone(), *label, d)
-                },
-            )
-            .collect();
-        for (plane, l, d) in res {
+        for (_, plane, l, d) in detect_labelled(&f) {
             if plane == "S" {
                 ts.add(l, d);
             } else {
@@ -340,11 +347,11 @@ fn sim_fixture_accuracy() {
             }
         }
     }
-    // S: the low-contrast frames (needle echo -16 dB) are the hard part: all are found (one was
-    // lost before the reverberation preference compared refined lines), the tip of one ends up
-    // ~4 px early (speckle at the weak echo's end), so p95 is above the 2 px target.
+    // S: measured 16 of 16 found, median 0.34 px, p95 0.78 px. The low-contrast frames (needle
+    // echo -16 dB) are the hard part: the tip of one ends up 3.5 px early (speckle at the weak
+    // echo's end; the largest error).
     if ts.needles + ts.empty > 0 {
-        ts.check_with("S sim fixtures", Targets { p95_px: 2.5, ..SPEC });
+        ts.check("S sim fixtures");
     }
     // T: no systematic radial offset (the near-wall arc correction; before it: dv +0.23 px).
     let (bu, bv) = tt.bias();
@@ -352,26 +359,64 @@ fn sim_fixture_accuracy() {
         bu.abs() <= 0.3 && bv.abs() <= 0.3,
         "T sim fixtures: bias ({bu}, {bv}) px"
     );
-    // T: in most fixtures the tip lies in the plane and the needle is tilted up to ~17 deg from
-    // the plane normal. The elevation beam (sigma 1 mm) then sees only the shaft behind the tip,
-    // whose cross-sections smear toward the shaft by sqrt(2/pi) sigma tan(tilt) / spacing
-    // (0.5-1.9 px; measured error per frame: all of it along the needle's in-plane direction,
-    // < 0.4 px across it). The spot's shape does not show it (skewness ~0, the lateral
-    // point-spread function is wider than the smear): a bias a single frame cannot resolve.
-    // Crossing needles (out-of-plane cases) are within 0.6 px.
-    // Found: 16 of 17 (measured; 14 before the noise-relative clutter level, the background
-    // contrast and the reverberation modulation; 11 before the weak-tail floor). Still missed:
-    // one decoy frame whose needle echo merges with the end of a straight reflector (its region
-    // runs out of the window, so it is not a candidate). Measured median 1.42 px, p95 1.86 px.
+    // T: the needles cross the plane (tip 3-8 mm past it) except in the out-of-plane case.
+    // Measured: 17 of 17 found, median 0.13 px, p95 0.55 px (16 of 17 before the comb's
+    // modulation was taken against the mean of its troughs: a strong crossing echo's fading
+    // reverberations filled its tail). The same scenes with the tip in the plane are
+    // fixtures/sim-tip-in-plane (`tip_in_plane_fixtures_follow_the_elevation_beam_bias`).
     if tt.needles + tt.empty > 0 {
-        tt.check_with(
-            "T sim fixtures",
-            Targets {
-                found: 0.94,
-                median_px: 1.5,
-                p95_px: 1.9,
-                ..SPEC
-            },
-        );
+        tt.check("T sim fixtures");
     }
+}
+
+/// The T fixtures' scenes with the tip exactly in the plane (fixtures/sim-tip-in-plane, its
+/// README): the elevation beam (sigma 1 mm, the simulator's default) sees only the shaft behind
+/// the tip, so the echo's centre lies `sqrt(2/pi) sigma t` toward the shaft, where `t` is the
+/// needle's in-plane direction over its elevation component (cases.csv). A single frame does not
+/// show `t` (the calibration removes the bias with the direction it knows), so the detections
+/// are checked against the labels moved by that predicted bias: the detector must find the
+/// echo's centre to the targets, and the bias model must explain the raw error.
+#[test]
+fn tip_in_plane_fixtures_follow_the_elevation_beam_bias() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/sim-tip-in-plane");
+    let cases = std::fs::read_to_string(dir.join("cases.csv")).expect("cases.csv");
+    // image -> needle direction (x along u, y along v, z elevation)
+    let dirs: std::collections::HashMap<String, [f64; 3]> = cases
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            let d: Vec<f64> = c.get(4..7)?.iter().filter_map(|x| x.parse().ok()).collect();
+            (d.len() == 3).then(|| (c[0].to_string(), [d[0], d[1], d[2]]))
+        })
+        .collect();
+    let spacing_mm = session_hint(&dir, "T", "spacing_mm").expect("T spacing");
+    let sigma_mm = 1.0;
+    let k = (2.0 / std::f64::consts::PI).sqrt() * sigma_mm;
+    let (mut raw, mut moved) = (Tally::new(), Tally::new());
+    let mut bias_px = Vec::new();
+    for (img, _, label, det) in detect_labelled(&dir.join("labels.csv")) {
+        let d = dirs[&img];
+        let bias = (-k * d[0] / d[2] / spacing_mm[0], -k * d[1] / d[2] / spacing_mm[1]);
+        bias_px.push(bias.0.hypot(bias.1));
+        raw.add(label, det);
+        moved.add(label.map(|(u, v)| (u + bias.0, v + bias.1)), det);
+    }
+    assert_eq!(bias_px.len(), 14, "tip-in-plane fixtures");
+    let (mut raw_errs, mut bias_px) = (raw.errs.clone(), bias_px);
+    let (raw_median, _) = median_p95(&mut raw_errs);
+    let (bias_median, _) = median_p95(&mut bias_px);
+    // Measured: raw error median 1.50 px (predicted bias median 1.64 px); against the moved
+    // labels median 0.26 px, max 1.11 px (a -16 dB echo).
+    assert!(
+        raw_median > 0.7 * bias_median && raw_median < 1.3 * bias_median,
+        "raw median {raw_median:.3} px against the predicted bias' {bias_median:.3} px"
+    );
+    moved.check_with(
+        "T tip in plane, labels moved by the bias",
+        Targets {
+            median_px: 0.4,
+            ..SPEC
+        },
+    );
 }

@@ -5,6 +5,12 @@
 //! Output: `S/<case>_NN.png`, `T/<case>_NN.png`, `labels.csv` (spec labels format:
 //! `image,plane,u,v`, true needle-axis pixels, empty where not visible), `cases.csv`
 //! (case, elevation and direction of each frame) and `README.md`.
+//!
+//! In `OUT` the T needles cross the plane (the tip 3-8 mm past it), as in a sweep, except in
+//! the out-of-plane case. The same T scenes with the tip placed exactly in the plane, as the
+//! calibration's probe-init stage does, go to the sibling folder `OUT-tip-in-plane` (T frames
+//! only): there the elevation beam sees the shaft on one side of the plane only, and the echo
+//! sits `sqrt(2/pi) sigma tan(tilt)` toward the shaft, a bias that set is kept to measure.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -30,14 +36,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let out = PathBuf::from(args.next().unwrap_or_else(|| "fixtures/sim".into()));
     let seed: u64 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(2024);
+    let set_name = out.file_name().and_then(|n| n.to_str()).unwrap_or("sim");
+    let out_tip = out.with_file_name(format!("{set_name}-tip-in-plane"));
     std::fs::create_dir_all(out.join("S"))?;
     std::fs::create_dir_all(out.join("T"))?;
+    std::fs::create_dir_all(out_tip.join("T"))?;
     let s_plane = LinearPlane::default();
     let t_plane = ConvexPlane::default();
     let opts = RenderOptions::default();
     let diameter = 1.27;
     let mut labels = String::from("image,plane,u,v\n");
     let mut cases = String::from("image,plane,case,elevation_mm,dir_x,dir_y,dir_z\n");
+    let mut tip_labels = labels.clone();
+    let mut tip_cases = cases.clone();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let s_ext = [80.0, 60.0];
     let t_ext = [76.8, 57.6];
@@ -99,23 +110,71 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     "heavy-speckle" => spec.tissue_gain_db = 9.0,
                     _ => {}
                 }
-                let frame = if plane == "S" {
-                    render_s_frame(&s_plane, &opts, &spec, frame_seed)
-                } else {
-                    render_t_frame(&t_plane, &opts, &spec, frame_seed)
-                };
                 let name = format!("{plane}/{case}_{k:02}.png");
-                save_png(&out.join(&name), &frame.image)?;
-                match frame.axis_px {
-                    Some([u, v]) => writeln!(labels, "{name},{plane},{u:.4},{v:.4}")?,
-                    None => writeln!(labels, "{name},{plane},,")?,
+                if plane == "S" {
+                    let frame = render_s_frame(&s_plane, &opts, &spec, frame_seed);
+                    save_png(&out.join(&name), &frame.image)?;
+                    write_rows(
+                        &mut labels,
+                        &mut cases,
+                        &name,
+                        case,
+                        elevation,
+                        &needle,
+                        frame.axis_px,
+                    )?;
+                    continue;
                 }
-                let d = needle.direction;
-                writeln!(
-                    cases,
-                    "{name},{plane},{case},{elevation:.3},{:.6},{:.6},{:.6}",
-                    d.x, d.y, d.z
-                )?;
+                let tip_in_plane = spec.needle.is_some() && case != "out-of-plane";
+                if tip_in_plane {
+                    // The scene as drawn: the tip in the plane.
+                    let frame = render_t_frame(&t_plane, &opts, &spec, frame_seed);
+                    save_png(&out_tip.join(&name), &frame.image)?;
+                    write_rows(
+                        &mut tip_labels,
+                        &mut tip_cases,
+                        &name,
+                        case,
+                        0.0,
+                        &needle,
+                        frame.axis_px,
+                    )?;
+                    // The same scene with the needle advanced 3-8 mm past the plane, so that its
+                    // axis crosses the plane where the tip was (an own generator: the other
+                    // frames stay as they were).
+                    let mut crng = ChaCha8Rng::seed_from_u64(frame_seed ^ 0x0c40_55ed);
+                    let depth = crng.random_range(3.0..8.0);
+                    let d = needle.direction.into_inner();
+                    let tip = [
+                        needle.tip_mm.x / t_plane.spacing_mm[0] + depth * d.x / d.z / t_plane.spacing_mm[0],
+                        needle.tip_mm.y / t_plane.spacing_mm[1] + depth * d.y / d.z / t_plane.spacing_mm[1],
+                    ];
+                    let crossing = PlaneNeedle::from_pixel(tip, depth, d, t_plane.spacing_mm, diameter);
+                    spec.needle = Some(crossing);
+                    let frame = render_t_frame(&t_plane, &opts, &spec, frame_seed);
+                    save_png(&out.join(&name), &frame.image)?;
+                    write_rows(
+                        &mut labels,
+                        &mut cases,
+                        &name,
+                        case,
+                        depth,
+                        &crossing,
+                        frame.axis_px,
+                    )?;
+                } else {
+                    let frame = render_t_frame(&t_plane, &opts, &spec, frame_seed);
+                    save_png(&out.join(&name), &frame.image)?;
+                    write_rows(
+                        &mut labels,
+                        &mut cases,
+                        &name,
+                        case,
+                        elevation,
+                        &needle,
+                        frame.axis_px,
+                    )?;
+                }
             }
         }
     }
@@ -129,6 +188,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     truscal_sim::write::write_session_toml(&out, &session)?;
     std::fs::write(out.join("cases.csv"), cases)?;
+    truscal_sim::write::write_session_toml(&out_tip, &session)?;
+    std::fs::write(out_tip.join("labels.csv"), tip_labels)?;
+    std::fs::write(out_tip.join("cases.csv"), tip_cases)?;
     let readme = format!(
         "# Simulated TRUS frames with true labels\n\n\
          Made by `cargo run -p truscal-sim --example fixtures --release -- fixtures/sim {seed}`\n\
@@ -148,11 +210,56 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
          second straight reflector), low-contrast 3 (needle echo -16 dB), heavy-speckle 3 (tissue\n\
          +9 dB), out-of-plane 3 (tip 1.0, 1.7, 2.6 mm off the plane; elevation beam sigma 1 mm; S\n\
          labels empty below 10 % sensitivity at the tip; in T a tip past the plane still shows the\n\
-         shaft's cross-section, labelled where the axis crosses the plane).\n"
+         shaft's cross-section, labelled where the axis crosses the plane). In the other T cases the\n\
+         needle crosses the plane, its tip 3-8 mm past it (`elevation_mm`), as in a sweep.\n\n\
+         The same T scenes with the tip exactly in the plane (the calibration's probe-init frames)\n\
+         are in `../{set_name}-tip-in-plane/`.\n"
     );
     std::fs::write(out.join("README.md"), readme)?;
-    println!("wrote {index} frames to {}", out.display());
+    let tip_readme = format!(
+        "# Simulated T frames with the needle tip in the plane\n\n\
+         Made with `../{set_name}/` by\n\
+         `cargo run -p truscal-sim --example fixtures --release -- fixtures/{set_name} {seed}`:\n\
+         the T scenes of `../{set_name}/` that have a needle, except the out-of-plane case, with\n\
+         the tip placed exactly in the plane (`elevation_mm` 0) instead of 3-8 mm past it.\n\
+         Labels, spacings and `cases.csv` as there.\n\n\
+         This is how the calibration's probe-init stage images the tip. The elevation beam (sigma\n\
+         1 mm) then sees only the shaft behind the tip, so the echo's centre lies\n\
+         `sqrt(2/pi) sigma tan(tilt)` toward the shaft (0.4-2.0 px here; the needles are tilted up\n\
+         to ~20 deg from the plane normal). A single frame does not show the tilt, so a detector\n\
+         reports that biased centre; `truscal calibrate` estimates sigma and removes the bias with\n\
+         the needle direction it knows. The set measures that bias.\n"
+    );
+    std::fs::write(out_tip.join("README.md"), tip_readme)?;
+    println!(
+        "wrote {index} frames to {} and the tip-in-plane T frames to {}",
+        out.display(),
+        out_tip.display()
+    );
     Ok(())
+}
+
+/// Appends a frame's `labels.csv` and `cases.csv` rows.
+fn write_rows(
+    labels: &mut String,
+    cases: &mut String,
+    name: &str,
+    case: &str,
+    elevation_mm: f64,
+    needle: &PlaneNeedle,
+    axis_px: Option<[f64; 2]>,
+) -> std::fmt::Result {
+    let plane = &name[..1];
+    match axis_px {
+        Some([u, v]) => writeln!(labels, "{name},{plane},{u:.4},{v:.4}")?,
+        None => writeln!(labels, "{name},{plane},,")?,
+    }
+    let d = needle.direction;
+    writeln!(
+        cases,
+        "{name},{plane},{case},{elevation_mm:.3},{:.6},{:.6},{:.6}",
+        d.x, d.y, d.z
+    )
 }
 
 /// Best PNG compression (speckle compresses poorly; keeps the set small).

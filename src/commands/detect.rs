@@ -167,15 +167,27 @@ fn write_overlays(out: &OutputDir, tracks: &Tracks, jobs: &[DetectJob]) -> anyho
             .filter_map(|p| p.uv)
             .collect();
         let name = format!(
-            "overlays/{}/{}_{}.png",
+            "overlays/{}/{}.png",
             job.stage.replace('/', "_"),
-            job.plane,
-            key.replace('/', "_")
+            overlay_stem(&key, job.plane)
         );
         save_overlay(out, &name, &frame, &dets)?;
         n += 1;
     }
     Ok(n)
+}
+
+/// An overlay's file name (without `.png`) for the frame at `key` (relative to its stage):
+/// the key without its extension, `/` as `_`, led by the plane unless the key starts in the
+/// plane's folder (`S/0003.png` -> `S_0003`, `0003.png` in T -> `T_0003`).
+fn overlay_stem(key: &str, plane: Plane) -> String {
+    let stem = Path::new(key).with_extension("");
+    let stem = truscal_pipeline::tracks::image_key(&stem).replace('/', "_");
+    if key.starts_with(&format!("{plane}/")) {
+        stem
+    } else {
+        format!("{plane}_{stem}")
+    }
 }
 
 /// `frame` with `dets` drawn, written to `name` (relative to the output folder; its folder is
@@ -262,4 +274,17 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         path.display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod overlay_tests {
+    use super::*;
+
+    #[test]
+    fn overlay_names_carry_the_plane_once_and_no_extension() {
+        assert_eq!(overlay_stem("S/clean_00.png", Plane::S), "S_clean_00");
+        assert_eq!(overlay_stem("T/0007.png", Plane::T), "T_0007");
+        assert_eq!(overlay_stem("0007.png", Plane::T), "T_0007");
+        assert_eq!(overlay_stem("frames/a/0001.bmp", Plane::S), "S_frames_a_0001");
+    }
 }
