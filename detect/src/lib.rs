@@ -34,6 +34,7 @@ pub mod region;
 mod s_end;
 mod s_evidence;
 pub mod s_tip;
+mod separable;
 pub mod stage_clock;
 pub mod subpixel;
 mod t_evidence;
