@@ -359,7 +359,7 @@ pub(crate) enum Motor {
 }
 
 impl Motor {
-    fn value(self, row: &PoseRow) -> f64 {
+    pub(crate) fn value(self, row: &PoseRow) -> f64 {
         let m = row.motors.state();
         match self {
             Motor::Needle => m.needle_mm,
@@ -429,7 +429,7 @@ fn v3(v: &Vector3<f64>) -> [f64; 3] {
 }
 
 /// Procedure 1: the needle tip `P_t(0)` in `R` and the pivot point in `B`.
-fn run_pivot(
+pub(crate) fn run_pivot(
     session: &Session,
     opts: &CalibrateOptions,
 ) -> Result<(Point3<f64>, Point3<f64>, StageResult), CalibrateError> {

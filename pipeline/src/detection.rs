@@ -16,6 +16,7 @@ use truscal_geometry::Plane;
 
 use crate::error::{PipelineError, Warning};
 use crate::frame_io::{load_frame_with, FrameBuffers};
+use crate::kinematic_gaps::{fill_probe_init_gaps, KinematicOptions};
 use crate::session::{Session, SessionConfig};
 use crate::sweep::{gap_searches, pick_near, GapSearch, SweepFrame, SweepOptions};
 use crate::tracks::{image_key, TrackPoint, Tracks};
@@ -51,6 +52,9 @@ pub struct DetectOptions {
     pub plane: Option<Plane>,
     /// Filling a sweep's gaps from its neighbouring frames (see [`crate::sweep`]).
     pub sweep: SweepOptions,
+    /// Filling the probe-init stage's gaps from the robot's kinematics (see
+    /// [`crate::kinematic_gaps`]; only where a session is at hand).
+    pub kinematic: KinematicOptions,
 }
 
 impl DetectOptions {
@@ -129,6 +133,9 @@ pub struct DetectStats {
     /// Frames found only by searching near the position their sweep neighbours predict (see
     /// [`crate::sweep`]; counted in `found`).
     pub recovered: usize,
+    /// Probe-init frames found only by searching near the tip pixel the robot's kinematics
+    /// predict (see [`crate::kinematic_gaps`]; counted in `found`).
+    pub recovered_kinematic: usize,
     /// Wall time of the whole run, seconds.
     pub wall_s: f64,
     /// Time spent reading and decoding frames, summed over workers, seconds.
@@ -375,6 +382,24 @@ fn detect_frame(
     }
 }
 
+/// [`detect_jobs`] on jobs of `session` (see [`session_jobs`]), then the probe-init frames
+/// where nothing was found searched again near the tip pixel the robot's kinematics predict
+/// (see [`crate::kinematic_gaps`]; `opts.kinematic`).
+pub fn detect_session_jobs(
+    session: &Session,
+    jobs: &[DetectJob],
+    opts: &DetectOptions,
+    progress: &dyn Progress,
+) -> (Tracks, Vec<Warning>, DetectStats) {
+    let (mut tracks, warnings, mut stats) = detect_jobs(jobs, opts, progress);
+    let started = Instant::now();
+    let filled = fill_probe_init_gaps(session, &mut tracks, opts);
+    stats.recovered_kinematic = filled;
+    stats.found += filled;
+    stats.wall_s += started.elapsed().as_secs_f64();
+    (tracks, warnings, stats)
+}
+
 /// Runs the detectors on `jobs` in parallel on the current rayon pool; `progress` ticks
 /// once per finished frame (from worker threads). Unreadable frames give a warning naming the
 /// file and a "not found" track point; every job gives at least one track point.
@@ -514,6 +539,7 @@ pub fn detect_jobs(
         unreadable: unreadable.into_inner(),
         wrong_size,
         recovered,
+        recovered_kinematic: 0,
         wall_s: started.elapsed().as_secs_f64(),
         decode_s: decode_ns.into_inner() as f64 * 1e-9,
         detect_s: s_plane.detect_s + t_plane.detect_s,

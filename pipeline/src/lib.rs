@@ -13,6 +13,7 @@ pub mod elevation;
 pub mod error;
 pub mod evaluate;
 pub mod frame_io;
+pub mod kinematic_gaps;
 pub mod mha;
 pub mod overlay;
 pub mod refine;

@@ -9,7 +9,7 @@ use truscal_geometry::Plane;
 
 use crate::atomic::OutputDir;
 use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationRun};
-use crate::detection::{detect_jobs, session_jobs, DetectOptions, DetectStats, Progress};
+use crate::detection::{detect_session_jobs, session_jobs, DetectOptions, DetectStats, Progress};
 use crate::elevation::ElevationBeam;
 use crate::error::{PipelineError, Warning};
 use crate::report::{render_report, ReportOptions};
@@ -118,8 +118,8 @@ pub fn run_calibration(
         }
         TrackSource::Detect => {
             let jobs = session_jobs(&session, None);
-            let (tracks, w, stats) =
-                detect_jobs(&jobs, &DetectOptions::for_session(&session.config), progress);
+            let opts = DetectOptions::for_session(&session.config);
+            let (tracks, w, stats) = detect_session_jobs(&session, &jobs, &opts, progress);
             warnings.extend(w);
             detect_stats = Some(stats);
             tracks

@@ -169,6 +169,21 @@ impl Tracks {
         self.points.push(p);
     }
 
+    /// Sets every point of `stage`, frame id `frame`, `plane` to `uv` (pixels) with `score`;
+    /// returns whether there was such a point.
+    pub fn set_found(&mut self, stage: &str, frame: i64, plane: Plane, uv: (f64, f64), score: f64) -> bool {
+        let Some(idx) = self.by_frame.get(stage).and_then(|m| m.get(&(frame, plane))) else {
+            return false;
+        };
+        for &i in idx {
+            if let Some(p) = self.points.get_mut(i) {
+                p.uv = Some(uv);
+                p.score = Some(score);
+            }
+        }
+        !idx.is_empty()
+    }
+
     /// All points in insertion order.
     pub fn points(&self) -> &[TrackPoint] {
         &self.points

@@ -7,13 +7,13 @@ use anyhow::Context;
 use truscal_geometry::Plane;
 use truscal_pipeline::atomic::OutputDir;
 use truscal_pipeline::detection::{
-    detect_jobs, detect_sequence, session_jobs, DetectJob, DetectOptions, DetectStats,
+    detect_jobs, detect_sequence, detect_session_jobs, session_jobs, DetectJob, DetectOptions, DetectStats,
 };
 use truscal_pipeline::error::Warning;
 use truscal_pipeline::evaluate::labelled_folder;
 use truscal_pipeline::mha::SequenceReader;
 use truscal_pipeline::overlay::overlay;
-use truscal_pipeline::session::{load_frame, load_session};
+use truscal_pipeline::session::{load_frame, load_session, Session};
 use truscal_pipeline::tracks::Tracks;
 
 use super::progress::Bar;
@@ -44,7 +44,8 @@ pub struct Args {
     #[arg(long)]
     pub overlays: bool,
     /// Detect every frame on its own: do not search a sweep's gaps near the position the
-    /// neighbouring frames predict.
+    /// neighbouring frames predict, nor probe-init gaps near the tip pixel the robot's
+    /// kinematics predict.
     #[arg(long)]
     pub independent_frames: bool,
     /// Print frames/s, the time shares of decode and of S and T detection, each plane's
@@ -92,6 +93,7 @@ impl Args {
         o.plane = self.plane;
         o.t.max_spots = self.max_spots.max(1);
         o.sweep.enabled &= !self.independent_frames;
+        o.kinematic.enabled &= !self.independent_frames;
         if let Some(a) = self.apex {
             o.t.apex_px = Some(a);
         }
@@ -107,8 +109,18 @@ fn is_sequence(p: &Path) -> bool {
     p.is_file() && p.extension().is_some_and(|e| e.eq_ignore_ascii_case("mha"))
 }
 
+/// What a labelled folder, a session or a stage folder gives to detect in.
+struct FolderInput {
+    jobs: Vec<DetectJob>,
+    opts: DetectOptions,
+    /// Problems found while reading.
+    warnings: Vec<Warning>,
+    /// The session, if the input is one or a stage of one.
+    session: Option<Session>,
+}
+
 /// The frames named by a folder input, with their detector options.
-fn folder_jobs(args: &Args) -> anyhow::Result<(Vec<DetectJob>, DetectOptions, Vec<Warning>)> {
+fn folder_jobs(args: &Args) -> anyhow::Result<FolderInput> {
     let input = &args.input;
     // A labelled folder (labels.csv at its root, which a session never has) may carry a
     // session.toml for spacing, apex and needle diameter.
@@ -120,12 +132,22 @@ fn folder_jobs(args: &Args) -> anyhow::Result<(Vec<DetectJob>, DetectOptions, Ve
             .into_iter()
             .filter(|j| opts.plane.is_none_or(|p| p == j.plane))
             .collect();
-        return Ok((jobs, opts, set.warnings));
+        return Ok(FolderInput {
+            jobs,
+            opts,
+            warnings: set.warnings,
+            session: None,
+        });
     }
     if input.join("session.toml").is_file() {
         let s = load_session(input)?;
         let opts = args.apply(DetectOptions::for_session(&s.config));
-        return Ok((session_jobs(&s, opts.plane), opts, s.warnings));
+        return Ok(FolderInput {
+            jobs: session_jobs(&s, opts.plane),
+            opts,
+            warnings: s.warnings.clone(),
+            session: Some(s),
+        });
     }
     if input.join("poses.csv").is_file() {
         let root = input.parent().and_then(|p| {
@@ -146,7 +168,12 @@ fn folder_jobs(args: &Args) -> anyhow::Result<(Vec<DetectJob>, DetectOptions, Ve
                         .is_some_and(|st| std::fs::canonicalize(&st.dir).ok().as_ref() == Some(&dir))
                 })
                 .collect();
-            return Ok((jobs, opts, s.warnings));
+            return Ok(FolderInput {
+                jobs,
+                opts,
+                warnings: s.warnings.clone(),
+                session: Some(s),
+            });
         }
     }
     anyhow::bail!(
@@ -250,8 +277,16 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
         (tracks, stats, warnings)
     } else {
-        let (jobs, opts, mut warnings) = folder_jobs(args)?;
-        let (tracks, w, stats) = detect_jobs(&jobs, &opts, &bar);
+        let FolderInput {
+            jobs,
+            opts,
+            mut warnings,
+            session,
+        } = folder_jobs(args)?;
+        let (tracks, w, stats) = match &session {
+            Some(s) => detect_session_jobs(s, &jobs, &opts, &bar),
+            None => detect_jobs(&jobs, &opts, &bar),
+        };
         warnings.extend(w);
         if args.overlays {
             let n = write_overlays(&out, &tracks, &jobs)?;

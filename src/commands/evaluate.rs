@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use truscal_pipeline::atomic::write_atomic;
 use truscal_pipeline::atomic::OutputDir;
-use truscal_pipeline::detection::detect_jobs;
+use truscal_pipeline::detection::{detect_jobs, detect_session_jobs};
 use truscal_pipeline::evaluate::{evaluate, frames_csv, labelled_folder, labelled_session, PlaneEvaluation};
 use truscal_pipeline::overlay::overlay;
 use truscal_pipeline::report::evaluation_figure;
@@ -117,10 +117,14 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
 
 /// Runs `truscal evaluate`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    let set = if args.dir.join("labels.csv").is_file() {
-        labelled_folder(&args.dir)?
+    let session = if args.dir.join("labels.csv").is_file() {
+        None
     } else {
-        labelled_session(&load_session(&args.dir)?)
+        Some(load_session(&args.dir)?)
+    };
+    let set = match &session {
+        None => labelled_folder(&args.dir)?,
+        Some(s) => labelled_session(s),
     };
     anyhow::ensure!(
         !set.jobs.is_empty(),
@@ -128,7 +132,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         args.dir.display()
     );
     let opts = set.detect_options();
-    let (tracks, warnings, stats) = detect_jobs(&set.jobs, &opts, &Bar::new("detecting", args.quiet));
+    let bar = Bar::new("detecting", args.quiet);
+    let (tracks, warnings, stats) = match &session {
+        Some(s) => detect_session_jobs(s, &set.jobs, &opts, &bar),
+        None => detect_jobs(&set.jobs, &opts, &bar),
+    };
     for w in set.warnings.iter().chain(&warnings) {
         eprintln!("warning: {w}");
     }

@@ -245,10 +245,11 @@ pub fn print_warnings(out: &RunOutput, limit: usize) {
 pub fn detect_stats(st: &DetectStats) -> String {
     let busy = (st.decode_s + st.detect_s).max(1e-12);
     let mut out = format!(
-        "detected in {} frames ({} found, {} of them near their sweep neighbours' prediction; {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect S {:.0}%, detect T {:.0}%",
+        "detected in {} frames ({} found, {} of them near their sweep neighbours' prediction and {} near the kinematics' (probe-init); {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect S {:.0}%, detect T {:.0}%",
         st.frames,
         st.found,
         st.recovered,
+        st.recovered_kinematic,
         st.unreadable,
         st.wall_s,
         st.frames_per_s(),
