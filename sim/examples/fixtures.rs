@@ -20,7 +20,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use truscal_sim::{
     derive_seed, render_s_frame, render_t_frame, ConvexPlane, Decoy, FrameSpec, LinearPlane, PlaneNeedle,
-    RenderOptions, TissueMap,
+    RenderOptions, RenderedFrame, TissueMap,
 };
 
 const CASES: [(&str, usize); 6] = [
@@ -45,10 +45,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let t_plane = ConvexPlane::default();
     let opts = RenderOptions::default();
     let diameter = 1.27;
-    let mut labels = String::from("image,plane,u,v\n");
-    let mut cases = String::from("image,plane,case,elevation_mm,dir_x,dir_y,dir_z\n");
-    let mut tip_labels = labels.clone();
-    let mut tip_cases = cases.clone();
+    let mut main_set = FixtureSet::new(&out);
+    let mut tip_set = FixtureSet::new(&out_tip);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let s_ext = [80.0, 60.0];
     let t_ext = [76.8, 57.6];
@@ -113,32 +111,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let name = format!("{plane}/{case}_{k:02}.png");
                 if plane == "S" {
                     let frame = render_s_frame(&s_plane, &opts, &spec, frame_seed);
-                    save_png(&out.join(&name), &frame.image)?;
-                    write_rows(
-                        &mut labels,
-                        &mut cases,
-                        &name,
-                        case,
-                        elevation,
-                        &needle,
-                        frame.axis_px,
-                    )?;
+                    main_set.add(&name, case, elevation, &needle, &frame)?;
                     continue;
                 }
-                let tip_in_plane = spec.needle.is_some() && case != "out-of-plane";
-                if tip_in_plane {
+                if spec.needle.is_some() && case != "out-of-plane" {
                     // The scene as drawn: the tip in the plane.
                     let frame = render_t_frame(&t_plane, &opts, &spec, frame_seed);
-                    save_png(&out_tip.join(&name), &frame.image)?;
-                    write_rows(
-                        &mut tip_labels,
-                        &mut tip_cases,
-                        &name,
-                        case,
-                        0.0,
-                        &needle,
-                        frame.axis_px,
-                    )?;
+                    tip_set.add(&name, case, 0.0, &needle, &frame)?;
                     // The same scene with the needle advanced 3-8 mm past the plane, so that its
                     // axis crosses the plane where the tip was (an own generator: the other
                     // frames stay as they were).
@@ -152,33 +131,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     let crossing = PlaneNeedle::from_pixel(tip, depth, d, t_plane.spacing_mm, diameter);
                     spec.needle = Some(crossing);
                     let frame = render_t_frame(&t_plane, &opts, &spec, frame_seed);
-                    save_png(&out.join(&name), &frame.image)?;
-                    write_rows(
-                        &mut labels,
-                        &mut cases,
-                        &name,
-                        case,
-                        depth,
-                        &crossing,
-                        frame.axis_px,
-                    )?;
+                    main_set.add(&name, case, depth, &crossing, &frame)?;
                 } else {
                     let frame = render_t_frame(&t_plane, &opts, &spec, frame_seed);
-                    save_png(&out.join(&name), &frame.image)?;
-                    write_rows(
-                        &mut labels,
-                        &mut cases,
-                        &name,
-                        case,
-                        elevation,
-                        &needle,
-                        frame.axis_px,
-                    )?;
+                    main_set.add(&name, case, elevation, &needle, &frame)?;
                 }
             }
         }
     }
-    std::fs::write(out.join("labels.csv"), labels)?;
+    main_set.write()?;
     // Spacing, fan apex and needle diameter, so detectors can shift echoes to the axis.
     let session = truscal_sim::SimOptions {
         s_plane,
@@ -187,10 +148,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..truscal_sim::SimOptions::default()
     };
     truscal_sim::write::write_session_toml(&out, &session)?;
-    std::fs::write(out.join("cases.csv"), cases)?;
     truscal_sim::write::write_session_toml(&out_tip, &session)?;
-    std::fs::write(out_tip.join("labels.csv"), tip_labels)?;
-    std::fs::write(out_tip.join("cases.csv"), tip_cases)?;
+    tip_set.write()?;
     let readme = format!(
         "# Simulated TRUS frames with true labels\n\n\
          Made by `cargo run -p truscal-sim --example fixtures --release -- fixtures/sim {seed}`\n\
@@ -239,27 +198,52 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
-/// Appends a frame's `labels.csv` and `cases.csv` rows.
-fn write_rows(
-    labels: &mut String,
-    cases: &mut String,
-    name: &str,
-    case: &str,
-    elevation_mm: f64,
-    needle: &PlaneNeedle,
-    axis_px: Option<[f64; 2]>,
-) -> std::fmt::Result {
-    let plane = &name[..1];
-    match axis_px {
-        Some([u, v]) => writeln!(labels, "{name},{plane},{u:.4},{v:.4}")?,
-        None => writeln!(labels, "{name},{plane},,")?,
+/// One output folder of frames with its `labels.csv` and `cases.csv` rows.
+struct FixtureSet {
+    dir: PathBuf,
+    labels: String,
+    cases: String,
+}
+
+impl FixtureSet {
+    fn new(dir: &std::path::Path) -> Self {
+        FixtureSet {
+            dir: dir.to_path_buf(),
+            labels: String::from("image,plane,u,v\n"),
+            cases: String::from("image,plane,case,elevation_mm,dir_x,dir_y,dir_z\n"),
+        }
     }
-    let d = needle.direction;
-    writeln!(
-        cases,
-        "{name},{plane},{case},{elevation_mm:.3},{:.6},{:.6},{:.6}",
-        d.x, d.y, d.z
-    )
+
+    /// Writes `frame` as `name` (`<plane>/<case>_NN.png`) and appends its rows: the label, the
+    /// case, the tip's elevation (mm) and the needle's direction.
+    fn add(
+        &mut self,
+        name: &str,
+        case: &str,
+        elevation_mm: f64,
+        needle: &PlaneNeedle,
+        frame: &RenderedFrame,
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        save_png(&self.dir.join(name), &frame.image)?;
+        let plane = &name[..1];
+        match frame.axis_px {
+            Some([u, v]) => writeln!(self.labels, "{name},{plane},{u:.4},{v:.4}")?,
+            None => writeln!(self.labels, "{name},{plane},,")?,
+        }
+        let d = needle.direction;
+        writeln!(
+            self.cases,
+            "{name},{plane},{case},{elevation_mm:.3},{:.6},{:.6},{:.6}",
+            d.x, d.y, d.z
+        )?;
+        Ok(())
+    }
+
+    /// Writes `labels.csv` and `cases.csv` into the folder.
+    fn write(&self) -> std::io::Result<()> {
+        std::fs::write(self.dir.join("labels.csv"), &self.labels)?;
+        std::fs::write(self.dir.join("cases.csv"), &self.cases)
+    }
 }
 
 /// Best PNG compression (speckle compresses poorly; keeps the set small).
