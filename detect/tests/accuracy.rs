@@ -403,7 +403,7 @@ fn tip_in_plane_fixtures_follow_the_elevation_beam_bias() {
         moved.add(label.map(|(u, v)| (u + bias.0, v + bias.1)), det);
     }
     assert_eq!(bias_px.len(), 14, "tip-in-plane fixtures");
-    let (mut raw_errs, mut bias_px) = (raw.errs.clone(), bias_px);
+    let mut raw_errs = raw.errs.clone();
     let (raw_median, _) = median_p95(&mut raw_errs);
     let (bias_median, _) = median_p95(&mut bias_px);
     // Measured: raw error median 1.50 px (predicted bias median 1.64 px); against the moved
