@@ -36,6 +36,19 @@ pub fn gaussian_blur(src: &Plane, sigma_px: f32, tmp: &mut Plane, dst: &mut Plan
 /// [`gaussian_blur`] of an 8-bit frame (gray levels as `f32`; the same result as blurring
 /// [`Plane::load_gray`]'s plane, without that plane).
 pub fn gaussian_blur_gray(src: &image::GrayImage, sigma_px: f32, tmp: &mut Plane, dst: &mut Plane) {
+    blur_gray_rows(src, sigma_px, tmp, dst, None);
+}
+
+/// [`gaussian_blur_gray`] with each row converted from 8 bits inside the horizontal pass, and
+/// with `half` (already sized) also its [`downsample2`] (see `convolve_rows`).
+#[inline(always)]
+fn blur_gray_rows(
+    src: &image::GrayImage,
+    sigma_px: f32,
+    tmp: &mut Plane,
+    dst: &mut Plane,
+    half: Option<&mut Plane>,
+) {
     let k = gaussian_kernel(sigma_px);
     let (w, h) = (src.width() as usize, src.height() as usize);
     let raw = src.as_raw();
@@ -44,7 +57,7 @@ pub fn gaussian_blur_gray(src: &image::GrayImage, sigma_px: f32, tmp: &mut Plane
             *o = f32::from(x);
         }
     };
-    convolve_rows(w, h, fill, (&k, &k), tmp, dst, None);
+    convolve_rows(w, h, fill, (&k, &k), tmp, dst, half);
 }
 
 /// [`gaussian_blur_gray`] into `dst` and, in the same pass, its [`downsample2`] into `half`
@@ -128,16 +141,8 @@ fn blur_gray_and_half(
     dst: &mut Plane,
     half: &mut Plane,
 ) {
-    let k = gaussian_kernel(sigma_px);
-    let (w, h) = (src.width() as usize, src.height() as usize);
-    let raw = src.as_raw();
-    let fill = |v: usize, row: &mut [f32]| {
-        for (o, &x) in row.iter_mut().zip(&raw[v * w..(v + 1) * w]) {
-            *o = f32::from(x);
-        }
-    };
-    half.resize(w / 2, h / 2);
-    convolve_rows(w, h, fill, (&k, &k), tmp, dst, Some(half));
+    half.resize(src.width() as usize / 2, src.height() as usize / 2);
+    blur_gray_rows(src, sigma_px, tmp, dst, Some(half));
 }
 
 /// Mean over a `(2 rx + 1) x (2 ry + 1)` box (running sums, O(1) per pixel) into `dst`. Borders clamp.

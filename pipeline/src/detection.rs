@@ -284,20 +284,7 @@ fn fill_sweep_gaps(jobs: &[DetectJob], outcomes: &mut [JobOutcome], opts: &Detec
         .with_max_len(1)
         .filter_map(|g| {
             let job = &jobs[g.index];
-            let cands: Vec<(f64, f64, f64)> = with_frame(&job.path, |img| {
-                with_thread_scratch(|ss, ts| match job.plane {
-                    Plane::S => s_tip_candidates(img, &opts.s, ss)
-                        .iter()
-                        .map(|d| (d.u, d.v, d.score))
-                        .collect(),
-                    Plane::T => t_spot_candidates(img, &opts.t, ts)
-                        .iter()
-                        .map(|d| (d.u, d.v, d.score))
-                        .collect(),
-                })
-            })
-            .ok()?;
-            pick_near(&cands, g).map(|c| (g.index, c))
+            search_frame(&job.path, job.plane, opts, g).map(|c| (g.index, c))
         })
         .collect();
     for &(i, (u, v, score)) in &hits {
@@ -342,6 +329,31 @@ thread_local! {
     static FRAME_BUFFERS: std::cell::RefCell<FrameBuffers> = std::cell::RefCell::default();
 }
 
+/// The best of all the candidates (`u, v, score`, pixels) of the frame at `path` for
+/// `search` (see [`pick_near`]), the frame read again; `None` if it cannot be read or no
+/// candidate qualifies.
+pub(crate) fn search_frame(
+    path: &Path,
+    plane: Plane,
+    opts: &DetectOptions,
+    search: &GapSearch,
+) -> Option<(f64, f64, f64)> {
+    let cands: Vec<(f64, f64, f64)> = with_frame(path, |img| {
+        with_thread_scratch(|ss, ts| match plane {
+            Plane::S => s_tip_candidates(img, &opts.s, ss)
+                .iter()
+                .map(|d| (d.u, d.v, d.score))
+                .collect(),
+            Plane::T => t_spot_candidates(img, &opts.t, ts)
+                .iter()
+                .map(|d| (d.u, d.v, d.score))
+                .collect(),
+        })
+    })
+    .ok()?;
+    pick_near(&cands, search)
+}
+
 /// Reads the frame at `path` into this worker's reused buffers and runs `f` on it; the buffers
 /// are given back afterwards.
 fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<R, PipelineError> {
@@ -351,9 +363,8 @@ fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<
     Ok(out)
 }
 
-/// One frame's detections `(u, v, score)` (pixels) with the plane's detector: at most one tip in
-/// S, up to `max_spots` spots in T, best first.
-/// The frame's detections `(u, v, score)` and the detector's time per stage (nanoseconds).
+/// One frame's detections `(u, v, score)` (pixels) with the plane's detector (at most one tip in
+/// S, up to `max_spots` spots in T, best first) and the detector's time per stage (nanoseconds).
 fn detect_frame(
     img: &image::GrayImage,
     plane: Plane,

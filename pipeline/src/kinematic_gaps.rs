@@ -13,15 +13,13 @@
 //! plane. Multi-spot T detection (wire phantoms) is left alone.
 
 use rayon::prelude::*;
-use truscal_detect::{s_tip_candidates, t_spot_candidates, with_thread_scratch};
 use truscal_geometry::calibration::PlaneCalibration;
 use truscal_geometry::Plane;
 
 use crate::calibrate::{run_pivot, run_probe_init, CalibrateOptions, Motor, MOTOR_ZERO_TOLERANCE};
-use crate::detection::DetectOptions;
-use crate::frame_io::load_frame;
+use crate::detection::{search_frame, DetectOptions};
 use crate::session::{Session, StageKind};
-use crate::sweep::{pick_near, GapSearch};
+use crate::sweep::GapSearch;
 use crate::tracks::Tracks;
 
 /// Options of the probe-init gap filling (see the module docs).
@@ -103,10 +101,9 @@ pub fn fill_probe_init_gaps(session: &Session, tracks: &mut Tracks, opts: &Detec
                 .iter()
                 .all(|m| m.value(row).abs() <= MOTOR_ZERO_TOLERANCE);
             // only frames that were read and where nothing was found (`score` 0, not `None`)
-            let missed = tracks
-                .at_frame(&stage.name, row.frame, plane)
-                .all(|p| p.uv.is_none() && p.score.is_some());
-            if !at_zero || !missed || tracks.at_frame(&stage.name, row.frame, plane).next().is_none() {
+            let mut points = tracks.at_frame(&stage.name, row.frame, plane).peekable();
+            let missed = points.peek().is_some() && points.all(|p| p.uv.is_none() && p.score.is_some());
+            if !at_zero || !missed {
                 continue;
             }
             let Some(predicted) = predict(&pc, &left.0.inverse_transform_point(&(right.0 * tip_mm)), k)
@@ -130,21 +127,7 @@ pub fn fill_probe_init_gaps(session: &Session, tracks: &mut Tracks, opts: &Detec
     let hits: Vec<(usize, (f64, f64, f64))> = gaps
         .par_iter()
         .with_max_len(1)
-        .enumerate()
-        .filter_map(|(i, g)| {
-            let img = load_frame(&g.path).ok()?;
-            let cands: Vec<(f64, f64, f64)> = with_thread_scratch(|ss, ts| match g.plane {
-                Plane::S => s_tip_candidates(&img, &opts.s, ss)
-                    .iter()
-                    .map(|d| (d.u, d.v, d.score))
-                    .collect(),
-                Plane::T => t_spot_candidates(&img, &opts.t, ts)
-                    .iter()
-                    .map(|d| (d.u, d.v, d.score))
-                    .collect(),
-            });
-            pick_near(&cands, &g.search).map(|c| (i, c))
-        })
+        .filter_map(|g| search_frame(&g.path, g.plane, opts, &g.search).map(|c| (g.search.index, c)))
         .collect();
     for &(i, (u, v, score)) in &hits {
         let g = &gaps[i];

@@ -78,6 +78,13 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
     if stages.len() < 2 {
         return None;
     }
+    let num = |x: f64, prec: usize| {
+        if x.is_finite() {
+            format!("{x:.prec$}")
+        } else {
+            "-".to_string()
+        }
+    };
     let mut s = String::from("by stage:\nplane  stage                          visible  found   rate   median_px  p95_px  false-pos\n");
     for e in evals {
         for stage in &stages {
@@ -86,14 +93,7 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
             if st.visible + st.needle_free == 0 {
                 continue;
             }
-            // (a stage of needle-free frames only has no rate and no errors)
-            let num = |x: f64, prec: usize| {
-                if x.is_finite() {
-                    format!("{x:.prec$}")
-                } else {
-                    "-".to_string()
-                }
-            };
+            // (a stage of needle-free frames only has no rate and no errors: `-`)
             let rate = if st.visible == 0 {
                 "-".to_string()
             } else {
