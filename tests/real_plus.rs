@@ -138,3 +138,54 @@ fn wire_dots_match_plus_segmentation() {
     assert!(rate >= 0.95, "found {:.1} %", 100.0 * rate);
     assert!(median <= 1.0, "median {median}");
 }
+
+/// Every real sequence in fixtures/plus reads, whatever its orientation's spelling (`MF`, `MN`,
+/// and PLUS's three-letter `MFA`), with the frame count and size its header states.
+#[test]
+fn every_real_sequence_reads() {
+    let cases = [
+        (
+            "USTC_FrameGrabber_ProbeRotationData.igs.mha",
+            200,
+            (640, 480),
+            Orientation::MN,
+        ),
+        (
+            "SegmentationTest_VLCUS_RandomStepperMotionData2.igs.mha",
+            201,
+            (640, 480),
+            Orientation::MF,
+        ),
+        (
+            "WaterTankBottomTranslationVideoBuffer.igs.mha",
+            201,
+            (820, 616),
+            Orientation::MF,
+        ),
+        (
+            "USTC_3NWires_ProbeTranslation.igs.mha",
+            159,
+            (820, 616),
+            Orientation::MF,
+        ),
+        ("BoneUltrasound_L14.igs.mha", 21, (820, 616), Orientation::MF),
+        ("SpinePhantomFreehand.igs.mha", 21, (820, 616), Orientation::MF),
+        (
+            "UltrasonixCurvilinearScanConvertedData.igs.mha",
+            5,
+            (820, 616),
+            Orientation::MF,
+        ),
+    ];
+    for (name, n, (w, h), orientation) in cases {
+        let seq = read_sequence(&fixture(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(seq.frames.len(), n, "{name}");
+        assert_eq!(seq.orientation, orientation, "{name}");
+        for f in &seq.frames {
+            assert_eq!((f.width(), f.height()), (w, h), "{name}");
+        }
+        // real pixels, not a zero-filled buffer
+        let lit = seq.frames[0].as_raw().iter().filter(|&&p| p > 20).count();
+        assert!(lit > 2000, "{name}: {lit} lit pixels");
+    }
+}

@@ -89,8 +89,17 @@ pub enum Orientation {
 }
 
 impl Orientation {
+    /// PLUS writes two letters for 2-D frames and three for volumes and sequences, the third
+    /// (`A`scending or `D`escending) saying which way the slice axis runs. The frames of a
+    /// sequence are single slices, so the third letter does not reorder their pixels.
     fn parse(s: &str) -> Option<Orientation> {
-        match s.trim().to_ascii_uppercase().as_str() {
+        let s = s.trim().to_ascii_uppercase();
+        let plane = match s.len() {
+            2 => s.as_str(),
+            3 if s.ends_with('A') || s.ends_with('D') => &s[..2],
+            _ => return None,
+        };
+        match plane {
             "MF" => Some(Orientation::MF),
             "MN" => Some(Orientation::MN),
             "UF" => Some(Orientation::UF),
@@ -450,7 +459,7 @@ fn parse_header<R: BufRead>(buf: &mut R, path: &Path) -> Result<SequenceHeader, 
                     herr(
                         line_no,
                         format!(
-                            "UltrasoundImageOrientation `{}` (MF, MN, UF, UN)",
+                            "UltrasoundImageOrientation `{}` (MF, MN, UF, UN, optionally followed by A or D)",
                             truncate(value)
                         ),
                     )

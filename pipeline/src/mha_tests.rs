@@ -100,6 +100,11 @@ fn zlib_and_orientations_flip_to_mf() {
         ("UF", true, false),
         ("UN", true, true),
         ("MF", false, false),
+        // PLUS's three-letter spellings: the third letter orders a volume's slices only
+        ("MFA", false, false),
+        ("MND", false, true),
+        ("UFA", true, false),
+        ("und", true, true),
     ] {
         let mut bytes = header(o, Some(z.len())).into_bytes();
         bytes.extend_from_slice(&z);
