@@ -142,7 +142,7 @@ fn evaluate_writes_every_frame_with_its_label_detection_and_error() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next(),
-        Some("stage,image,plane,outcome,label_u,label_v,u,v,error_px,error_mm")
+        Some("stage,image,plane,outcome,label_u,label_v,u,v,error_px,error_mm,chosen")
     );
     let num = |s: &str| s.parse::<f64>().ok();
     let mut seen = HashMap::new();
@@ -150,7 +150,7 @@ fn evaluate_writes_every_frame_with_its_label_detection_and_error() {
     let mut last_err: HashMap<String, f64> = HashMap::new();
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
-        assert_eq!(f.len(), 10, "{l}");
+        assert_eq!(f.len(), 11, "{l}");
         let image = f[1].to_string();
         let label = num(f[4]).zip(num(f[5]));
         let det = num(f[6]).zip(num(f[7]));

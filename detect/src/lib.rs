@@ -47,8 +47,14 @@ mod test_rng;
 use image::GrayImage;
 use rayon::prelude::*;
 
-pub use s_tip::{detect_s_tip, s_tip_candidate, s_tip_candidates, SScratch, STipOptions};
-pub use t_spot::{detect_t_spots, t_spot_candidates, TScratch, TSpotOptions};
+pub use s_tip::{
+    detect_s_tip, s_tip_candidate, s_tip_candidates, s_tip_candidates_with_evidence, SScratch, STipCandidate,
+    STipEvidence, STipOptions,
+};
+pub use t_spot::{
+    detect_t_spots, spot_score, t_spot_candidates, t_spot_candidates_near, t_spot_candidates_with_evidence,
+    SpotCandidate, TScratch, TSpotEvidence, TSpotOptions,
+};
 
 /// Largest accepted echo-to-axis shift, pixels: a needle radius is a few pixels; options
 /// beyond this (or not finite) make the detectors report nothing found.

@@ -52,6 +52,8 @@ pub(crate) struct Evidence {
     pub shadow_end: f64,
     /// Gray-level SD of the line's surroundings (see [`Echo::noise`]).
     pub noise: f64,
+    /// The measurements the score combines.
+    pub facts: crate::s_tip::STipEvidence,
 }
 
 /// Echo contrast (noise levels) from which the needle's reverberations must show: the shadow
@@ -169,6 +171,16 @@ pub(crate) fn score_reading(
         score,
         shadow_end: if placed { shadow.t_end } else { f64::NAN },
         noise,
+        facts: crate::s_tip::STipEvidence {
+            z_shaft,
+            z_edge,
+            z_reverberation: echo.z_rev.unwrap_or(0.0),
+            z_shadow: shadow.z,
+            length_px: t_tip - t_first,
+            inlier_fraction: f.inlier_frac,
+            enters_from_border: f.entry >= 1.0,
+            end_width_px: f.edge_width,
+        },
     })
 }
 
@@ -181,8 +193,9 @@ pub(crate) struct Echo {
     pub z_shaft: f64,
     /// Drop across the end (20 px before it to 20 px after it, clear of its blur), noise levels.
     pub z_edge: f64,
-    /// Mean level one needle diameter below the shaft over the surroundings' mean, noise levels
-    /// (`None` if no diameter was given).
+    /// Mean level of the brightest depth below the shaft, from half a needle diameter to 1.3
+    /// diameters (the first reverberation), over the surroundings' mean, noise levels (`None` if
+    /// no diameter was given).
     pub z_rev: Option<f64>,
 }
 
@@ -266,20 +279,31 @@ pub(crate) fn measure_echo(
         (Some(a), None) => (a - bg_mean) / noise,
         _ => 0.0,
     };
-    // Reverberations: the echo repeats one diameter deeper along the beam.
+    // Reverberations: the echo repeats below, about a diameter deeper along the beam (the
+    // spacing depends on the needle's wall and on sound speeds: searched from half a diameter
+    // to 1.3 diameters, the brightest depth kept).
     let z_rev = reverb_depth_px.map(|d| {
-        let (mut acc, mut n) = (0.0, 0usize);
-        let mut t = t_first;
-        while t < t_tip - 2.0 * edge_width {
-            let (u, v) = line.at(t);
-            if let Some(x) = img.sample(u, v + d) {
-                acc += f64::from(x);
-                n += 1;
+        let mut best = f64::NEG_INFINITY;
+        let (lo, hi) = ((0.5 * d).max(2.0), 1.3 * d);
+        let mut depth = lo;
+        while depth <= hi {
+            let (mut acc, mut n) = (0.0, 0usize);
+            let mut t = t_first;
+            while t < t_tip - 2.0 * edge_width {
+                let (u, v) = line.at(t);
+                if let Some(x) = img.sample(u, v + depth) {
+                    acc += f64::from(x);
+                    n += 1;
+                }
+                t += 2.0;
             }
-            t += 2.0;
+            if n > 0 {
+                best = best.max((acc / n as f64 - bg_mean) / noise);
+            }
+            depth += 1.0;
         }
-        if n > 0 {
-            (acc / n as f64 - bg_mean) / noise
+        if best.is_finite() {
+            best
         } else {
             0.0
         }

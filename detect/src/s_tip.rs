@@ -202,6 +202,42 @@ struct Candidate {
     score: f64,
     line: Line2,
     angle_deg: f64,
+    evidence: STipEvidence,
+}
+
+/// What an S-plane candidate shows, in the units the score combines.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct STipEvidence {
+    /// The shaft's median level over its surroundings (above the line and past the tip), noise
+    /// levels (the surroundings' gray-level SD).
+    pub z_shaft: f64,
+    /// The drop across the end, noise levels.
+    pub z_edge: f64,
+    /// The first reverberation below the shaft (the brightest depth from half a diameter to
+    /// 1.3 diameters) over the surroundings, noise levels; 0 without a needle radius.
+    pub z_reverberation: f64,
+    /// The acoustic shadow below the shaft, noise levels.
+    pub z_shadow: f64,
+    /// Visible shaft length, pixels.
+    pub length_px: f64,
+    /// Fraction of the shaft's ridge points within 1.5 px of the line.
+    pub inlier_fraction: f64,
+    /// The shaft reaches the image border on its entry side.
+    pub enters_from_border: bool,
+    /// Blur of the end (the erf's sigma), pixels.
+    pub end_width_px: f64,
+}
+
+/// An S-plane candidate: the tip's axis point with its score, the line's angle and the
+/// evidence the score comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct STipCandidate {
+    /// The tip on the needle axis (pixels) and its score.
+    pub tip: Detection,
+    /// The needle line's angle, degrees from `+u` toward `+v`.
+    pub angle_deg: f64,
+    /// What the candidate shows.
+    pub evidence: STipEvidence,
 }
 
 /// Half-height of the column search window around a candidate line, pixels.
@@ -367,9 +403,20 @@ pub fn s_tip_candidate(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScr
 }
 
 /// Every candidate line's tip whatever its score, the one [`s_tip_candidate`] picks first and
-/// the others by decreasing score (e.g. for a search near a position predicted from the
-/// neighbouring frames of a sweep).
+/// the others by decreasing score (e.g. for the association of a stage's frames).
 pub fn s_tip_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Vec<Detection> {
+    s_tip_candidates_with_evidence(frame, opts, scratch)
+        .into_iter()
+        .map(|c| c.tip)
+        .collect()
+}
+
+/// [`s_tip_candidates`] with each candidate's line angle and evidence.
+pub fn s_tip_candidates_with_evidence(
+    frame: &GrayImage,
+    opts: &STipOptions,
+    scratch: &mut SScratch,
+) -> Vec<STipCandidate> {
     let mut cands = line_candidates(frame, opts, scratch);
     let Some(chosen) = choose(&cands) else {
         return Vec::new();
@@ -377,7 +424,11 @@ pub fn s_tip_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SSc
     cands.sort_by(|a, b| b.score.total_cmp(&a.score));
     std::iter::once(chosen)
         .chain(cands.into_iter().filter(|c| c.tip != chosen.tip))
-        .map(|c| axis_point(&c, opts))
+        .map(|c| STipCandidate {
+            tip: axis_point(&c, opts),
+            angle_deg: c.angle_deg,
+            evidence: c.evidence,
+        })
         .collect()
 }
 
@@ -763,7 +814,7 @@ fn finish(
             }
         }
     }
-    let score = ev.score;
+    let (score, evidence) = (ev.score, ev.facts);
     // A weak echo's end, or one spread over several falls, is not the tip's best estimate: the
     // shadow's lateral end is, less the shadow's overshoot.
     if ev.shadow_end.is_finite() {
@@ -783,6 +834,7 @@ fn finish(
         score,
         line,
         angle_deg: hl.angle_deg,
+        evidence,
     })
 }
 

@@ -79,6 +79,53 @@ pub fn detect_t_spots(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut TScr
 
 /// All separated candidates whatever their score, best first (at most `max_candidates`).
 pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut TScratch) -> Vec<Detection> {
+    t_spot_candidates_with_evidence(frame, opts, scratch)
+        .into_iter()
+        .map(|c| c.spot)
+        .collect()
+}
+
+/// A T-plane candidate: the axis point with its score, and the evidence the score comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpotCandidate {
+    /// The axis point (pixels) and its score.
+    pub spot: Detection,
+    /// What the spot shows (see [`spot_score`]).
+    pub evidence: TSpotEvidence,
+}
+
+/// [`t_spot_candidates`] with each candidate's evidence.
+pub fn t_spot_candidates_with_evidence(
+    frame: &GrayImage,
+    opts: &TSpotOptions,
+    scratch: &mut TScratch,
+) -> Vec<SpotCandidate> {
+    spot_candidates(frame, opts, scratch, None)
+}
+
+/// A search of a small window where the needle is expected (e.g. where the robot's kinematics
+/// put it): the candidates whose peak lies within `radius_px` of `center_px` (pixels), from
+/// local maxima `noise_levels` noise levels over the background upward (the whole frame's
+/// search starts at 3: in a small window fewer speckle maxima compete), best first.
+pub fn t_spot_candidates_near(
+    frame: &GrayImage,
+    opts: &TSpotOptions,
+    scratch: &mut TScratch,
+    center_px: (f64, f64),
+    radius_px: f64,
+    noise_levels: f64,
+) -> Vec<SpotCandidate> {
+    spot_candidates(frame, opts, scratch, Some((center_px, radius_px, noise_levels)))
+}
+
+/// Candidates of the whole frame (local maxima 3 noise levels over the background), or of a
+/// window `(centre, radius, noise levels)`.
+fn spot_candidates(
+    frame: &GrayImage,
+    opts: &TSpotOptions,
+    scratch: &mut TScratch,
+    window: Option<((f64, f64), f64, f64)>,
+) -> Vec<SpotCandidate> {
     // A non-finite or absurd axis shift or apex can only give meaningless pixels.
     let apex_ok = opts
         .apex_px
@@ -110,11 +157,21 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
         }
     }
     let noise = (1.25 * acc / cnt.max(1) as f64).max(1.0);
-    let thr = (3.0 * noise) as f32;
+    let levels = window.map_or(3.0, |w| w.2);
+    let thr = (levels * noise) as f32;
     s.clock.lap(1);
     s.peaks.clear();
     let n = w - 2;
-    for v in 1..h - 1 {
+    // (a window's rows only; its peaks beyond the radius are dropped below)
+    let rows = match window {
+        Some(((_, cv), r, _)) => {
+            let lo = (cv - r - 1.0).floor().max(1.0) as usize;
+            let hi = ((cv + r + 2.0).ceil().max(0.0) as usize).min(h - 1);
+            lo.min(hi)..hi
+        }
+        None => 1..h - 1,
+    };
+    for v in rows {
         let (up, mid, dn) = (s.smooth.row(v - 1), s.smooth.row(v), s.smooth.row(v + 1));
         // strict local maxima (ties resolved toward the first in scan order), branch-free
         // (vectorised); then the height over the background at those few
@@ -127,12 +184,16 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
             }
         });
     }
+    if let Some(((cu, cv), r, _)) = window {
+        s.peaks
+            .retain(|&(_, u, v)| (u as f64 - cu).hypot(v as f64 - cv) <= r);
+    }
     s.peaks
         .sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then((a.2, a.1).cmp(&(b.2, b.1))));
     s.peaks.truncate(opts.max_candidates.max(1));
     s.clock.lap(2);
     s.flood.prepare(w * h);
-    let mut found: Vec<Detection> = Vec::new();
+    let mut found: Vec<SpotCandidate> = Vec::new();
     let peaks = std::mem::take(&mut s.peaks);
     for &(_, u, v) in &peaks {
         if let Some(d) = evaluate(frame, u, v, noise, opts, s) {
@@ -141,17 +202,18 @@ pub fn t_spot_candidates(frame: &GrayImage, opts: &TSpotOptions, scratch: &mut T
     }
     s.peaks = peaks;
     found.sort_by(|a, b| {
+        let (a, b) = (&a.spot, &b.spot);
         b.score
             .total_cmp(&a.score)
             .then(a.v.total_cmp(&b.v))
             .then(a.u.total_cmp(&b.u))
     });
-    let mut out: Vec<Detection> = Vec::new();
+    let mut out: Vec<SpotCandidate> = Vec::new();
     let sep2 = opts.min_separation_px * opts.min_separation_px;
     for d in found {
         if out
             .iter()
-            .all(|o| (o.u - d.u).powi(2) + (o.v - d.v).powi(2) >= sep2)
+            .all(|o| (o.spot.u - d.spot.u).powi(2) + (o.spot.v - d.spot.v).powi(2) >= sep2)
         {
             out.push(d);
         }
@@ -183,7 +245,7 @@ fn evaluate(
     noise: f64,
     opts: &TSpotOptions,
     s: &mut TScratch,
-) -> Option<Detection> {
+) -> Option<SpotCandidate> {
     let g = std::mem::take(&mut s.smooth);
     let d = evaluate_in(frame, &g, u0, v0, noise, opts, s);
     s.smooth = g;
@@ -198,7 +260,7 @@ fn evaluate_in(
     noise: f64,
     opts: &TSpotOptions,
     s: &mut TScratch,
-) -> Option<Detection> {
+) -> Option<SpotCandidate> {
     let peak = f64::from(g.row(v0)[u0]);
     let base = f64::from(
         s.integral
@@ -228,19 +290,26 @@ fn evaluate_in(
     // line; close to the peak the spot separates from a dimmer line (needles only: the comet tail
     // is the evidence asked for then).
     let on_line = outer.touches || elong > opts.max_elongation;
-    let outer = if on_line {
-        if !(opts.axis_offset_px > 0.0) {
-            return None;
-        }
+    // (a spot that does not separate from the line is scored on its whole region: its
+    // elongation lowers the score; it is not dropped, a needle may touch a boundary)
+    let (outer, on_line) = if on_line {
         let params = SplitParams {
             level: opts.line_split_level,
             window_px: r,
             max_sd_px: opts.compact_radius_px,
             max_elongation: 0.5 * opts.max_elongation,
         };
-        split_from_line(g, (u0, v0), (peak, base), params, &mut s.flood)?
+        match split_from_line(g, (u0, v0), (peak, base), params, &mut s.flood) {
+            Some(split) => (split, true),
+            None => (outer, true),
+        }
     } else {
-        outer
+        (outer, false)
+    };
+    // whether it separated: a spot that does not separate from its line is barely a spot
+    let separated = !on_line || {
+        let e = (outer.eig.0 / outer.eig.1).sqrt();
+        !(outer.touches || e > opts.max_elongation)
     };
     let elong = (outer.eig.0 / outer.eig.1).sqrt();
     // centre: intensity-weighted centroid of the region above half height, within a slab across
@@ -278,17 +347,20 @@ fn evaluate_in(
     let ring_r = 2.0 * ring_sd + 3.0;
     // (the directions a line leaves the spot in are left out too; the spot must stand clearly
     // above the line beside it)
-    let line_mask = if on_line {
+    // (a spot that stands barely above the line beside it, or on a line as bright as itself,
+    // is more likely a bright patch of the line: its score is lowered, not dropped)
+    let (line_mask, clear_of_line) = if on_line && separated {
         let max_run = opts.max_line_width_angles;
-        let ls = line_sectors(g, (cu, cv), (du, dv), ring_r, lo, max_run)?;
-        if !(peak - ls.level >= opts.min_line_margin * noise
-            && ls.level - base <= opts.max_line_height * (peak - base))
-        {
-            return None;
+        match line_sectors(g, (cu, cv), (du, dv), ring_r, lo, max_run) {
+            Some(ls) => {
+                let clear = peak - ls.level >= opts.min_line_margin * noise
+                    && ls.level - base <= opts.max_line_height * (peak - base);
+                (ls.mask, clear)
+            }
+            None => (0, false),
         }
-        ls.mask
     } else {
-        0
+        (0, !on_line)
     };
     s.ring.clear();
     let n_ring = RING_ANGLES;
@@ -332,10 +404,26 @@ fn evaluate_in(
     // comet tail (radially away from the apex) is evidence for the needle
     let t0 = 2.0 * outer.eig.0.sqrt().min(3.0 * outer.eig.1.sqrt()) + 2.0;
     let below = beam_profile(g, (cu, cv), (du, dv), (t0, t0 + 20.0), half);
-    let z_tail = below.mean.map_or(0.0, |m| (m - ring_mean) / noise);
+    let z_below = below.mean.map_or(0.0, |m| (m - ring_mean) / noise);
     // a radial line (e.g. a boundary running along the beam) looks like a spot with a bright,
     // continuous "tail"; a comet tail is dimmer and broken (reverberation lines)
-    let tail_cont = below.above_level;
+    let tail_continuous = below.above_level > 0.6;
+    let needle = opts.axis_offset_px > 0.0;
+    let step = 2.0 * opts.axis_offset_px;
+    let z_tail = if !needle {
+        0.0
+    } else if tail_continuous {
+        // (unless it is the needle's comb: strong reverberations one diameter apart that fill
+        // the tail above half the spot's height)
+        if opts.min_comb_modulation > 0.0 {
+            comb_modulation(g, (cu, cv), (du, dv), step, peak, noise)
+        } else {
+            0.0
+        }
+    } else {
+        let (z_rev, z_mod) = reverberations(g, (cu, cv), (du, dv), step, (peak, base, ring_mean), noise);
+        z_rev.max(z_mod)
+    };
     // echoes are blurred by the point-spread function (and widened by log compression); screen
     // graphics are crisp: compare the peak after the spot-scale blur with the raw peak
     let raw_peak = {
@@ -353,96 +441,160 @@ fn evaluate_in(
     // (reverberations repeat one diameter, 2 x axis offset, apart along the beam)
     let reach = 5.0 * opts.axis_offset_px.max(0.0);
     let peak_above = beam_profile(g, (cu, cv), (-du, -dv), (t0, t0 + reach), half).max;
-    let reverb = if peak_above > base + 0.6 * (peak - base) {
-        0.5
-    } else {
-        1.0
-    };
-    let shape = if elong < 0.6 * opts.max_elongation {
-        1.0
-    } else {
-        1.0 - 0.6 * (elong - 0.6 * opts.max_elongation) / (0.4 * opts.max_elongation)
-    };
-    let clear = (1.0 - clutter / opts.max_clutter.max(1e-6)).clamp(0.0, 1.0);
-    let tail = if tail_cont > 0.6 {
-        // (unless it is the needle's comb: strong reverberations one diameter apart that fill
-        // the tail above half the spot's height)
-        let z_comb = if opts.axis_offset_px > 0.0 && opts.min_comb_modulation > 0.0 {
-            comb_modulation(g, (cu, cv), (du, dv), 2.0 * opts.axis_offset_px, peak, noise)
-        } else {
-            f64::NEG_INFINITY
-        };
-        if z_comb >= opts.min_comb_modulation {
-            0.2 + 0.8 * sat(z_comb, 2.0)
-        } else if on_line {
-            return None;
-        } else {
-            0.3
-        }
-    } else if opts.axis_offset_px > 0.0 {
-        // the needle's comet tail: reverberations one diameter (2 x radius) apart along the beam;
-        // calcifications and other compact reflectors cast a shadow there instead
-        let step = 2.0 * opts.axis_offset_px;
-        let (z_rev, z_mod) = reverberations(g, (cu, cv), (du, dv), step, (peak, base, ring_mean), noise);
-        if on_line && z_rev.max(z_mod) < opts.min_line_tail {
-            return None;
-        }
-        0.2 + 0.8 * sat(z_rev.max(z_mod), 2.0)
-    } else {
-        0.75 + 0.25 * sat(z_tail, 1.5)
-    };
-    // A weak needle echo (low contrast, heavy speckle) may have no visible reverberations; if the
-    // spot is compact and clean (no clutter around) and casts no shadow, the missing tail is not
-    // held against it as hard. Calcifications cast a shadow (a dark segment radially below,
-    // `z_tail` well below the ring's mean) and keep the full penalty; elongated blobs as well.
-    let no_shadow = z_tail > -1.5;
-    let compact = outer.eig.0.sqrt() <= opts.compact_radius_px;
-    // (and blurred well beyond `min_blur_ratio`: crisp screen glyphs are compact and clean too)
-    let blurred = smooth_ratio >= opts.min_blur_ratio + 0.05;
-    let tail = if opts.axis_offset_px > 0.0 && !on_line && tail_cont <= 0.6 && no_shadow && compact && blurred
-    {
-        tail.max(opts.weak_tail_floor)
-    } else {
-        tail
-    };
-    let crisp = ((smooth_ratio - opts.min_blur_ratio) / 0.15 + 1.0).clamp(0.0, 1.0);
-    let score = sat(z_contrast, opts.half_score_contrast) * shape * clear * reverb * tail * crisp;
-    // A weak needle echo at the top of the needle's shadow: the shadow stands in for the comet
-    // tail and adds to the contrast (screen graphics cast no shadow: no blur factor either).
     let axial_sd = {
         let (cuu, cvv, cuv) = outer.cov;
         (cuu * du * du + 2.0 * cuv * du * dv + cvv * dv * dv)
             .max(0.0)
             .sqrt()
     };
-    let score = if opts.shadow_weight > 0.0
-        && opts.axis_offset_px > 0.0
+    let compact = outer.eig.0.sqrt() <= opts.compact_radius_px;
+    // the needle's acoustic shadow, measured where it may stand in for a weak echo's tail: a
+    // compact spot, thin along the beam (a wall echo is one pulse long), without a continuous
+    // tail, off lines
+    let z_shadow = if opts.shadow_weight > 0.0
+        && needle
         && !on_line
-        && tail_cont <= 0.6
+        && !tail_continuous
         && compact
         && axial_sd <= opts.max_shadowed_axial_sd_px
-        && z_back <= opts.max_shadowed_contrast
     {
         let win = ShadowWindow {
             radius_px: opts.axis_offset_px,
             start_radii: opts.shadow_start_radii,
             length_radii: opts.shadow_length_radii,
         };
-        match needle_shadow(g, (cu, cv), (du, dv), win, noise, opts.min_shadow_contrast) {
-            Some(z_s) => {
-                let z = z_contrast + opts.shadow_weight * z_s;
-                score.max(sat(z, opts.half_score_contrast) * shape * clear * reverb)
-            }
-            None => score,
+        needle_shadow(g, (cu, cv), (du, dv), win, noise, opts.min_shadow_contrast)
+    } else {
+        None
+    };
+    let ev = TSpotEvidence {
+        z_contrast,
+        z_background: z_back,
+        z_tail,
+        z_below,
+        z_shadow,
+        elongation: elong,
+        clutter,
+        blur_ratio: smooth_ratio,
+        compact,
+        below_brighter_echo: peak_above > base + 0.6 * (peak - base),
+        tail_continuous,
+        on_line,
+        clear_of_line,
+    };
+    let score = spot_score(&ev, opts);
+    Some(SpotCandidate {
+        spot: Detection {
+            u: cu + (opts.axis_offset_px - arc_depth) * du,
+            v: cv + (opts.axis_offset_px - arc_depth) * dv,
+            score: score.clamp(0.0, 1.0),
+        },
+        evidence: ev,
+    })
+}
+
+/// What a T-plane spot shows, in the units the score combines (see [`spot_score`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TSpotEvidence {
+    /// The spot's peak over its surroundings (a blend of the ring around it and the box-mean
+    /// background, see [`TSpotOptions::background_contrast_weight`]), noise levels: its
+    /// significance against the local speckle.
+    pub z_contrast: f64,
+    /// The peak over the box-mean background alone, noise levels.
+    pub z_background: f64,
+    /// Comet-tail evidence radially below the spot (reverberations one diameter apart, or the
+    /// comb modulation of a continuous tail), noise levels; 0 without a needle radius.
+    pub z_tail: f64,
+    /// The mean level of the beam just below the spot over the ring around it, noise levels
+    /// (below -1.5: a shadow starts right under it).
+    pub z_below: f64,
+    /// The needle's acoustic shadow below the spot, noise levels, where measured (see
+    /// [`TSpotOptions::shadow_weight`]).
+    pub z_shadow: Option<f64>,
+    /// Ratio of the principal axes of the spot's low-level region.
+    pub elongation: f64,
+    /// Fraction of the annulus around the spot as bright as the spot (other structures).
+    pub clutter: f64,
+    /// The peak's height after the spot-scale blur over the raw peak's (screen graphics are
+    /// crisp, echoes are blurred by the point-spread function).
+    pub blur_ratio: f64,
+    /// The low-level region's major standard deviation is at most
+    /// [`TSpotOptions::compact_radius_px`].
+    pub compact: bool,
+    /// A brighter echo lies one to five diameters above along the beam (the spot may be its
+    /// reverberation).
+    pub below_brighter_echo: bool,
+    /// The spot's bright "tail" runs on continuously along the beam (a radial boundary, unless
+    /// its comb modulation says reverberations).
+    pub tail_continuous: bool,
+    /// The spot's low-level region joins a line-like structure.
+    pub on_line: bool,
+    /// Off lines, or standing clearly above the line it sits on (see
+    /// [`TSpotOptions::line_split_level`]).
+    pub clear_of_line: bool,
+}
+
+/// The score of a T-plane spot in `[0, 1]`, the frame-alone confidence that it is the needle
+/// (compare with [`TSpotOptions::min_score`]). Its contrast, `z^2 / (z^2 + half_score_contrast^2)`,
+/// times factors: the needle's comet tail (from 0.2 without one to 1; compact, clean spots
+/// without a shadow keep at least [`TSpotOptions::weak_tail_floor`], as a weak echo lost in
+/// speckle shows no tail either), elongation (a boundary), clutter around it, crispness (screen
+/// graphics), a brighter echo just above (a reverberation), a continuous radial tail that is no
+/// comb (a radial boundary), and a line it does not stand out of (0.1). A weak, compact spot at
+/// the top of a long narrow shadow may score with the shadow added to its contrast instead. On a
+/// frame alone a needle's cross-section is told from a calcification or a bright speck by such
+/// signs; with the robot's kinematics (`truscal_pipeline::associate`), the candidates are
+/// judged by their contrast and their place instead, so none is dropped here.
+pub fn spot_score(ev: &TSpotEvidence, opts: &TSpotOptions) -> f64 {
+    let me = opts.max_elongation;
+    let shape = if ev.elongation < 0.6 * me {
+        1.0
+    } else {
+        (1.0 - 0.6 * (ev.elongation - 0.6 * me) / (0.4 * me)).max(0.0)
+    };
+    let clear = (1.0 - ev.clutter / opts.max_clutter.max(1e-6)).clamp(0.0, 1.0);
+    let crisp = ((ev.blur_ratio - opts.min_blur_ratio) / 0.15 + 1.0).clamp(0.0, 1.0);
+    let reverb = if ev.below_brighter_echo { 0.5 } else { 1.0 };
+    let line = if ev.clear_of_line { 1.0 } else { 0.1 };
+    let needle = opts.axis_offset_px > 0.0;
+    let tail = if ev.tail_continuous && needle {
+        if ev.z_tail >= opts.min_comb_modulation {
+            0.2 + 0.8 * sat(ev.z_tail, 2.0)
+        } else {
+            0.3
+        }
+    } else if ev.tail_continuous {
+        0.3
+    } else if needle {
+        let t = 0.2 + 0.8 * sat(ev.z_tail, 2.0);
+        // a spot on a line needs its comet tail: a bright speckle on a boundary has none
+        if ev.on_line && ev.z_tail < opts.min_line_tail {
+            0.1
+        } else {
+            t
         }
     } else {
-        score
+        0.75 + 0.25 * sat(ev.z_below, 1.5)
     };
-    Some(Detection {
-        u: cu + (opts.axis_offset_px - arc_depth) * du,
-        v: cv + (opts.axis_offset_px - arc_depth) * dv,
-        score: score.clamp(0.0, 1.0),
-    })
+    // a weak needle echo may show no reverberations: compact, clean, unshadowed and blurred
+    // spots keep a floor (calcifications cast a shadow and keep the full penalty)
+    let blurred = ev.blur_ratio >= opts.min_blur_ratio + 0.05;
+    let tail = if needle && !ev.on_line && !ev.tail_continuous && ev.z_below > -1.5 && ev.compact && blurred {
+        tail.max(opts.weak_tail_floor)
+    } else {
+        tail
+    };
+    let score = sat(ev.z_contrast, opts.half_score_contrast) * shape * clear * reverb * tail * crisp * line;
+    // a weak echo at the top of the needle's shadow: the shadow stands in for the comet tail
+    // and adds to the contrast (not for bright spots: a bright spot over a shadow is more
+    // likely a calcification)
+    match ev.z_shadow {
+        Some(z_s) if ev.z_background <= opts.max_shadowed_contrast => {
+            let z = ev.z_contrast + opts.shadow_weight * z_s;
+            score.max(sat(z, opts.half_score_contrast) * shape * clear * reverb * line)
+        }
+        _ => score,
+    }
 }
 
 #[cfg(test)]

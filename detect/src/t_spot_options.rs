@@ -110,7 +110,8 @@ pub struct TSpotOptions {
     /// spot's height and `min_line_margin` noise levels below its peak, and the comet tail's
     /// reverberations at least `min_line_tail`; the ring contrast and the clutter then leave out
     /// the line's directions, and neither the weak-tail floor nor the shadow evidence applies.
-    /// Only used when `axis_offset_px > 0` (needles); 0 (or 1 and above) disables it.
+    /// A spot that fails these keeps a tenth of its score (it stays a candidate; see
+    /// [`crate::t_spot::spot_score`]). 0 (or 1 and above) disables the split.
     pub line_split_level: f64,
     /// Least margin of a spot's peak over the brightest sample of the line beside it (at one
     /// and 1.5 ring radii), noise levels (default 1.5; see `line_split_level`).

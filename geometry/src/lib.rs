@@ -55,7 +55,8 @@ pub use metrics::{distances_mm, error_stats, ErrorStats};
 pub use observability::{Observability, WeakDirection};
 pub use pivot::{pivot_calibrate, PivotOptions, PivotReport};
 pub use registration::{
-    register_known_spacing, register_unknown_spacing, RegistrationOptions, RegistrationReport,
+    affine_image_to_flange, register_known_spacing, register_unknown_spacing, rigid_image_to_flange,
+    RegistrationOptions, RegistrationReport,
 };
 pub use solver::SolverReport;
 pub use uncertainty::{

@@ -275,6 +275,52 @@ pub fn register_known_spacing(
     })
 }
 
+/// Closed-form `L_T_img(0, 0)` of all the given pixel / flange-point pairs with known spacing
+/// (least squares, no rejection): the minimal solver of a robust search over candidate pixels
+/// (three pairs upward). `None` if the lengths differ, fewer than 3 pairs are given or a value
+/// is not finite.
+pub fn rigid_image_to_flange(
+    pixels: &[(f64, f64)],
+    points_in_flange_mm: &[Point3<f64>],
+    spacing: &PixelSpacing,
+) -> Option<ImageToFlange> {
+    let finite = pixels.iter().all(|p| p.0.is_finite() && p.1.is_finite())
+        && points_in_flange_mm
+            .iter()
+            .all(|p| p.coords.iter().all(|x| x.is_finite()));
+    if pixels.len() != points_in_flange_mm.len() || pixels.len() < 3 || !finite {
+        return None;
+    }
+    let idx: Vec<usize> = (0..pixels.len()).collect();
+    Some(ImageToFlange(rigid_fit(
+        pixels,
+        points_in_flange_mm,
+        spacing,
+        &idx,
+    )))
+}
+
+/// Linear (affine) `L_T_img(0, 0)` and pixel spacing of all the given pairs, no refinement and
+/// no rejection: the minimal solver of a robust search where the spacing is unknown (three
+/// pairs upward). `None` if the lengths differ, fewer than 3 pairs are given, a value is not
+/// finite or the pixels are collinear.
+pub fn affine_image_to_flange(
+    pixels: &[(f64, f64)],
+    points_in_flange_mm: &[Point3<f64>],
+) -> Option<(ImageToFlange, PixelSpacing)> {
+    let finite = pixels.iter().all(|p| p.0.is_finite() && p.1.is_finite())
+        && points_in_flange_mm
+            .iter()
+            .all(|p| p.coords.iter().all(|x| x.is_finite()));
+    if pixels.len() != points_in_flange_mm.len() || pixels.len() < 3 || !finite {
+        return None;
+    }
+    let idx: Vec<usize> = (0..pixels.len()).collect();
+    let (r, t, sx, sy) = affine_init(pixels, points_in_flange_mm, &idx).ok()?;
+    let iso = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&r));
+    Some((ImageToFlange(iso), PixelSpacing::new(sx, sy).ok()?))
+}
+
 /// `[w]x`, the cross-product matrix.
 fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
     w.cross_matrix()

@@ -351,7 +351,7 @@ pub(crate) fn observations<'a>(
     (frames, out)
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Motor {
     Needle,
     ProbeTranslation,
@@ -523,7 +523,7 @@ pub(crate) fn run_probe_init(
 }
 
 /// Procedure 3: the needle direction `v_n` in `R`.
-fn run_needle_translation(
+pub(crate) fn run_needle_translation(
     session: &Session,
     tracks: &Tracks,
     s: &PlaneCalibration,

@@ -9,16 +9,17 @@ use std::time::{Duration, Instant};
 use rayon::prelude::*;
 use truscal_detect::stage_clock::MAX_STAGES;
 use truscal_detect::{
-    detect_s_tip, detect_t_spots, s_tip_candidates, t_spot_candidates, with_thread_scratch, SScratch,
-    STipOptions, TScratch, TSpotOptions,
+    s_tip_candidates_with_evidence, t_spot_candidates_near, t_spot_candidates_with_evidence,
+    with_thread_scratch, SScratch, STipOptions, TScratch, TSpotOptions,
 };
 use truscal_geometry::Plane;
 
+use crate::associate::{
+    associate_session, independent_picks, Association, AssociationOptions, Candidate, Chosen, Pick,
+};
 use crate::error::{PipelineError, Warning};
 use crate::frame_io::{load_frame_with, FrameBuffers};
-use crate::kinematic_gaps::{fill_probe_init_gaps, KinematicOptions};
 use crate::session::{Session, SessionConfig};
-use crate::sweep::{gap_searches, pick_near, GapSearch, SweepFrame, SweepOptions};
 use crate::tracks::{image_key, TrackPoint, Tracks};
 
 /// Progress of a long run, reported from worker threads.
@@ -50,11 +51,9 @@ pub struct DetectOptions {
     pub t: TSpotOptions,
     /// Detect in this plane only (`None`: both).
     pub plane: Option<Plane>,
-    /// Filling a sweep's gaps from its neighbouring frames (see [`crate::sweep`]).
-    pub sweep: SweepOptions,
-    /// Filling the probe-init stage's gaps from the robot's kinematics (see
-    /// [`crate::kinematic_gaps`]; only where a session is at hand).
-    pub kinematic: KinematicOptions,
+    /// Association of each frame's candidates over a stage, using the robot (see
+    /// [`crate::associate`]; only where a session is at hand).
+    pub associate: AssociationOptions,
 }
 
 impl DetectOptions {
@@ -130,12 +129,13 @@ pub struct DetectStats {
     pub unreadable: usize,
     /// Frames left out because their size differs from their plane's (see [`detect_jobs`]).
     pub wrong_size: usize,
-    /// Frames found only by searching near the position their sweep neighbours predict (see
-    /// [`crate::sweep`]; counted in `found`).
+    /// Frames whose point the association chose among their candidates where the frame alone
+    /// gave none (see [`crate::associate`]; counted in `found`).
     pub recovered: usize,
-    /// Probe-init frames found only by searching near the tip pixel the robot's kinematics
-    /// predict (see [`crate::kinematic_gaps`]; counted in `found`).
-    pub recovered_kinematic: usize,
+    /// Frames given another candidate than their own detection by the association.
+    pub reassigned: usize,
+    /// Frames whose own detection the association left out (it contradicts the stage's model).
+    pub contradicted: usize,
     /// Wall time of the whole run, seconds.
     pub wall_s: f64,
     /// Time spent reading and decoding frames, summed over workers, seconds.
@@ -254,46 +254,12 @@ impl DetectStats {
 }
 
 struct JobOutcome {
-    points: Vec<TrackPoint>,
+    /// The frame's candidates, best first (in multi-spot mode its spots); `None` when it could
+    /// not be read or is left out.
+    cands: Option<Vec<Candidate>>,
     warning: Option<Warning>,
     /// (width, height) of the decoded frame; `None` when unreadable.
     dims: Option<(u32, u32)>,
-}
-
-/// Searches the gaps of every sweep near the position their neighbours predict (see
-/// [`crate::sweep`]) and puts what is found into `outcomes`; returns how many frames were filled.
-/// Frames are read again (only the gaps); multi-spot T detection is left alone.
-fn fill_sweep_gaps(jobs: &[DetectJob], outcomes: &mut [JobOutcome], opts: &DetectOptions) -> usize {
-    let frames: Vec<SweepFrame<'_>> = jobs
-        .iter()
-        .zip(outcomes.iter())
-        .map(|(j, o)| SweepFrame {
-            stage: &j.stage,
-            plane: j.plane,
-            frame: j.frame,
-            found: o.points.iter().find_map(|p| p.uv),
-            readable: o.dims.is_some(),
-        })
-        .collect();
-    let searches: Vec<GapSearch> = gap_searches(&frames, &opts.sweep)
-        .into_iter()
-        .filter(|g| jobs[g.index].plane == Plane::S || opts.t.max_spots <= 1)
-        .collect();
-    let hits: Vec<(usize, (f64, f64, f64))> = searches
-        .par_iter()
-        .with_max_len(1)
-        .filter_map(|g| {
-            let job = &jobs[g.index];
-            search_frame(&job.path, job.plane, opts, g).map(|c| (g.index, c))
-        })
-        .collect();
-    for &(i, (u, v, score)) in &hits {
-        for p in &mut outcomes[i].points {
-            p.uv = Some((u, v));
-            p.score = Some(score);
-        }
-    }
-    hits.len()
 }
 
 /// The expected frame size of each plane: the most common size among the readable frames of
@@ -329,31 +295,6 @@ thread_local! {
     static FRAME_BUFFERS: std::cell::RefCell<FrameBuffers> = std::cell::RefCell::default();
 }
 
-/// The best of all the candidates (`u, v, score`, pixels) of the frame at `path` for
-/// `search` (see [`pick_near`]), the frame read again; `None` if it cannot be read or no
-/// candidate qualifies.
-pub(crate) fn search_frame(
-    path: &Path,
-    plane: Plane,
-    opts: &DetectOptions,
-    search: &GapSearch,
-) -> Option<(f64, f64, f64)> {
-    let cands: Vec<(f64, f64, f64)> = with_frame(path, |img| {
-        with_thread_scratch(|ss, ts| match plane {
-            Plane::S => s_tip_candidates(img, &opts.s, ss)
-                .iter()
-                .map(|d| (d.u, d.v, d.score))
-                .collect(),
-            Plane::T => t_spot_candidates(img, &opts.t, ts)
-                .iter()
-                .map(|d| (d.u, d.v, d.score))
-                .collect(),
-        })
-    })
-    .ok()?;
-    pick_near(&cands, search)
-}
-
 /// Reads the frame at `path` into this worker's reused buffers and runs `f` on it; the buffers
 /// are given back afterwards.
 fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<R, PipelineError> {
@@ -363,52 +304,196 @@ fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<
     Ok(out)
 }
 
-/// One frame's detections `(u, v, score)` (pixels) with the plane's detector (at most one tip in
-/// S, up to `max_spots` spots in T, best first) and the detector's time per stage (nanoseconds).
+/// One frame's candidates (pixels, best first, whatever their score: every candidate line's tip
+/// in S, every separated spot in T; in multi-spot mode the spots scoring at least the threshold,
+/// at most `max_spots`) and the detector's time per stage (nanoseconds).
 fn detect_frame(
     img: &image::GrayImage,
     plane: Plane,
     opts: &DetectOptions,
     ss: &mut SScratch,
     ts: &mut TScratch,
-) -> (Vec<(f64, f64, f64)>, [u64; MAX_STAGES]) {
+) -> (Vec<Candidate>, [u64; MAX_STAGES]) {
     match plane {
         Plane::S => {
-            // (and nothing the sweep-gap searches left on this thread's clock)
             ss.take_stage_ns();
-            let found = detect_s_tip(img, &opts.s, ss)
-                .map(|d| (d.u, d.v, d.score))
-                .into_iter()
+            let found = s_tip_candidates_with_evidence(img, &opts.s, ss)
+                .iter()
+                .map(|c| Candidate {
+                    uv: (c.tip.u, c.tip.v),
+                    score: c.tip.score,
+                    contrast: c.evidence.z_shaft,
+                })
                 .collect();
             (found, ss.take_stage_ns())
         }
         Plane::T => {
             ts.take_stage_ns();
-            let found = detect_t_spots(img, &opts.t, ts)
+            let mut found: Vec<Candidate> = t_spot_candidates_with_evidence(img, &opts.t, ts)
                 .iter()
-                .map(|d| (d.u, d.v, d.score))
+                .map(|c| Candidate {
+                    uv: (c.spot.u, c.spot.v),
+                    score: c.spot.score,
+                    contrast: c.evidence.z_contrast,
+                })
                 .collect();
+            if opts.t.max_spots > 1 {
+                found.retain(|c| c.score >= opts.t.min_score);
+                found.truncate(opts.t.max_spots);
+            }
             (found, ts.take_stage_ns())
         }
     }
 }
 
-/// [`detect_jobs`] on jobs of `session` (see [`session_jobs`]), then the probe-init frames
-/// where nothing was found searched again near the tip pixel the robot's kinematics predict
-/// (see [`crate::kinematic_gaps`]; `opts.kinematic`).
+/// Local maxima levels of a second look near a predicted point, noise levels (the whole frame's
+/// search starts at 3).
+const NEAR_NOISE_LEVELS: f64 = 2.0;
+
+/// The candidates of `job`'s frame near `p` (pixels) within `gate` of the axis point (T: spots
+/// from lower local maxima, see [`truscal_detect::t_spot_candidates_near`]; S: none more than
+/// the whole frame's), the frame read again; none if it cannot be read.
+fn search_near(job: &DetectJob, p: (f64, f64), gate: f64, opts: &DetectOptions) -> Vec<Candidate> {
+    if job.plane != Plane::T {
+        return Vec::new();
+    }
+    // the peak is the echo, a radius off the axis point
+    let radius = gate + opts.t.axis_offset_px.abs();
+    with_frame(&job.path, |img| {
+        with_thread_scratch(|_, ts| {
+            t_spot_candidates_near(img, &opts.t, ts, p, radius, NEAR_NOISE_LEVELS)
+                .iter()
+                .map(|c| Candidate {
+                    uv: (c.spot.u, c.spot.v),
+                    score: c.spot.score,
+                    contrast: c.evidence.z_contrast,
+                })
+                .collect()
+        })
+    })
+    .unwrap_or_default()
+}
+
+/// The detector's own threshold of a plane.
+fn plane_min_score(opts: &DetectOptions, plane: Plane) -> f64 {
+    match plane {
+        Plane::S => opts.s.min_score,
+        Plane::T => opts.t.min_score,
+    }
+}
+
+/// Whether a job's frames take part in the association (single-needle detection).
+fn associable(opts: &DetectOptions, plane: Plane) -> bool {
+    plane == Plane::S || opts.t.max_spots <= 1
+}
+
+/// [`detect_jobs`] on jobs of `session`, with every frame's candidates associated over its
+/// stage using the robot (see [`crate::associate`]; `opts.associate`); also returns what the
+/// association did per stage.
 pub fn detect_session_jobs(
     session: &Session,
     jobs: &[DetectJob],
     opts: &DetectOptions,
     progress: &dyn Progress,
 ) -> (Tracks, Vec<Warning>, DetectStats) {
-    let (mut tracks, warnings, mut stats) = detect_jobs(jobs, opts, progress);
-    let started = Instant::now();
-    let filled = fill_probe_init_gaps(session, &mut tracks, opts);
-    stats.recovered_kinematic = filled;
-    stats.found += filled;
-    stats.wall_s += started.elapsed().as_secs_f64();
+    let (tracks, warnings, stats, _) = detect_session_jobs_with(session, jobs, opts, progress);
     (tracks, warnings, stats)
+}
+
+/// [`detect_session_jobs`], also returning the association's per-stage figures.
+pub fn detect_session_jobs_with(
+    session: &Session,
+    jobs: &[DetectJob],
+    opts: &DetectOptions,
+    progress: &dyn Progress,
+) -> (Tracks, Vec<Warning>, DetectStats, Association) {
+    let (outcomes, mut warnings, mut stats) = detect_candidates(jobs, opts, progress);
+    let started = Instant::now();
+    let cands: Vec<Option<Vec<Candidate>>> = outcomes
+        .iter()
+        .zip(jobs)
+        .map(|(o, j)| o.cands.clone().filter(|_| associable(opts, j.plane)))
+        .collect();
+    let research = |i: usize, p: (f64, f64), gate: f64| search_near(&jobs[i], p, gate, opts);
+    let mut assoc = associate_session(
+        session,
+        jobs,
+        &cands,
+        |i| plane_min_score(opts, jobs[i].plane),
+        &research,
+        &opts.associate,
+    );
+    // multi-spot frames keep every spot
+    for (i, (o, j)) in outcomes.iter().zip(jobs).enumerate() {
+        if !associable(opts, j.plane) {
+            assoc.picks[i] = Pick {
+                uv: None,
+                score: o.cands.as_ref().map(|_| 0.0),
+                chosen: Chosen::None,
+            };
+        }
+    }
+    let own = independent_picks(&cands, |i| plane_min_score(opts, jobs[i].plane));
+    stats.recovered = own
+        .iter()
+        .zip(&assoc.picks)
+        .filter(|(o, a)| o.uv.is_none() && a.uv.is_some())
+        .count();
+    stats.reassigned = own
+        .iter()
+        .zip(&assoc.picks)
+        .filter(|(o, a)| o.uv.is_some() && a.uv.is_some() && o.uv != a.uv)
+        .count();
+    stats.contradicted = assoc
+        .picks
+        .iter()
+        .filter(|p| p.chosen == Chosen::Contradicts)
+        .count();
+    warnings.extend(assoc.warnings.iter().cloned());
+    let tracks = build_tracks(jobs, &outcomes, &assoc.picks, opts, &mut stats);
+    stats.wall_s += started.elapsed().as_secs_f64();
+    (tracks, warnings, stats, assoc)
+}
+
+/// The tracks of `jobs` from their picks (single-needle frames) or their spots (multi-spot
+/// frames); counts the frames found into `stats`.
+fn build_tracks(
+    jobs: &[DetectJob],
+    outcomes: &[JobOutcome],
+    picks: &[Pick],
+    opts: &DetectOptions,
+    stats: &mut DetectStats,
+) -> Tracks {
+    let mut tracks = Tracks::new();
+    let mut found = 0;
+    for ((job, o), pick) in jobs.iter().zip(outcomes).zip(picks) {
+        let point = |uv: Option<(f64, f64)>, score: Option<f64>, chosen: Chosen| TrackPoint {
+            stage: job.stage.clone(),
+            frame: job.frame,
+            plane: job.plane,
+            image: image_key(&job.image),
+            uv,
+            score,
+            chosen: Some(chosen),
+        };
+        if associable(opts, job.plane) {
+            found += usize::from(pick.uv.is_some());
+            tracks.push(point(pick.uv, pick.score, pick.chosen));
+            continue;
+        }
+        match &o.cands {
+            Some(spots) if !spots.is_empty() => {
+                found += 1;
+                for c in spots {
+                    tracks.push(point(Some(c.uv), Some(c.score), Chosen::Frame));
+                }
+            }
+            Some(_) => tracks.push(point(None, Some(0.0), Chosen::None)),
+            None => tracks.push(point(None, None, Chosen::None)),
+        }
+    }
+    stats.found = found;
+    tracks
 }
 
 /// Runs the detectors on `jobs` in parallel on the current rayon pool; `progress` ticks
@@ -424,6 +509,21 @@ pub fn detect_jobs(
     opts: &DetectOptions,
     progress: &dyn Progress,
 ) -> (Tracks, Vec<Warning>, DetectStats) {
+    let (outcomes, warnings, mut stats) = detect_candidates(jobs, opts, progress);
+    let cands: Vec<Option<Vec<Candidate>>> = outcomes.iter().map(|o| o.cands.clone()).collect();
+    let picks = independent_picks(&cands, |i| plane_min_score(opts, jobs[i].plane));
+    let tracks = build_tracks(jobs, &outcomes, &picks, opts, &mut stats);
+    (tracks, warnings, stats)
+}
+
+/// Every job's candidates (see [`detect_frame`]), in job order, with the warnings of frames
+/// that cannot be read or have another size than their plane's, and the run's figures (all
+/// but `found`).
+fn detect_candidates(
+    jobs: &[DetectJob],
+    opts: &DetectOptions,
+    progress: &dyn Progress,
+) -> (Vec<JobOutcome>, Vec<Warning>, DetectStats) {
     progress.start(jobs.len());
     let started = Instant::now();
     let decode_ns = AtomicU64::new(0);
@@ -454,19 +554,11 @@ pub fn detect_jobs(
                 });
                 let decode_end = decoded.unwrap_or_else(Instant::now);
                 decode_ns.fetch_add(nanos(decode_end.duration_since(t0)), Ordering::Relaxed);
-                let point = |uv: Option<(f64, f64)>, score: Option<f64>| TrackPoint {
-                    stage: job.stage.clone(),
-                    frame: job.frame,
-                    plane: job.plane,
-                    image: image_key(&job.image),
-                    uv,
-                    score,
-                };
                 let outcome = match frame {
                     Err(e) => {
                         unreadable.fetch_add(1, Ordering::Relaxed);
                         JobOutcome {
-                            points: vec![point(None, None)],
+                            cands: None,
                             warning: Some(Warning::new(
                                 job.poses_line.0.clone(),
                                 Some(job.poses_line.1),
@@ -475,21 +567,11 @@ pub fn detect_jobs(
                             dims: None,
                         }
                     }
-                    Ok((found, dims)) => {
-                        let points = if found.is_empty() {
-                            vec![point(None, Some(0.0))]
-                        } else {
-                            found
-                                .into_iter()
-                                .map(|(u, v, s)| point(Some((u, v)), Some(s)))
-                                .collect()
-                        };
-                        JobOutcome {
-                            points,
-                            warning: None,
-                            dims: Some(dims),
-                        }
-                    }
+                    Ok((found, dims)) => JobOutcome {
+                        cands: Some(found),
+                        warning: None,
+                        dims: Some(dims),
+                    },
                 };
                 progress.tick();
                 outcome
@@ -500,25 +582,15 @@ pub fn detect_jobs(
     indexed.sort_by_key(|(i, _)| *i);
     let mut outcomes: Vec<JobOutcome> = indexed.into_iter().map(|(_, o)| o).collect();
     progress.finish();
-    let recovered = fill_sweep_gaps(jobs, &mut outcomes, opts);
     let sizes = plane_sizes(jobs, &outcomes);
     let mut wrong_size = 0;
-    let mut tracks = Tracks::new();
     let mut warnings = Vec::new();
-    let mut found = 0;
-    for (job, mut o) in jobs.iter().zip(outcomes) {
+    for (job, o) in jobs.iter().zip(outcomes.iter_mut()) {
         let expected = sizes.iter().find(|(p, _)| *p == job.plane).map(|(_, s)| *s);
         if let (Some(d), Some(e)) = (o.dims, expected) {
             if d != e {
                 wrong_size += 1;
-                o.points = vec![TrackPoint {
-                    stage: job.stage.clone(),
-                    frame: job.frame,
-                    plane: job.plane,
-                    image: image_key(&job.image),
-                    uv: None,
-                    score: None,
-                }];
+                o.cands = None;
                 o.warning = Some(Warning::new(
                     job.poses_line.0.clone(),
                     Some(job.poses_line.1),
@@ -535,29 +607,24 @@ pub fn detect_jobs(
                 ));
             }
         }
-        if o.points.iter().any(|p| p.uv.is_some()) {
-            found += 1;
-        }
-        for p in o.points {
-            tracks.push(p);
-        }
-        warnings.extend(o.warning);
+        warnings.extend(o.warning.take());
     }
     let (s_plane, t_plane) = (s_clock.totals(), t_clock.totals());
     let stats = DetectStats {
         frames: jobs.len(),
-        found,
+        found: 0,
         unreadable: unreadable.into_inner(),
         wrong_size,
-        recovered,
-        recovered_kinematic: 0,
+        recovered: 0,
+        reassigned: 0,
+        contradicted: 0,
         wall_s: started.elapsed().as_secs_f64(),
         decode_s: decode_ns.into_inner() as f64 * 1e-9,
         detect_s: s_plane.detect_s + t_plane.detect_s,
         s_plane,
         t_plane,
     };
-    (tracks, warnings, stats)
+    (outcomes, warnings, stats)
 }
 
 /// Frames decoded and detected together when streaming a sequence file (bounds memory).
@@ -591,13 +658,14 @@ pub fn detect_sequence(
     let mut index = 0usize;
     let mut warnings = Vec::new();
     let frame_count = reader.header.frame_count;
-    let point = |frame: usize, uv, score| TrackPoint {
+    let point = |frame: usize, uv: Option<(f64, f64)>, score| TrackPoint {
         stage: name.clone(),
         frame: i64::try_from(frame).unwrap_or(i64::MAX),
         plane,
         image: name.clone(),
         uv,
         score,
+        chosen: Some(if uv.is_some() { Chosen::Frame } else { Chosen::None }),
     };
     loop {
         let t0 = Instant::now();
@@ -613,7 +681,7 @@ pub fn detect_sequence(
         if chunk.is_empty() && broken.is_none() {
             break;
         }
-        let found: Vec<Vec<(f64, f64, f64)>> = chunk
+        let found: Vec<Vec<Candidate>> = chunk
             .par_iter()
             .with_max_len(1)
             .map(|img| {
@@ -624,14 +692,25 @@ pub fn detect_sequence(
                 r
             })
             .collect();
-        for spots in found {
+        for cands in found {
             stats.frames += 1;
+            // single-needle frames: the best candidate if it scores enough; spots: all
+            let spots: Vec<Candidate> = if associable(opts, plane) {
+                cands
+                    .first()
+                    .filter(|c| c.score >= plane_min_score(opts, plane))
+                    .copied()
+                    .into_iter()
+                    .collect()
+            } else {
+                cands
+            };
             if spots.is_empty() {
                 tracks.push(point(index, None, Some(0.0)));
             } else {
                 stats.found += 1;
-                for (u, v, s) in spots {
-                    tracks.push(point(index, Some((u, v)), Some(s)));
+                for c in spots {
+                    tracks.push(point(index, Some(c.uv), Some(c.score)));
                 }
             }
             index += 1;

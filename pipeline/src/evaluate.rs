@@ -23,17 +23,17 @@ pub struct LabelledSet {
     pub config: SessionConfig,
     /// Problems found while reading.
     pub warnings: Vec<Warning>,
-    /// Whether the frames come from a session's stages (sweeps whose gaps the neighbouring
-    /// frames may fill, see [`crate::sweep`]); a folder of images has no order to go by.
+    /// Whether the frames come from a session's stages (whose candidates are associated over
+    /// each stage, see [`crate::associate`]); a folder of images has no order to go by.
     pub sweeps: bool,
 }
 
 impl LabelledSet {
-    /// Detector options for the set (see [`DetectOptions::for_session`]); sweep gap filling
-    /// only for a session's frames.
+    /// Detector options for the set (see [`DetectOptions::for_session`]); association only for
+    /// a session's frames.
     pub fn detect_options(&self) -> DetectOptions {
         let mut o = DetectOptions::for_session(&self.config);
-        o.sweep.enabled = self.sweeps;
+        o.associate.enabled = self.sweeps;
         o
     }
 }
@@ -124,6 +124,9 @@ pub struct FrameOutcome {
     pub detection: Option<(f64, f64)>,
     /// Distance between them, pixels (`None` when either is missing).
     pub error_px: Option<f64>,
+    /// How the detection was chosen among the frame's candidates (see
+    /// [`crate::associate::Chosen`]), when the tracks say.
+    pub chosen: Option<crate::associate::Chosen>,
     /// The frame was left out of detection (unreadable, or not the plane's frame size): it
     /// counts in none of the plane's figures.
     pub left_out: bool,
@@ -202,6 +205,9 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks) -> Vec<PlaneEvaluation> {
             .at_image(&job.stage, &key, job.plane)
             .all(|p| p.score.is_none());
         let detection = tracks.at_image(&job.stage, &key, job.plane).find_map(|p| p.uv);
+        let chosen = tracks
+            .at_image(&job.stage, &key, job.plane)
+            .find_map(|p| p.chosen);
         let error_px = match (label, detection) {
             (Some(l), Some(d)) => Some(((l.0 - d.0).powi(2) + (l.1 - d.1).powi(2)).sqrt()),
             _ => None,
@@ -213,6 +219,7 @@ pub fn evaluate(set: &LabelledSet, tracks: &Tracks) -> Vec<PlaneEvaluation> {
             label: *label,
             detection,
             error_px,
+            chosen,
             left_out,
         });
     }
@@ -298,6 +305,7 @@ pub fn frames_csv(evals: &[PlaneEvaluation]) -> String {
     // Writing records to a Vec cannot fail.
     let _ = w.write_record([
         "stage", "image", "plane", "outcome", "label_u", "label_v", "u", "v", "error_px", "error_mm",
+        "chosen",
     ]);
     let num = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
     for e in evals {
@@ -315,6 +323,7 @@ pub fn frames_csv(evals: &[PlaneEvaluation]) -> String {
                 num(v),
                 num(f.error_px),
                 num(f.error_px.zip(e.mm_per_px).map(|(px, s)| px * s)),
+                f.chosen.map(|c| c.as_str().to_string()).unwrap_or_default(),
             ];
             let _ = w.write_record(&rec);
         }

@@ -1,7 +1,10 @@
 //! Session I/O (folders per `shared/spec/session-format.md`, PLUS `.mha` sequences),
 //! stage orchestration (detection, the five calibration procedures, validation) and reports.
 #![deny(clippy::unwrap_used)]
+// `!(x > 0.0)` is used on purpose: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod associate;
 pub mod atomic;
 pub mod calibrate;
 mod calibrate_json;
@@ -13,14 +16,12 @@ pub mod elevation;
 pub mod error;
 pub mod evaluate;
 pub mod frame_io;
-pub mod kinematic_gaps;
 pub mod mha;
 pub mod overlay;
 pub mod refine;
 pub mod report;
 pub mod run;
 pub mod session;
-pub mod sweep;
 pub mod tracks;
 pub mod truth;
 mod validation;

@@ -6,8 +6,8 @@
 //! convention (points on the needle axis, not the brightest wall echo).
 //!
 //! Files read as tracks ([`read_tracks_file`]) are CSV with the columns
-//! `image, plane, u, v` and optionally `stage, frame, score`:
-//! - with a `stage` column (a `tracks.csv`: `stage,frame,plane,image,u,v,score`) each row
+//! `image, plane, u, v` and optionally `stage, frame, score, chosen`:
+//! - with a `stage` column (a `tracks.csv`: `stage,frame,plane,image,u,v,score,chosen`) each row
 //!   names its stage;
 //! - without one (a labels file) the file must be a stage folder's file of the session
 //!   (e.g. `probe-rotation/labels.csv`) and belongs to that stage; to use every stage's
@@ -21,12 +21,14 @@ use std::path::{Path, PathBuf};
 
 use truscal_geometry::Plane;
 
+use crate::associate::Chosen;
 use crate::atomic::write_atomic;
 use crate::error::{PipelineError, Warning};
 use crate::session::{read_csv, relative_path, CsvRow, CsvTable, Session, Stage};
 
-/// The header of a `tracks.csv`, exactly as the spec writes it.
-pub const TRACKS_HEADER: [&str; 7] = ["stage", "frame", "plane", "image", "u", "v", "score"];
+/// The header of a `tracks.csv`: the spec's columns, then `chosen` (how the point was chosen
+/// among the frame's candidates, see [`Chosen`]).
+pub const TRACKS_HEADER: [&str; 8] = ["stage", "frame", "plane", "image", "u", "v", "score", "chosen"];
 
 /// The `/`-separated text of an image path relative to a stage folder, as used in tracks.
 pub fn image_key(rel: &Path) -> String {
@@ -134,6 +136,9 @@ pub struct TrackPoint {
     pub uv: Option<(f64, f64)>,
     /// Detector confidence (higher is better), `None` for labels.
     pub score: Option<f64>,
+    /// How the point was chosen among the frame's candidates (`None` for labels and files
+    /// without a `chosen` column).
+    pub chosen: Option<Chosen>,
 }
 
 /// A collection of track points with lookup by (stage, frame, plane) and (stage, image, plane).
@@ -241,7 +246,7 @@ impl Tracks {
         self.by_frame.keys().map(String::as_str)
     }
 
-    /// The points as a `tracks.csv` (header `stage,frame,plane,image,u,v,score`, insertion order).
+    /// The points as a `tracks.csv` (header [`TRACKS_HEADER`], insertion order).
     ///
     /// Numbers are written in Rust's shortest round-trip form, so reading back is exact.
     pub fn to_csv(&self) -> String {
@@ -261,6 +266,7 @@ impl Tracks {
                 num(u),
                 num(v),
                 num(p.score),
+                p.chosen.map(|c| c.as_str().to_string()).unwrap_or_default(),
             ];
             let _ = w.write_record(&rec);
         }
@@ -306,6 +312,7 @@ impl Tracks {
                     image: key,
                     uv: l.uv,
                     score: None,
+                    chosen: None,
                 }),
                 None => warnings.push(Warning::new(
                     &labels.file,
@@ -430,6 +437,15 @@ fn parse_tracks(
             }
         };
         let score = row.f64("score")?;
+        let chosen = match row.text("chosen") {
+            None | Some("") => None,
+            Some(t) => Some(Chosen::parse(t).ok_or_else(|| {
+                row.bad_field(
+                    "chosen",
+                    format!("{t:?} is not a choice (frame, model, none or contradicts)"),
+                )
+            })?),
+        };
         tracks.push(TrackPoint {
             stage,
             frame,
@@ -437,6 +453,7 @@ fn parse_tracks(
             image,
             uv: uv_of(&row)?,
             score,
+            chosen,
         });
     }
     Ok(tracks)
@@ -505,6 +522,7 @@ left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,t_image\n";
             image: image.into(),
             uv,
             score,
+            chosen: None,
         }
     }
 
@@ -541,9 +559,9 @@ left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,t_image\n";
         .collect();
         let text = tracks.to_csv();
         assert!(text.starts_with(
-            "stage,frame,plane,image,u,v,score\nneedle-translation,3,S,S/0003.png,412.81,300.27,0.93\n"
+            "stage,frame,plane,image,u,v,score,chosen\nneedle-translation,3,S,S/0003.png,412.81,300.27,0.93,\n"
         ));
-        assert!(text.contains("probe-rotation,7,T,T/0007.png,,,0.02\n"), "{text}");
+        assert!(text.contains("probe-rotation,7,T,T/0007.png,,,0.02,\n"), "{text}");
         let back = Tracks::parse(text.as_bytes(), Path::new("tracks.csv"), None, None).expect("parse");
         assert_eq!(back.points(), tracks.points());
         assert_eq!(back.at_frame("needle-translation", 3, Plane::S).count(), 2);

@@ -7,7 +7,8 @@ use anyhow::Context;
 use truscal_geometry::Plane;
 use truscal_pipeline::atomic::OutputDir;
 use truscal_pipeline::detection::{
-    detect_jobs, detect_sequence, detect_session_jobs, session_jobs, DetectJob, DetectOptions, DetectStats,
+    detect_jobs, detect_sequence, detect_session_jobs_with, session_jobs, DetectJob, DetectOptions,
+    DetectStats,
 };
 use truscal_pipeline::error::Warning;
 use truscal_pipeline::evaluate::labelled_folder;
@@ -92,8 +93,7 @@ impl Args {
     fn apply(&self, mut o: DetectOptions) -> DetectOptions {
         o.plane = self.plane;
         o.t.max_spots = self.max_spots.max(1);
-        o.sweep.enabled &= !self.independent_frames;
-        o.kinematic.enabled &= !self.independent_frames;
+        o.associate.enabled &= !self.independent_frames;
         if let Some(a) = self.apex {
             o.t.apex_px = Some(a);
         }
@@ -284,7 +284,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             session,
         } = folder_jobs(args)?;
         let (tracks, w, stats) = match &session {
-            Some(s) => detect_session_jobs(s, &jobs, &opts, &bar),
+            Some(s) => {
+                let (t, w, st, assoc) = detect_session_jobs_with(s, &jobs, &opts, &bar);
+                print!("{}", super::association::table(&assoc));
+                (t, w, st)
+            }
             None => detect_jobs(&jobs, &opts, &bar),
         };
         warnings.extend(w);

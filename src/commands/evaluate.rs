@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use truscal_pipeline::atomic::write_atomic;
 use truscal_pipeline::atomic::OutputDir;
-use truscal_pipeline::detection::{detect_jobs, detect_session_jobs};
+use truscal_pipeline::detection::{detect_jobs, detect_session_jobs_with};
 use truscal_pipeline::evaluate::{evaluate, frames_csv, labelled_folder, labelled_session, PlaneEvaluation};
 use truscal_pipeline::overlay::overlay;
 use truscal_pipeline::report::evaluation_figure;
@@ -134,7 +134,11 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let opts = set.detect_options();
     let bar = Bar::new("detecting", args.quiet);
     let (tracks, warnings, stats) = match &session {
-        Some(s) => detect_session_jobs(s, &set.jobs, &opts, &bar),
+        Some(s) => {
+            let (t, w, st, assoc) = detect_session_jobs_with(s, &set.jobs, &opts, &bar);
+            print!("{}", super::association::table(&assoc));
+            (t, w, st)
+        }
         None => detect_jobs(&set.jobs, &opts, &bar),
     };
     for w in set.warnings.iter().chain(&warnings) {
@@ -205,6 +209,7 @@ mod tests {
             label: label.then_some((10.0, 10.0)),
             detection: error_px.map(|e| (10.0 + e, 10.0)),
             error_px: if label { error_px } else { None },
+            chosen: None,
             left_out,
         }
     }

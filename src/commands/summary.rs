@@ -245,11 +245,12 @@ pub fn print_warnings(out: &RunOutput, limit: usize) {
 pub fn detect_stats(st: &DetectStats) -> String {
     let busy = (st.decode_s + st.detect_s).max(1e-12);
     let mut out = format!(
-        "detected in {} frames ({} found, {} of them near their sweep neighbours' prediction and {} near the kinematics' (probe-init); {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect S {:.0}%, detect T {:.0}%",
+        "detected in {} frames ({} found; the stage models chose a candidate in {} frames without a detection of their own, another candidate in {} and left out {} contradicting detections; {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect S {:.0}%, detect T {:.0}%",
         st.frames,
         st.found,
         st.recovered,
-        st.recovered_kinematic,
+        st.reassigned,
+        st.contradicted,
         st.unreadable,
         st.wall_s,
         st.frames_per_s(),

@@ -95,6 +95,7 @@ mod tests {
             label: Some((1.0, 1.0)),
             detection: e.map(|e| (1.0 + e, 1.0)),
             error_px: e,
+            chosen: None,
             left_out: false,
         };
         let mut frames: Vec<FrameOutcome> = errors.iter().map(|&e| frame(Some(e))).collect();

@@ -1,0 +1,120 @@
+//! The association of each frame's candidates over its stage, end to end on simulated sessions
+//! (seeds not used during development), against the true labels: with decoys on half the
+//! frames and needle-free frames, the associated tracks have fewer gross errors and fewer false
+//! positives than the frames judged alone, find at least as many needles, say per row how the
+//! point was chosen, and name the frames they leave out.
+
+use truscal_geometry::Plane;
+use truscal_pipeline::associate::Chosen;
+use truscal_pipeline::detection::{detect_session_jobs_with, session_jobs, DetectOptions, NoProgress};
+use truscal_pipeline::evaluate::{evaluate, labelled_session};
+use truscal_pipeline::session::load_session;
+use truscal_pipeline::tracks::Tracks;
+use truscal_sim::{HardCaseOptions, SimOptions};
+
+/// Per plane: (needles within 3 px of their label, detections more than 10 px off, false
+/// positives on needle-free frames).
+fn figures(
+    set: &truscal_pipeline::evaluate::LabelledSet,
+    tracks: &Tracks,
+) -> Vec<(Plane, usize, usize, usize)> {
+    evaluate(set, tracks)
+        .iter()
+        .map(|e| {
+            let hits = e
+                .frames
+                .iter()
+                .filter(|f| f.error_px.is_some_and(|x| x <= 3.0))
+                .count();
+            let gross = e
+                .frames
+                .iter()
+                .filter(|f| f.error_px.is_some_and(|x| x > 10.0))
+                .count();
+            (e.plane, hits, gross, e.false_positives)
+        })
+        .collect()
+}
+
+#[test]
+#[ignore = "needs the random appearance's clutter (merged next)"]
+fn association_beats_frames_judged_alone_against_labels() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let sim = SimOptions {
+        seed: 606,
+        hard: HardCaseOptions {
+            decoys: 0.5,
+            no_needle: 0.15,
+            ..HardCaseOptions::default()
+        },
+        ..SimOptions::default()
+    };
+    truscal_sim::simulate_session(&sim, tmp.path()).expect("simulate");
+    let session = load_session(tmp.path()).expect("load");
+    let set = labelled_session(&session);
+    let jobs = session_jobs(&session, None);
+    let mut opts = DetectOptions::for_session(&session.config);
+    let (assoc_tracks, warnings, _, assoc) = detect_session_jobs_with(&session, &jobs, &opts, &NoProgress);
+    opts.associate.enabled = false;
+    let (alone_tracks, _, _, _) = detect_session_jobs_with(&session, &jobs, &opts, &NoProgress);
+    let with = figures(&set, &assoc_tracks);
+    let without = figures(&set, &alone_tracks);
+    eprintln!("associated (plane, hits, gross, fp): {with:?}\njudged alone: {without:?}");
+    for ((plane, hits, gross, fp), (_, hits0, gross0, fp0)) in with.iter().zip(&without) {
+        assert!(hits >= hits0, "{plane}: {hits} hits associated, {hits0} alone");
+        assert!(
+            gross <= gross0,
+            "{plane}: {gross} gross errors associated, {gross0} alone"
+        );
+        assert!(fp <= fp0, "{plane}: {fp} false positives associated, {fp0} alone");
+    }
+    // the decoys must have cost the frames judged alone something, or this shows nothing
+    let cost: usize = without.iter().map(|f| f.2 + f.3).sum();
+    assert!(cost > 0, "decoys fooled no frame judged alone");
+    let gain: usize = without
+        .iter()
+        .zip(&with)
+        .map(|(a, b)| (a.2 + a.3) - (b.2 + b.3))
+        .sum();
+    assert!(gain > 0, "association removed no gross error or false positive");
+    // every procedure stage has a trusted model
+    for st in &assoc.stages {
+        if !st.stage.starts_with("validation") {
+            assert_ne!(st.model, "none", "{}/{}: {:?}", st.stage, st.plane, st.note);
+        }
+    }
+    // rows say how they were chosen; frames left out are named with their line and distance
+    assert!(assoc_tracks.points().iter().all(|p| p.chosen.is_some()));
+    let left: Vec<_> = assoc_tracks
+        .points()
+        .iter()
+        .filter(|p| p.chosen == Some(Chosen::Contradicts))
+        .collect();
+    assert_eq!(
+        left.len(),
+        warnings
+            .iter()
+            .filter(|w| w.to_string().contains(": left out"))
+            .count()
+            - warnings
+                .iter()
+                .filter(|w| w.to_string().contains("cannot"))
+                .count()
+    );
+    for w in warnings.iter().filter(|w| w.to_string().contains("lies ")) {
+        let text = w.to_string();
+        assert!(
+            text.contains("poses.csv:") && text.contains(" px from where the stage's"),
+            "{text}"
+        );
+    }
+    // tracks.csv round-trips the choice column
+    let back = Tracks::parse(
+        assoc_tracks.to_csv().as_bytes(),
+        std::path::Path::new("tracks.csv"),
+        Some(&session),
+        None,
+    )
+    .expect("parse");
+    assert_eq!(back.points(), assoc_tracks.points());
+}
