@@ -349,18 +349,89 @@ fn joint_lowers_system_error_against_sequential() {
     assert!(fm < 0.9 * sm, "joint {fm:.3} vs sequential {sm:.3} mm");
 }
 
+/// Squared Mahalanobis distances of held-out states, one list per seeded session: the
+/// states of a seed share one calibration (and so its error), the seeds are independent.
+struct Coverage(Vec<Vec<f64>>);
+
+/// 0.1 % two-sided point of the standard normal: a coverage further than this many standard
+/// errors from its nominal value fails.
+const Z_TWO_SIDED_0_1_PERCENT: f64 = 3.29;
+
+/// The chi^2 quantiles with 3 degrees of freedom at 50 % and 95 %.
+const CHI2_3_50: f64 = 2.366;
+const CHI2_3_95: f64 = 7.815;
+
+impl Coverage {
+    fn states(&self) -> usize {
+        self.0.iter().map(Vec::len).sum()
+    }
+
+    /// The fraction of states with `m2 <= q` and its standard error: the larger of the
+    /// binomial one at the nominal `p0` (independent states) and the cluster-robust one from
+    /// the per-seed counts (states of one seed are covered together more often than
+    /// independent ones would be). An inflated covariance covers every state: its per-seed
+    /// counts do not vary, and the binomial term bounds it from above.
+    fn fraction(&self, q: f64, p0: f64) -> (f64, f64) {
+        let n = self.0.len() as f64;
+        let total = self.states() as f64;
+        let counts: Vec<(f64, f64)> = self
+            .0
+            .iter()
+            .map(|v| (v.iter().filter(|&&m2| m2 <= q).count() as f64, v.len() as f64))
+            .collect();
+        let p = counts.iter().map(|c| c.0).sum::<f64>() / total;
+        // ratio estimator over clusters: var = n / (n - 1) * sum (k_s - p m_s)^2 / total^2
+        let ss: f64 = counts.iter().map(|(k, m)| (k - p * m).powi(2)).sum();
+        let se_cluster = (n / (n - 1.0) * ss).sqrt() / total;
+        let se_binomial = (p0 * (1.0 - p0) / total).sqrt();
+        (p, se_cluster.max(se_binomial))
+    }
+
+    /// Whether the fraction within the nominal-`p0` quantile `q` lies within
+    /// [`Z_TWO_SIDED_0_1_PERCENT`] standard errors of `p0` on both sides, after moving the
+    /// lower bound down by `allowance` (the stated shortfall of the approximation, 0 for
+    /// none); `Err` says by how much not. Prints the figures either way.
+    fn check_near(&self, name: &str, q: f64, p0: f64, allowance: f64) -> Result<(), String> {
+        let (p, se) = self.fraction(q, p0);
+        let (lo, hi) = (
+            p0 - allowance - Z_TWO_SIDED_0_1_PERCENT * se,
+            p0 + Z_TWO_SIDED_0_1_PERCENT * se,
+        );
+        println!(
+            "{name}: {:.0} % coverage {p:.3} (standard error {se:.3}; accepted {lo:.3}..{hi:.3}, {} states)",
+            100.0 * p0,
+            self.states()
+        );
+        if (lo..=hi).contains(&p) {
+            Ok(())
+        } else {
+            Err(format!(
+                "{name}: {:.0} % coverage {p:.3} outside {lo:.3}..{hi:.3}",
+                100.0 * p0
+            ))
+        }
+    }
+}
+
 /// Coverage of the propagated covariance: over 100 seeds and 8 held-out validation states
 /// each (both planes, pixels anywhere in the image), how often the calibration's part of the
 /// mapping error of a pixel (true pixel mapped with the estimate vs the truth) lies within the
 /// predicted 95 % ellipsoid (Mahalanobis^2 <= 7.815, chi^2 with 3 dof), and likewise the
-/// predicted system error (needle tip minus mapped pixel). Target 85-100 %; measured 0.927
-/// (pixel mapping) and 0.920 (system error). The former Foerstner covariance
+/// predicted system error (needle tip minus mapped pixel), and likewise within the 50 %
+/// ellipsoid (Mahalanobis^2 <= 2.366). Each bounded on both sides: within 3.29 standard errors
+/// of its nominal 95 % or 50 % (see [`Coverage::fraction`]; the 8 states of a seed share its
+/// calibration, which makes the standard error at 95 % about 0.017 rather than the 0.008 of
+/// 800 independent states), so that an inflated covariance fails as an underestimated one
+/// does; the same states scaled as if every covariance were 1.25 times too wide or too narrow
+/// in sigma must fail. Measured 0.914 / 0.432 (pixel mapping, 95 % / 50 %) and 0.930 / 0.456
+/// (system error). (The 95 % level alone would pass the 1.25 times too wide covariance: 0.966.)
+/// The former Foerstner covariance
 /// `(J^T S^-1 J)^-1` measured 0.81 / 0.83 here: it ignored that the estimate is computed
 /// with the a-priori sigmas and Huber weights, not with the estimated variances, and that
 /// the needle-translation track shares one elevation (see [`crate::uncertainty`]).
 #[test]
 fn predicted_95_percent_interval_covers_mapping_error() {
-    let (mut inside, mut total, mut inside_sys) = (0, 0, 0);
+    let (mut pix, mut sys_m2) = (Coverage(Vec::new()), Coverage(Vec::new()));
     for seed in 0..100 {
         let ds = generate(&SimConfig::new(500 + seed));
         let (seq, pivot) = sequential(&ds);
@@ -370,19 +441,18 @@ fn predicted_95_percent_interval_covers_mapping_error() {
         };
         let rep =
             refine_joint(&seq, pivot, &joint_obs_with(&ds, all), &JointOptions::default()).expect("joint");
+        let (mut seed_pix, mut seed_sys) = (Vec::new(), Vec::new());
         for f in ds.validation.iter().skip((seed as usize) % 5).step_by(5) {
             let c =
                 pixel_to_base_covariance_mm2(&rep, f.plane, f.uv_true, &f.motors, &f.left_true).expect("cov");
             let e = mapping_error(&rep.calibration, &ds.truth, f);
-            let m2 = e.dot(&(c.try_inverse().expect("positive definite") * e));
+            seed_pix.push(e.dot(&(c.try_inverse().expect("positive definite") * e)));
             let sig =
                 pixel_to_base_sigma_mm(&rep, f.plane, f.uv_true, &f.motors, &f.left_true).expect("sigma");
             assert!(
                 sig.iter().all(|s| s.is_finite() && *s > 0.0 && *s < 5.0),
                 "{sig:?}"
             );
-            inside += usize::from(m2 <= 7.815);
-            total += 1;
             // The system error's calibration part: predicted tip minus mapped pixel, both
             // through the estimate, against the truth (recorded B_T_R in both).
             let right = f.right;
@@ -402,18 +472,35 @@ fn predicted_95_percent_interval_covers_mapping_error() {
                 cal.needle.tip_in_base(&right, f.motors.needle_mm) - seen
             };
             let es = sys(&rep.calibration) - sys(&ds.truth);
-            inside_sys += usize::from(es.dot(&(cs.try_inverse().expect("positive definite") * es)) <= 7.815);
+            seed_sys.push(es.dot(&(cs.try_inverse().expect("positive definite") * es)));
         }
+        pix.0.push(seed_pix);
+        sys_m2.0.push(seed_sys);
     }
-    let cov = inside as f64 / total as f64;
-    let cov_sys = inside_sys as f64 / total as f64;
-    println!("95 % coverage: pixel mapping {cov:.3}, system error {cov_sys:.3} ({total} states)");
-    assert_eq!(total, 800);
-    assert!((0.85..=1.0).contains(&cov), "pixel mapping coverage {cov:.3}");
-    assert!(
-        (0.85..=1.0).contains(&cov_sys),
-        "system error coverage {cov_sys:.3}"
-    );
+    assert_eq!(pix.states(), 800);
+    // both the 50 % and the 95 % ellipsoids: the core and the tail of the distribution
+    let check = |name: &str, c: &Coverage| -> Vec<String> {
+        [(CHI2_3_50, 0.5), (CHI2_3_95, 0.95)]
+            .into_iter()
+            .filter_map(|(q, p0)| c.check_near(name, q, p0, 0.0).err())
+            .collect()
+    };
+    let failed = [check("pixel mapping", &pix), check("system error", &sys_m2)].concat();
+    assert!(failed.is_empty(), "{}", failed.join("; "));
+    // The bounds can fail either way: the same states with every covariance 1.25 times too
+    // wide or too narrow in sigma (Mahalanobis^2 scaled by 1 / 1.25^2 or 1.25^2) fall outside.
+    for k in [1.25_f64, 1.0 / 1.25] {
+        let scaled = Coverage(
+            pix.0
+                .iter()
+                .map(|v| v.iter().map(|m2| m2 / (k * k)).collect())
+                .collect(),
+        );
+        assert!(
+            !check(&format!("pixel mapping, sigma x {k:.2}"), &scaled).is_empty(),
+            "a covariance {k:.2} times as wide in sigma passes"
+        );
+    }
 }
 
 /// A needle-translation track lying 0.8 mm off the S plane (exact data otherwise): as
@@ -534,38 +621,50 @@ fn pipeline_obs(ds: &Dataset, probe_t: bool) -> Vec<(String, JointObservation)> 
 /// 7.815). Observations as the pipeline builds them ([`pipeline_obs`]), without and with T
 /// frames in the probe translation. Measured (seeds 500-599): 0.871 without (mean predicted
 /// 95 % radius 4.21 mm) and 0.922 with (5.61 mm: the T crossings' residuals at the sequential
-/// `v_p`, which ignored them, raise the in-plane T variance factor). Within the 85-100 %
-/// target, the first near its lower end (the joint optimum's own covariance: 0.927, see
-/// [`predicted_95_percent_interval_covers_mapping_error`]). Run with `--nocapture`.
+/// `v_p`, which ignored them, raise the in-plane T variance factor). Bounded on both sides as
+/// in [`predicted_95_percent_interval_covers_mapping_error`] (whose joint optimum needs no
+/// allowance), with the lower bound moved down by [`SEQUENTIAL_ALLOWANCE`]: accepted about
+/// 0.84-1.01 without and 0.86-0.99 with. Run with `--nocapture`.
+/// How far below 95 % the coverage of the covariance at the sequential solution may fall
+/// beyond the binomial margin: a stated shortfall, not a margin. The joint model's covariance
+/// describes the joint optimum, and the sequential solution is not it: without T frames in
+/// the probe translation it covers 0.871 of the 95 % ellipsoids (4.2 standard errors short)
+/// but 0.584 of the 50 % ones (3.4 over; with T frames 0.922 and 0.637): the sequential
+/// error has heavier tails than the covariance says (too wide for most seeds, too narrow for
+/// a few). So the 50 % level is printed, not asserted, and the upper bound at 95 % catches
+/// only a grossly inflated covariance here; the joint optimum's test has neither weakness.
+const SEQUENTIAL_ALLOWANCE: f64 = 0.05;
+
 #[test]
 fn covariance_at_sequential_solution_covers_its_mapping_error() {
+    let mut failed = Vec::new();
     for probe_t in [false, true] {
-        let (mut inside, mut total, mut radius) = (0, 0, 0.0);
+        let (mut cov, mut radius) = (Coverage(Vec::new()), 0.0);
         for seed in 0..100 {
             let ds = generate(&SimConfig::new(500 + seed));
             let (seq, pivot) = sequential(&ds);
             let obs = pipeline_obs(&ds, probe_t);
             let at = evaluate_joint(&seq, pivot, &obs, &JointOptions::default()).expect("evaluate");
+            let mut m2s = Vec::new();
             for f in ds.validation.iter().skip((seed as usize) % 5).step_by(5) {
                 let c = pixel_to_base_covariance_mm2(&at, f.plane, f.uv_true, &f.motors, &f.left_true)
                     .expect("cov");
                 let e = mapping_error(&seq, &ds.truth, f);
-                let m2 = e.dot(&(c.try_inverse().expect("positive definite") * e));
-                inside += usize::from(m2 <= 7.815);
+                m2s.push(e.dot(&(c.try_inverse().expect("positive definite") * e)));
                 radius += 2.7955 * (c.trace() / 3.0).sqrt();
-                total += 1;
             }
+            cov.0.push(m2s);
         }
-        let cov = inside as f64 / total as f64;
+        let total = cov.states();
+        assert_eq!(total, 800);
         println!(
-            "T frames in probe translation {probe_t}: 95 % coverage at the sequential solution {cov:.3}, \
-             mean predicted 95 % radius {:.3} mm ({total} states)",
+            "T frames in probe translation {probe_t}: mean predicted 95 % radius {:.3} mm",
             radius / total as f64
         );
-        assert_eq!(total, 800);
-        assert!(
-            (0.85..=1.0).contains(&cov),
-            "probe_t {probe_t}: coverage {cov:.3}"
-        );
+        let name = format!("probe_t {probe_t}, at the sequential solution");
+        let (p50, se50) = cov.fraction(CHI2_3_50, 0.5);
+        println!("{name}: 50 % coverage {p50:.3} (standard error {se50:.3}; not asserted, see SEQUENTIAL_ALLOWANCE)");
+        failed.extend(cov.check_near(&name, CHI2_3_95, 0.95, SEQUENTIAL_ALLOWANCE).err());
     }
+    assert!(failed.is_empty(), "{}", failed.join("; "));
 }
