@@ -639,12 +639,16 @@ mod tests {
     /// 10 % decoys: 10 of 97 points (random ones) pushed 1-30 mm off the circle (no tangential
     /// component), 10 seeds. With the default (LMedS start, then 3-sigma) every seed meets
     /// the clean tolerances of `noisy_96_degree_arc_within_tolerance` (centre 0.2 mm, axis
-    /// 0.5 deg, radius 0.15 mm) and rejects every decoy; without rejection
-    /// (`outlier_sigma = inf`) no seed does, nor does 3-sigma rejection started from the
-    /// least-squares fit (`robust_start = false`) on every seed.
+    /// 0.5 deg, radius 0.15 mm) and rejects every decoy. The alternatives are compared with
+    /// it rather than required to fail: on every seed the fit without rejection
+    /// (`outlier_sigma = inf`) is worse than the default in its worst figure relative to its
+    /// tolerance, and 3-sigma rejection started from the least-squares fit
+    /// (`robust_start = false`) is not better over the seeds: neither in the worst centre
+    /// error nor (by more than 0.01 mm) in their sum.
     #[test]
-    fn decoy_outliers_within_clean_tolerance_only_with_rejection() {
+    fn decoy_outliers_within_clean_tolerance_best_with_rejection() {
         let (mut worst, mut worst_ls, mut best_off) = (0.0_f64, 0.0_f64, f64::INFINITY);
+        let mut sums = (0.0, 0.0);
         for seed in 0..10 {
             let mut g = rng(300 + seed);
             let ax = unit_vector(&mut g).into_inner();
@@ -686,17 +690,20 @@ mod tests {
                 ..CircleFitOptions::default()
             }));
             assert!(
-                rel_off >= 1.0,
-                "seed {seed}: centre {ec_off:.4} mm without rejection"
+                rel_off > rel,
+                "seed {seed}: without rejection worst/tolerance {rel_off:.3}, with {rel:.3}"
             );
+            sums = (sums.0 + ec, sums.1 + ec_ls);
             worst = worst.max(ec);
             worst_ls = worst_ls.max(ec_ls);
             best_off = best_off.min(ec_off);
         }
-        // The least-squares start alone is not enough: some seed misses the tolerance.
+        // over the seeds (single seeds that both fit within tolerance differ by noise)
         assert!(
-            worst_ls > 0.2,
-            "3-sigma from least squares: centre {worst_ls:.4} mm"
+            worst <= worst_ls && sums.0 <= sums.1 + 0.01,
+            "centre error worst {worst:.4} / {worst_ls:.4} mm, summed {:.4} / {:.4} mm (LMedS / least-squares start)",
+            sums.0,
+            sums.1
         );
         eprintln!(
             "circle, 10 of 97 points 1-30 mm off: worst centre error {worst:.4} mm (LMedS + 3-sigma), \

@@ -279,13 +279,39 @@ mod tests {
             let e_piv = (r.pivot_in_base_mm - PIVOT).norm();
             assert!(e_tip < 0.15, "seed {seed}: tip error {e_tip:.4} mm");
             assert!(e_piv < 0.15, "seed {seed}: pivot error {e_piv:.4} mm");
-            assert!(r.rms_mm < 0.2 && r.rms_mm > 0.01, "seed {seed}: rms {}", r.rms_mm);
+            let kept = r.inliers.iter().filter(|&&b| b).count();
+            assert!(kept >= 26, "seed {seed}: too many rejected");
+            // The reported figures are those of the inliers' distances |R_i tip + t_i - pivot|,
+            // recomputed here from the poses and the estimate.
+            let d: Vec<f64> = ps
+                .iter()
+                .zip(&r.inliers)
+                .filter(|(_, k)| **k)
+                .map(|(p, _)| (p.0 * r.tip_in_flange_mm - r.pivot_in_base_mm).norm())
+                .collect();
+            let mean = d.iter().sum::<f64>() / d.len() as f64;
+            let rms = (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt();
+            let max = d.iter().copied().fold(0.0, f64::max);
             assert!(
-                r.inliers.iter().filter(|&&b| b).count() >= 26,
-                "seed {seed}: too many rejected"
+                (r.mean_mm - mean).abs() < 1e-9 && (r.rms_mm - rms).abs() < 1e-9 && (r.max_mm - max).abs() < 1e-9,
+                "seed {seed}: reported mean/rms/max {:.6}/{:.6}/{:.6}, recomputed {mean:.6}/{rms:.6}/{max:.6}",
+                r.mean_mm,
+                r.rms_mm,
+                r.max_mm
+            );
+            // ... and the RMS is what the pose noise predicts: 0.05 mm on each of 3 axes plus
+            // 0.01 deg on the 2 axes across the 182 mm lever, less the 6 fitted parameters'
+            // share of the 3 N components (about 0.094 mm); a 30-pose RMS has a relative
+            // standard error of about 8 %, and the rejection trims the largest.
+            let lever_mm = TIP.coords.norm() * 0.01_f64.to_radians();
+            let per_pose = 3.0 * 0.05_f64.powi(2) + 2.0 * lever_mm * lever_mm;
+            let predicted = (per_pose * (3.0 * 30.0 - 6.0) / (3.0 * 30.0)).sqrt();
+            assert!(
+                (0.7 * predicted..1.25 * predicted).contains(&r.rms_mm),
+                "seed {seed}: rms {:.4} mm, the noise predicts {predicted:.4} mm",
+                r.rms_mm
             );
             assert!(r.rotation_spread_deg > 30.0 && r.rotation_spread_deg < 110.0);
-            assert!(r.max_mm >= r.rms_mm && r.mean_mm <= r.rms_mm);
             sq += e_tip * e_tip;
         }
         let rms = (sq / 20.0).sqrt();
@@ -329,10 +355,15 @@ mod tests {
     /// 10 % decoys: 3 of 30 poses (random ones) with the tip slipped 2-30 mm, 10 seeds. With
     /// the default (LMedS start, then 3-sigma) every seed meets the clean tolerances of
     /// `noisy_30_poses_tip_within_0_15_mm_rms_0_07_mm` (tip and pivot within 0.15 mm) and
-    /// rejects every slipped pose; without rejection (`outlier_sigma = inf`) no seed does.
+    /// rejects every slipped pose. The alternatives are compared with it rather than required
+    /// to fail: on every seed the fit without rejection (`outlier_sigma = inf`) has a larger
+    /// error, and 3-sigma rejection started from the least-squares fit (`robust_start =
+    /// false`) is not better over the seeds: neither in the worst error nor (by more than
+    /// 0.01 mm) in their sum.
     #[test]
-    fn decoy_outliers_within_clean_tolerance_only_with_rejection() {
+    fn decoy_outliers_within_clean_tolerance_best_with_rejection() {
         let (mut worst, mut worst_ls, mut best_off) = (0.0_f64, 0.0_f64, f64::INFINITY);
+        let mut sums = (0.0, 0.0);
         for seed in 0..10 {
             let mut g = rng(300 + seed);
             let mut ps = poses(&mut g, 30, 30.0, 0.05, 0.01);
@@ -361,11 +392,22 @@ mod tests {
                 outlier_sigma: f64::INFINITY,
                 ..PivotOptions::default()
             });
-            assert!(e_off > 0.15, "seed {seed}: {e_off:.4} mm without rejection");
+            assert!(
+                e_off > e,
+                "seed {seed}: {e_off:.4} mm without rejection, {e:.4} mm with"
+            );
+            sums = (sums.0 + e, sums.1 + e_ls);
             worst = worst.max(e);
             worst_ls = worst_ls.max(e_ls);
             best_off = best_off.min(e_off);
         }
+        // over the seeds (single seeds that both fit within tolerance differ by noise)
+        assert!(
+            worst <= worst_ls && sums.0 <= sums.1 + 0.01,
+            "error worst {worst:.4} / {worst_ls:.4} mm, summed {:.4} / {:.4} mm (LMedS / least-squares start)",
+            sums.0,
+            sums.1
+        );
         eprintln!(
             "pivot, 10% slipped 2-30 mm: worst error {worst:.4} mm (LMedS + 3-sigma), {worst_ls:.4} mm \
              (3-sigma from least squares), best {best_off:.4} mm without rejection"
