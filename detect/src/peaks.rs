@@ -151,10 +151,18 @@ mod tests {
         assert_eq!(set_bits(&bits), [3]);
     }
 
+    /// Each path against the scalar test of every pixel: the portable path (forced, whatever
+    /// the CPU) and the AVX2 path where the CPU has it, each called directly; the paths that ran
+    /// are printed.
     #[test]
     fn vector_path_matches_the_scalar_test_on_every_length() {
         // coarse levels make ties and plateaus common; NaN is never a maximum
         let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx2 = false;
+        let mut cases = 0;
         for n in [0usize, 1, 7, 8, 9, 63, 64, 65, 127, 128, 129, 130, 193, 638] {
             let mut row = || -> Vec<f32> {
                 (0..n + 2)
@@ -169,11 +177,31 @@ mod tests {
                     .collect()
             };
             let (up, mid, dn) = (row(), row(), row());
+            let want: Vec<usize> = (0..n).filter(|&i| is_local_max(&up, &mid, &dn, i)).collect();
+            let mut portable = vec![0u64; n.div_ceil(64)];
+            local_max_bits_portable(&up, &mid, &dn, 0, n, &mut portable);
+            assert_eq!(set_bits(&portable), want, "portable, n = {n}");
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                let mut bits = vec![0u64; n.div_ceil(64)];
+                // SAFETY: the CPU has AVX2 (checked above); the rows hold n + 2 values and
+                // `bits` n.div_ceil(64) clear words.
+                unsafe { local_max_bits_avx2(&up, &mid, &dn, n, &mut bits) };
+                assert_eq!(bits, portable, "AVX2, n = {n}");
+            }
+            // and the dispatching entry point, whichever path it takes here
             let mut bits = Vec::new();
             local_max_bits(&up, &mid, &dn, n, &mut bits);
-            assert_eq!(bits.len(), n.div_ceil(64));
-            let want: Vec<usize> = (0..n).filter(|&i| is_local_max(&up, &mid, &dn, i)).collect();
-            assert_eq!(set_bits(&bits), want, "n = {n}");
+            assert_eq!(bits, portable, "local_max_bits, n = {n}");
+            cases += 1;
         }
+        eprintln!(
+            "peaks: portable path checked in {cases} cases; AVX2 {}",
+            if avx2 {
+                "checked against it"
+            } else {
+                "not on this CPU"
+            }
+        );
     }
 }

@@ -356,8 +356,10 @@ mod tests {
     use super::*;
     use crate::filters::gaussian_kernel;
 
-    /// The AVX2 path (when the CPU has it) sums in the same order as the portable one: equal
-    /// bits for symmetric kernels of every unrolled radius and a general kernel, every row length.
+    /// Every path sums in the same order: the portable path (forced, whatever the CPU) against
+    /// the plain sum, and each vector path this CPU has (AVX2, AVX-512) against the portable
+    /// one, bit for bit, for symmetric kernels of every unrolled radius and a general kernel,
+    /// every row length. The paths that ran and those this CPU lacks are printed.
     #[test]
     fn vector_paths_agree_bit_for_bit() {
         let base: Vec<f32> = (0..600)
@@ -365,29 +367,62 @@ mod tests {
             .collect();
         let mut kernels: Vec<Vec<f32>> = (1..=9).map(|r| gaussian_kernel(r as f32 / 3.0 + 0.2)).collect();
         kernels.push(vec![0.1, -0.3, 0.9, 0.25, 0.05]);
+        // (name, available on this CPU, the flags that force it)
+        #[cfg(target_arch = "x86_64")]
+        let paths: Vec<(&str, bool, [bool; 2])> = vec![
+            ("AVX2", std::arch::is_x86_feature_detected!("avx2"), [true, false]),
+            ("AVX-512", simd_level() == Simd::Avx512, [true, true]),
+        ];
+        #[cfg(not(target_arch = "x86_64"))]
+        let paths: Vec<(&str, bool, [bool; 2])> = Vec::new();
+        let mut compared = vec![0usize; paths.len()];
         for k in &kernels {
             let offs: Vec<usize> = (0..k.len()).map(|j| j * 13).collect();
             for w in [1usize, 7, 8, 15, 16, 17, 31, 32, 33, 47, 48, 49, 250] {
-                let (mut a, mut b) = (vec![0.0f32; w], vec![0.0f32; w]);
                 let mut t = Taps::new(k);
-                t.apply(&base, &offs, &mut a);
                 #[cfg(target_arch = "x86_64")]
                 {
-                    // AVX-512 (when the CPU has it) against AVX2, then against the portable path
-                    t.avx512 = false;
-                    let mut c = vec![0.0f32; w];
-                    t.apply(&base, &offs, &mut c);
-                    assert_eq!(a, c, "kernel {k:?} width {w} (AVX-512 vs AVX2)");
-                    t.avx2 = false;
+                    (t.avx2, t.avx512) = (false, false);
                 }
-                t.apply(&base, &offs, &mut b);
-                assert_eq!(a, b, "kernel {k:?} width {w}");
-                // and against the plain sum
+                let mut portable = vec![0.0f32; w];
+                t.apply(&base, &offs, &mut portable);
                 for u in 0..w {
                     let want: f32 = offs.iter().zip(k.iter()).map(|(&o, &kj)| kj * base[o + u]).sum();
-                    assert!((a[u] - want).abs() < 1e-3, "{u}");
+                    assert!(
+                        (portable[u] - want).abs() < 1e-3,
+                        "portable, kernel {k:?} width {w}: {u}"
+                    );
+                }
+                #[cfg(target_arch = "x86_64")]
+                for (i, (name, available, [avx2, avx512])) in paths.iter().enumerate() {
+                    if !available {
+                        continue;
+                    }
+                    (t.avx2, t.avx512) = (*avx2, *avx512);
+                    let mut out = vec![0.0f32; w];
+                    t.apply(&base, &offs, &mut out);
+                    assert_eq!(out, portable, "kernel {k:?} width {w}: {name} vs portable");
+                    compared[i] += 1;
                 }
             }
+        }
+        let ran: Vec<String> = paths
+            .iter()
+            .zip(&compared)
+            .map(|((name, available, _), n)| {
+                if *available {
+                    format!("{name} ({n} cases)")
+                } else {
+                    format!("{name} not on this CPU")
+                }
+            })
+            .collect();
+        eprintln!(
+            "separable: portable path checked against the plain sum; against it: {}",
+            ran.join(", ")
+        );
+        for ((name, available, _), n) in paths.iter().zip(&compared) {
+            assert!(!available || *n > 0, "{name} available but never compared");
         }
     }
 }
