@@ -1,5 +1,6 @@
-//! Property tests: batch (rayon) results equal a serial loop's, and a subpixel shift of the
-//! rendered needle moves the estimate by the same amount.
+//! Property tests: batch (rayon) results equal a serial loop's on frames where the needle is
+//! found (near where it was drawn), and a subpixel shift of the rendered needle moves the
+//! estimate by the same amount.
 
 use image::GrayImage;
 use proptest::prelude::*;
@@ -61,7 +62,7 @@ fn s_opts() -> STipOptions {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 12, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
     #[test]
     fn s_parallel_equals_serial(seed in 0u64..1000, u in 150.0f64..330.0, v in 60.0f64..240.0, a in -12.0f64..12.0) {
@@ -71,6 +72,16 @@ proptest! {
         let batch = detect_batch_s(&refs, &opts);
         let mut sc = SScratch::default();
         let serial: Vec<_> = frames.iter().map(|f| detect_s_tip(f, &opts, &mut sc)).collect();
+        // equal results are only worth comparing where there is something: every drawn tip
+        // is found, within 3 px of where it was drawn
+        for (k, d) in serial.iter().enumerate() {
+            let d = d.as_ref();
+            let end = (u + 7.0 * k as f64, v);
+            prop_assert!(
+                d.is_some_and(|d| (d.u - end.0).hypot(d.v - end.1) < 3.0),
+                "frame {}: {:?} for the tip drawn at {:?}", k, d, end
+            );
+        }
         prop_assert_eq!(batch, serial);
     }
 
@@ -82,6 +93,14 @@ proptest! {
         let batch = detect_batch_t(&refs, &opts);
         let mut sc = TScratch::default();
         let serial: Vec<_> = frames.iter().map(|f| detect_t_spots(f, &opts, &mut sc)).collect();
+        // every drawn spot is found first, within 3 px of where it was drawn
+        for (k, d) in serial.iter().enumerate() {
+            let c = (u, v + 2.0 * k as f64);
+            prop_assert!(
+                d.first().is_some_and(|d| (d.u - c.0).hypot(d.v - c.1) < 3.0),
+                "frame {}: {:?} for the spot drawn at {:?}", k, d.first(), c
+            );
+        }
         prop_assert_eq!(batch, serial);
     }
 
