@@ -32,8 +32,8 @@ pub use options::{
     Sweep,
 };
 pub use render::{
-    render_s_frame, render_t_frame, Decoy, Ellipse, FrameSpec, PlaneNeedle, RenderOptions, RenderedFrame,
-    TissueMap,
+    render_s_frame, render_t_frame, Decoy, ElevationProfile, Ellipse, FrameSpec, PlaneNeedle, RenderOptions,
+    RenderedFrame, TissueMap,
 };
 pub use scene::{derive_seed, Scene};
 pub use session::{simulate_session, SimReport, StageReport};

@@ -29,6 +29,29 @@ use crate::options::{ConvexPlane, LinearPlane};
 pub use decoys::Decoy;
 pub use tissue::{Ellipse, TissueMap};
 
+/// Shape of the elevation beam's sensitivity across the image plane.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum ElevationProfile {
+    /// Gaussian of standard deviation [`RenderOptions::elevation_sigma_mm`] (the default).
+    #[default]
+    Gaussian,
+    /// `sinc^2`, the focal profile of an unapodised aperture, with the full width at half
+    /// maximum of that Gaussian (2.355 sigma): first zeros at +-2.66 sigma, first side lobes
+    /// (-13.3 dB) at +-3.8 sigma. A beam the Gaussian model of the calibration's
+    /// elevation correction does not describe.
+    SincSquared,
+}
+
+impl ElevationProfile {
+    fn is_gaussian(&self) -> bool {
+        *self == ElevationProfile::Gaussian
+    }
+}
+
+/// `sinc^2(x)` (with `sinc(x) = sin(pi x) / (pi x)`) at `x = 0.4429` is one half: the width
+/// scale of [`ElevationProfile::SincSquared`] is `FWHM / (2 * 0.4429)`.
+const SINC2_HALF_MAX_X: f64 = 0.442_946_470_689_452_3;
+
 /// Physical and display parameters of the B-mode renderer.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RenderOptions {
@@ -43,6 +66,10 @@ pub struct RenderOptions {
     pub wavelength_mm: f64,
     /// Elevation beam profile: standard deviation of the Gaussian sensitivity across the plane, mm. Default 1.0.
     pub elevation_sigma_mm: f64,
+    /// Shape of the elevation beam (its width set by `elevation_sigma_mm`). Default Gaussian
+    /// (left out of serialised options when Gaussian).
+    #[serde(default, skip_serializing_if = "ElevationProfile::is_gaussian")]
+    pub elevation_profile: ElevationProfile,
     /// Round-trip attenuation, dB per mm of depth. Default 0.65 (0.5 dB/cm/MHz at 6.5 MHz).
     pub attenuation_db_per_mm: f64,
     /// Time-gain compensation, dB per mm of depth (slightly under the attenuation). Default 0.60.
@@ -84,6 +111,7 @@ impl Default for RenderOptions {
             focus_depth_mm: 30.0,
             wavelength_mm: 0.24,
             elevation_sigma_mm: 1.0,
+            elevation_profile: ElevationProfile::Gaussian,
             attenuation_db_per_mm: 0.65,
             tgc_db_per_mm: 0.60,
             noise_floor_db: -52.0,
@@ -106,7 +134,32 @@ impl RenderOptions {
     /// Relative elevation sensitivity at `elevation_mm` off the plane (1 in plane).
     pub fn elevation_weight(&self, elevation_mm: f64) -> f64 {
         let s = self.elevation_sigma_mm.max(1e-6);
-        (-0.5 * (elevation_mm / s).powi(2)).exp()
+        match self.elevation_profile {
+            ElevationProfile::Gaussian => (-0.5 * (elevation_mm / s).powi(2)).exp(),
+            ElevationProfile::SincSquared => {
+                let x = std::f64::consts::PI * elevation_mm / self.sinc2_scale_mm();
+                if x.abs() < 1e-9 {
+                    1.0
+                } else {
+                    (x.sin() / x).powi(2)
+                }
+            }
+        }
+    }
+
+    /// Elevation (mm, either side) beyond which the beam's sensitivity is neglected: 4 sigma
+    /// (Gaussian), the third zero (`sinc^2`, two side lobes included).
+    pub fn elevation_extent_mm(&self) -> f64 {
+        match self.elevation_profile {
+            ElevationProfile::Gaussian => 4.0 * self.elevation_sigma_mm,
+            ElevationProfile::SincSquared => 3.0 * self.sinc2_scale_mm(),
+        }
+    }
+
+    /// The first zero of the `sinc^2` profile, mm.
+    fn sinc2_scale_mm(&self) -> f64 {
+        let fwhm = 2.0 * (2.0 * std::f64::consts::LN_2).sqrt() * self.elevation_sigma_mm.max(1e-6);
+        fwhm / (2.0 * SINC2_HALF_MAX_X)
     }
 }
 

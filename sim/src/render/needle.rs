@@ -158,7 +158,7 @@ pub(crate) fn render_needle(
 ) {
     let radius = 0.5 * n.diameter_mm.max(0.0);
     let d = n.direction.into_inner();
-    let z_max = 4.0 * opts.elevation_sigma_mm + radius;
+    let z_max = opts.elevation_extent_mm() + radius;
     let step = levels.step_mm.max(1e-3);
     let density = levels.line_density(opts.needle_echo_db + gain_db);
     let kps = k_per_sample(grid, opts);
