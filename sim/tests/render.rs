@@ -66,6 +66,53 @@ fn along_wall(img: &GrayImage, n: &PlaneNeedle, from_px: f64, to_px: f64) -> f64
     s / k
 }
 
+/// Where the wall echo ends, in pixels along the needle from the label `l` (positive: behind
+/// it, toward the shaft), found in the image alone: the wall profile (as [`along_wall`],
+/// half a diameter above the axis through `l`), as linear amplitude (the log compression of
+/// `opts` undone) and smoothed over 5 px, crosses halfway between its shaft level (10-80 px
+/// behind) and its level beyond (15-80 px beyond); the crossing nearest the label.
+fn wall_end_px(img: &GrayImage, opts: &RenderOptions, n: &PlaneNeedle, l: [f64; 2]) -> f64 {
+    let d = n.direction;
+    let raw = |t: f64| {
+        let (u, v) = (l[0] - d.x * t, l[1] - 0.5 * n.diameter_mm / 0.1 - d.y * t);
+        let (g, _, _) = max_box(
+            img,
+            u.round() as i64,
+            u.round() as i64,
+            v.round() as i64 - 2,
+            v.round() as i64 + 2,
+        );
+        10f64.powf(g / 255.0 * opts.dynamic_range_db / 20.0)
+    };
+    let at = |t: f64| (-2..=2).map(|k| raw(t + f64::from(k))).sum::<f64>() / 5.0;
+    let level =
+        |from: i32, to: i32| (from..=to).map(|t| raw(f64::from(t))).sum::<f64>() / f64::from(to - from + 1);
+    let half = 0.5 * (level(10, 80) + level(-80, -15));
+    (-30..30)
+        .filter(|&t| (at(f64::from(t)) - half) * (at(f64::from(t + 1)) - half) <= 0.0)
+        .map(|t| {
+            let (a, b) = (at(f64::from(t)), at(f64::from(t + 1)));
+            f64::from(t) + if a == b { 0.5 } else { (half - a) / (b - a) }
+        })
+        .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+        .unwrap_or(f64::INFINITY)
+}
+
+/// The brightest pixel (of 3x3 means, against the speckle) within `r` px of `c`.
+fn brightest_mean3(img: &GrayImage, c: [f64; 2], r: i64) -> [f64; 2] {
+    let (u0, v0) = (c[0].round() as i64, c[1].round() as i64);
+    let mut best = (f64::NEG_INFINITY, [0.0, 0.0]);
+    for v in v0 - r..=v0 + r {
+        for u in u0 - r..=u0 + r {
+            let g = mean_box(img, u - 1, u + 1, v - 1, v + 1);
+            if g > best.0 {
+                best = (g, [u as f64, v as f64]);
+            }
+        }
+    }
+    best.1
+}
+
 #[test]
 fn s_needle_is_bright_behind_the_label_and_drops_beyond_the_tip() {
     let plane = LinearPlane::default();
@@ -81,7 +128,11 @@ fn s_needle_is_bright_behind_the_label_and_drops_beyond_the_tip() {
         let n = s_needle(tip, 0.0, tilt);
         let f = render_s_frame(&plane, &opts, &FrameSpec::with_needle(Some(n)), 40 + i as u64);
         let l = f.axis_px.expect("visible");
-        assert!((l[0] - tip[0]).abs() < 1e-9 && (l[1] - tip[1]).abs() < 1e-9);
+        // the image shows the tip at the label: the wall echo ends there (the lateral PSF,
+        // sigma 4 px, blurs the end symmetrically)
+        let end = wall_end_px(&f.image, &opts, &n, l);
+        eprintln!("S tilt {tilt} deg: the wall echo ends {end:+.2} px from the label");
+        assert!(end.abs() < 2.0, "wall echo ends {end:.2} px from the label");
         let shaft = along_wall(&f.image, &n, 10.0, 80.0);
         let beyond = along_wall(&f.image, &n, -80.0, -15.0);
         let background = mean_box(&f.image, 0, 799, 20, 60);
@@ -151,16 +202,32 @@ fn t_cross_section_is_a_bright_spot_at_the_label_with_a_comet_tail() {
         let n = PlaneNeedle::from_pixel(tip, 0.0, d, plane.spacing_mm, 1.27);
         let f = render_t_frame(&plane, &opts, &FrameSpec::with_needle(Some(n)), 90 + i as u64);
         let l = f.axis_px.expect("visible");
-        assert!((l[0] - tip[0]).abs() < 1e-9 && (l[1] - tip[1]).abs() < 1e-9);
-        let (g, u, v) = max_box(
-            &f.image,
-            tip[0] as i64 - 12,
-            tip[0] as i64 + 12,
-            tip[1] as i64 - 12,
-            tip[1] as i64 + 12,
+        // The spot's peak is the near wall's echo: the label (the axis crossing) moved toward
+        // the apex by the needle's radius, and toward the shaft by the elevation beam's mean
+        // offset, sqrt(2/pi) sigma (d_x, d_y) / d_z, as only the shaft behind the tip echoes.
+        let c = brightest_mean3(&f.image, l, 12);
+        let [sx, sy] = plane.spacing_mm;
+        let radial = [(l[0] - plane.apex_px[0]) * sx, (l[1] - plane.apex_px[1]) * sy];
+        let rn = radial[0].hypot(radial[1]);
+        let k_mm = (2.0 / std::f64::consts::PI).sqrt() * opts.elevation_sigma_mm;
+        let wall_mm = 0.5 * 1.27;
+        let want = [
+            l[0] - (wall_mm * radial[0] / rn + k_mm * d.x / d.z) / sx,
+            l[1] - (wall_mm * radial[1] / rn + k_mm * d.y / d.z) / sy,
+        ];
+        let off = (c[0] - want[0]).hypot(c[1] - want[1]);
+        eprintln!("T direction {d:?}: the spot's peak {off:.2} px from the predicted echo");
+        assert!(
+            off < 1.0,
+            "spot peak {c:.2?}, {off:.2} px from the predicted echo {want:.2?} (label {l:?})"
         );
-        let dist = ((u as f64 - tip[0]).powi(2) + (v as f64 - tip[1]).powi(2)).sqrt();
-        assert!(dist < 9.0, "brightest pixel {dist} px from the label");
+        let (g, _, _) = max_box(
+            &f.image,
+            l[0] as i64 - 12,
+            l[0] as i64 + 12,
+            l[1] as i64 - 12,
+            l[1] as i64 + 12,
+        );
         let background = mean_box(&f.image, 280, 360, 400, 440);
         assert!(g > background + 100.0, "spot {g} background {background}");
         let near = mean_box(
@@ -246,7 +313,14 @@ fn hard_cases_change_the_picture_as_documented() {
         },
         3,
     );
-    assert_eq!(low.axis_px, clean.axis_px);
+    // the dimmer needle's echo still ends at its label
+    let l = low.axis_px.expect("a dim needle is labelled");
+    let end = wall_end_px(&low.image, &opts, &n, l);
+    eprintln!("S low contrast: the wall echo ends {end:+.2} px from the label");
+    assert!(
+        end.abs() < 3.0,
+        "low contrast: wall echo ends {end:.2} px from the label"
+    );
     let (bc, bl) = (
         along_wall(&clean.image, &n, 10.0, 80.0),
         along_wall(&low.image, &n, 10.0, 80.0),
