@@ -1,15 +1,20 @@
 //! Nothing lost: `truscal calibrate` killed (SIGKILL, SIGINT) at several points of a run on a
 //! rendered session leaves the output folder with either the complete previous output or no
 //! calibration.json, never a partial file, and no stray files that look like outputs; a rerun
-//! into a non-empty output folder is refused unless --force.
+//! into a non-empty output folder is refused unless --force, before any work.
+//!
+//! The points are events of the run, not delays: the run prints each step as it begins
+//! (`--log-steps`), and the signal follows that line (or the next change of the output folder
+//! after it). A signal that arrives after the run ended (possible only at the short last steps)
+//! is tried again, up to 5 times; every point must hit a running calibrate.
 
 mod reliability_common;
 
+use std::io::{BufRead, BufReader};
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
-use std::time::{Duration, Instant};
 
 use reliability_common::{calibrate, calibrate_cmd, read_json, render_session};
 use truscal_pipeline::tracks::Tracks;
@@ -110,14 +115,15 @@ enum Sig {
     Int,
 }
 
-/// When to send the signal.
+/// When to send the signal: on an event of the run, never after a delay (a loaded machine
+/// moves every delay, not the order of events). The run prints its steps (`--log-steps`).
 #[derive(Debug, Clone, Copy)]
 enum When {
-    /// This long after the start.
-    After(Duration),
-    /// As soon as the output folder changed this many times (a file created, renamed or
-    /// rewritten): inside the writing of the outputs.
-    Changes(usize),
+    /// As soon as the run prints this line on stderr.
+    Step(&'static str),
+    /// After that line, as soon as the output folder changes (a temporary file appears, or
+    /// one is renamed over an output): inside that step's write.
+    StepThenChange(&'static str),
 }
 
 /// (name, length, modification time) of every entry of `dir`.
@@ -140,38 +146,39 @@ fn snapshot(dir: &Path) -> Vec<(String, u64, Option<std::time::SystemTime>)> {
     v
 }
 
-/// Starts `truscal calibrate`, sends `sig` at `when` if it still runs; returns whether it was
-/// still running when signalled.
+/// Starts `truscal calibrate --log-steps`, waits for `when` and sends `sig` if the run still
+/// runs then; returns whether it did (false: the run ended first, or never printed the step).
 fn interrupted_run(out: &Path, extra: &[&str], sig: Sig, when: When) -> bool {
-    let mut last = snapshot(out);
-    let mut child = calibrate_cmd(session(), out, extra, &[])
+    let mut args = vec!["--log-steps"];
+    args.extend_from_slice(extra);
+    let mut child = calibrate_cmd(session(), out, &args, &[])
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(Stdio::piped())
         .spawn()
         .expect("spawn");
-    let started = Instant::now();
-    let mut changes = 0;
-    loop {
-        if child.try_wait().expect("try_wait").is_some() {
-            break;
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let stderr = child.stderr.take().expect("stderr");
+    let reader = std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            // the receiver may be gone once the step was seen: keep draining the pipe
+            let _ = tx.send(line);
         }
-        match when {
-            When::After(d) if started.elapsed() >= d => break,
-            When::After(_) => std::thread::sleep(Duration::from_millis(2)),
-            When::Changes(k) => {
-                std::thread::sleep(Duration::from_millis(1));
-                let now = snapshot(out);
-                if now != last {
-                    changes += 1;
-                    last = now;
-                    if changes >= k {
-                        break;
-                    }
-                }
+    });
+    let step = match when {
+        When::Step(s) | When::StepThenChange(s) => s,
+    };
+    let want = format!("step: {step}");
+    // every line until the step (or the end of stderr: the run ended without it)
+    let seen = rx.iter().any(|line| line.starts_with(&want));
+    if seen {
+        if let When::StepThenChange(_) = when {
+            let last = snapshot(out);
+            while snapshot(out) == last && child.try_wait().expect("try_wait").is_none() {
+                std::thread::yield_now();
             }
         }
     }
-    let running = child.try_wait().expect("try_wait").is_none();
+    let running = seen && child.try_wait().expect("try_wait").is_none();
     if running {
         match sig {
             Sig::Kill => child.kill().expect("kill"),
@@ -185,6 +192,8 @@ fn interrupted_run(out: &Path, extra: &[&str], sig: Sig, when: When) -> bool {
         }
     }
     let status = child.wait().expect("wait");
+    drop(rx);
+    reader.join().expect("stderr reader");
     if running {
         let ok = match sig {
             Sig::Kill => status.signal() == Some(9),
@@ -192,25 +201,45 @@ fn interrupted_run(out: &Path, extra: &[&str], sig: Sig, when: When) -> bool {
             Sig::Int => status.signal() == Some(2) || status.code() == Some(130) || status.success(),
         };
         assert!(ok, "{sig:?} at {when:?}: {status:?}");
+    } else {
+        assert!(
+            status.success(),
+            "{sig:?} at {when:?}: the run failed by itself: {status:?}"
+        );
     }
     running
 }
 
-const fn ms(n: u64) -> When {
-    When::After(Duration::from_millis(n))
+/// Attempts per point: a signal can only miss when the run ends between printing its step and
+/// the signal's arrival (the last steps are short); such a point is tried again.
+const ATTEMPTS: usize = 5;
+
+/// Runs `interrupted_run` at `when` until the signal hits a running calibrate, checking the
+/// folder after each attempt with `check`; fails when no attempt hits.
+fn hit(out: &Path, extra: &[&str], sig: Sig, when: When, check: &mut dyn FnMut(&str)) {
+    for attempt in 1..=ATTEMPTS {
+        let hit = interrupted_run(out, extra, sig, when);
+        check(&format!("{sig:?} at {when:?}, attempt {attempt}"));
+        if hit {
+            eprintln!("{sig:?} at {when:?}: hit a running calibrate at attempt {attempt}");
+            return;
+        }
+    }
+    panic!("{sig:?} at {when:?}: the run ended before the signal in {ATTEMPTS} attempts");
 }
 
-/// During loading and detection, then while the outputs are being written.
-const POINTS: [(Sig, When); 9] = [
-    (Sig::Kill, ms(0)),
-    (Sig::Int, ms(30)),
-    (Sig::Kill, ms(200)),
-    (Sig::Int, ms(600)),
-    (Sig::Kill, ms(1200)),
-    (Sig::Kill, When::Changes(1)),
-    (Sig::Int, When::Changes(1)),
-    (Sig::Kill, When::Changes(2)),
-    (Sig::Int, When::Changes(3)),
+/// During loading and detection, then during the calibration and while the outputs are written.
+const POINTS: [(Sig, When); 10] = [
+    (Sig::Kill, When::Step("load")),
+    (Sig::Int, When::Step("detect")),
+    (Sig::Kill, When::Step("frame 1/")),
+    (Sig::Int, When::Step("frame 20/")),
+    (Sig::Kill, When::Step("calibrate")),
+    (Sig::Kill, When::Step("write tracks.csv")),
+    (Sig::Int, When::StepThenChange("write tracks.csv")),
+    (Sig::Kill, When::StepThenChange("write calibration.json")),
+    (Sig::Int, When::Step("write calibration.json")),
+    (Sig::Kill, When::StepThenChange("write report.html")),
 ];
 
 /// Killed while re-running into a folder with a complete earlier output (--force): the folder
@@ -220,9 +249,7 @@ const POINTS: [(Sig, When); 9] = [
 fn killed_rerun_keeps_the_previous_output_complete() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let out = tmp.path().join("out");
-    let t0 = Instant::now();
     let o = calibrate(session(), &out, &[], &[]);
-    let full_run = t0.elapsed();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let all = complete_outputs();
     assert_eq!(names(&out), all, "outputs of a complete run");
@@ -230,25 +257,16 @@ fn killed_rerun_keeps_the_previous_output_complete() {
         .iter()
         .map(|n| std::fs::read(out.join(n)).expect("output"))
         .collect();
-    let mut hit = 0;
-    for (sig, when) in POINTS {
-        let what = format!("{sig:?} at {when:?} (full run {full_run:?})");
-        hit += usize::from(interrupted_run(&out, &["--force"], sig, when));
-        check_folder(&out, &what);
+    let mut check = |what: &str| {
+        check_folder(&out, what);
         for (name, old) in all.iter().zip(&before) {
             let now = std::fs::read(out.join(name)).unwrap_or_else(|_| panic!("{what}: {name} lost"));
             assert!(now == *old, "{what}: {name} changed");
         }
+    };
+    for (sig, when) in POINTS {
+        hit(&out, &["--force"], sig, when, &mut check);
     }
-    eprintln!(
-        "rerun: {hit} of {} signals hit a running calibrate (full run {full_run:?})",
-        POINTS.len()
-    );
-    assert!(
-        hit >= 5,
-        "only {hit} of {} signals hit a running calibrate (full run {full_run:?})",
-        POINTS.len()
-    );
     let o = calibrate(session(), &out, &["--force"], &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(names(&out), all, "stray files left");
@@ -260,42 +278,35 @@ fn killed_rerun_keeps_the_previous_output_complete() {
 #[test]
 fn killed_first_run_leaves_no_partial_output() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let mut hit = 0;
     for (i, (sig, when)) in POINTS.into_iter().enumerate() {
         let out = tmp.path().join(format!("out{i}"));
-        let what = format!("{sig:?} at {when:?}");
-        hit += usize::from(interrupted_run(&out, &[], sig, when));
-        check_folder(&out, &what);
-        if i == 0 {
-            // Rerun without --force: allowed when no output was written (stale temporary files
-            // of the killed writer do not count and are removed).
+        let mut check = |what: &str| {
+            check_folder(&out, what);
+            // Rerun without --force: allowed when no output was written (stale temporary
+            // files of the killed writer do not count and are removed).
             let visible = names(&out).iter().any(|n| !is_temp(n));
-            let o = calibrate(session(), &out, &[], &[]);
-            assert_eq!(
-                o.status.success(),
-                !visible,
-                "{what}: {}",
-                String::from_utf8_lossy(&o.stderr)
-            );
-            if o.status.success() {
-                read_json(&out);
-                assert!(
-                    names(&out).iter().all(|n| !is_temp(n)),
-                    "{what}: {:?}",
-                    names(&out)
+            if i == 0 {
+                let o = calibrate(session(), &out, &[], &[]);
+                assert_eq!(
+                    o.status.success(),
+                    !visible,
+                    "{what}: {}",
+                    String::from_utf8_lossy(&o.stderr)
                 );
+                if o.status.success() {
+                    read_json(&out);
+                    assert!(
+                        names(&out).iter().all(|n| !is_temp(n)),
+                        "{what}: {:?}",
+                        names(&out)
+                    );
+                }
             }
-        }
+            // the next attempt starts from an empty folder again
+            let _ = std::fs::remove_dir_all(&out);
+        };
+        hit(&out, &[], sig, when, &mut check);
     }
-    eprintln!(
-        "first run: {hit} of {} signals hit a running calibrate",
-        POINTS.len()
-    );
-    assert!(
-        hit >= 5,
-        "only {hit} of {} signals hit a running calibrate",
-        POINTS.len()
-    );
 }
 
 /// A rerun into a folder holding outputs is refused before any work unless --force, and leaves
@@ -313,9 +324,7 @@ fn rerun_into_non_empty_folder_needs_force() {
     assert!(!out.join(&stale).exists(), "stale temporary file kept");
     let before = std::fs::read(out.join("calibration.json")).expect("json");
 
-    let t0 = Instant::now();
-    let o = calibrate(session(), &out, &[], &[]);
-    let refused_in = t0.elapsed();
+    let o = calibrate(session(), &out, &["--log-steps"], &[]);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     assert!(
@@ -323,10 +332,9 @@ fn rerun_into_non_empty_folder_needs_force() {
         "{stderr}"
     );
     assert!(std::fs::read(out.join("calibration.json")).expect("json") == before);
-    assert!(
-        refused_in < Duration::from_secs(1),
-        "refused only after {refused_in:?} (before detection?)"
-    );
+    // refused before any work: the run loaded the session and went no further
+    let steps: Vec<&str> = stderr.lines().filter(|l| l.starts_with("step: ")).collect();
+    assert_eq!(steps, ["step: load"], "refused after these steps:\n{stderr}");
 
     // A folder with any other file is not empty either.
     let other = tmp.path().join("other");

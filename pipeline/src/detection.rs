@@ -29,6 +29,9 @@ pub trait Progress: Sync {
     fn tick(&self);
     /// All finished.
     fn finish(&self);
+    /// A step of a run begins: `name` is one of `load`, `detect`, `calibrate` or
+    /// `write <file>` (see [`crate::run::run_calibration`]). Nothing by default.
+    fn step(&self, _name: &str) {}
 }
 
 /// Reports nothing.

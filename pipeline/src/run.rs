@@ -98,12 +98,17 @@ pub fn plane_sizes(session: &Session) -> BTreeMap<Plane, (u32, u32)> {
 /// Loads `session_dir`, gets its tracks, calibrates, and writes `calibration.json`,
 /// `tracks.csv` and `report.html` into `out_dir` (each file through a temporary file and a rename; nothing is
 /// written when the calibration fails).
+///
+/// `progress` hears each step as it begins ([`Progress::step`]): `load` (the session, then
+/// the output folder is checked), `detect` (only when detecting; its frames tick),
+/// `calibrate`, then `write tracks.csv`, `write calibration.json`, `write report.html`.
 pub fn run_calibration(
     session_dir: &Path,
     out_dir: &Path,
     opts: &RunOptions,
     progress: &dyn Progress,
 ) -> Result<RunOutput, RunError> {
+    progress.step("load");
     let session = load_session(session_dir)?;
     // Refuse an existing output folder before any long work.
     let out = OutputDir::prepare(out_dir, opts.force)?;
@@ -117,6 +122,7 @@ pub fn run_calibration(
             tracks
         }
         TrackSource::Detect => {
+            progress.step("detect");
             let jobs = session_jobs(&session, None);
             let opts = DetectOptions::for_session(&session.config);
             let (tracks, w, stats) = detect_session_jobs(&session, &jobs, &opts, progress);
@@ -133,7 +139,7 @@ pub fn run_calibration(
     {
         cal_opts.elevation = ElevationBeam::Off;
     }
-    finish(session, tracks, warnings, detect_stats, &out, &cal_opts)
+    finish(session, tracks, warnings, detect_stats, &out, &cal_opts, progress)
 }
 
 /// Calibrates a loaded session from `tracks` and writes the outputs into `out` (see
@@ -145,7 +151,9 @@ fn finish(
     detect_stats: Option<DetectStats>,
     out: &OutputDir,
     opts: &CalibrateOptions,
+    progress: &dyn Progress,
 ) -> Result<RunOutput, RunError> {
+    progress.step("calibrate");
     let run = calibrate(&session, &tracks, opts)?;
     warnings.extend(run.warnings.iter().cloned());
     let truth = match session.truth_path() {
@@ -164,10 +172,10 @@ fn finish(
     }
     json.extra
         .insert("warnings".into(), serde_json::json!(warnings.len()));
-    let written = vec![
-        out.write("tracks.csv", tracks.to_csv().as_bytes())?,
-        out.write_json("calibration.json", &json)?,
-    ];
+    progress.step("write tracks.csv");
+    let mut written = vec![out.write("tracks.csv", tracks.to_csv().as_bytes())?];
+    progress.step("write calibration.json");
+    written.push(out.write_json("calibration.json", &json)?);
     let mut result = RunOutput {
         session,
         tracks,
@@ -177,6 +185,7 @@ fn finish(
         written,
         detect_stats,
     };
+    progress.step("write report.html");
     let html = render_report(&result, &ReportOptions::default())?;
     result.written.push(out.write("report.html", html.as_bytes())?);
     Ok(result)

@@ -58,6 +58,11 @@ pub struct Args {
     /// Print only errors and the final line.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Print each step of a run on stderr as it begins, one line each, for scripts that follow
+    /// a run: `step: load`, `step: detect` (then `step: frame K/N` per frame detected),
+    /// `step: calibrate`, `step: write FILE` (tracks.csv, calibration.json, report.html).
+    #[arg(long)]
+    pub log_steps: bool,
 }
 
 /// The session folders named by `paths`: each path that holds a session.toml, else its
@@ -127,7 +132,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         } else {
             args.out.join(session_name(session))
         };
-        let bar = Bar::new("detecting", args.quiet);
+        let bar = Bar::new("detecting", args.quiet).with_steps(args.log_steps);
         match run_calibration(session, &out_dir, &opts, &bar) {
             Ok(out) => {
                 if !args.quiet {

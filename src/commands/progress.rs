@@ -1,13 +1,18 @@
 //! A terminal progress bar with frames/s for the pipeline's long work.
 
 use std::io::IsTerminal;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use truscal_pipeline::detection::Progress;
 
-/// An indicatif bar; hidden when stderr is not a terminal or when quiet.
+/// An indicatif bar; hidden when stderr is not a terminal or when quiet. Optionally also
+/// prints each step and finished frame as a plain `step: ...` line on stderr.
 pub struct Bar {
     bar: ProgressBar,
+    steps: bool,
+    total: AtomicUsize,
+    done: AtomicUsize,
 }
 
 impl Bar {
@@ -23,7 +28,18 @@ impl Bar {
                 .progress_chars("=> ");
         bar.set_style(style);
         bar.set_prefix(what.to_string());
-        Self { bar }
+        Self {
+            bar,
+            steps: false,
+            total: AtomicUsize::new(0),
+            done: AtomicUsize::new(0),
+        }
+    }
+
+    /// The bar that also prints `step: NAME` as each step begins and `step: frame K/N` as
+    /// each frame finishes, on stderr (whether a terminal or not).
+    pub fn with_steps(self, steps: bool) -> Self {
+        Self { steps, ..self }
     }
 }
 
@@ -31,11 +47,22 @@ impl Progress for Bar {
     fn start(&self, total: usize) {
         self.bar.set_length(total as u64);
         self.bar.set_position(0);
+        self.total.store(total, Ordering::Relaxed);
+        self.done.store(0, Ordering::Relaxed);
     }
     fn tick(&self) {
         self.bar.inc(1);
+        if self.steps {
+            let k = self.done.fetch_add(1, Ordering::Relaxed) + 1;
+            eprintln!("step: frame {k}/{}", self.total.load(Ordering::Relaxed));
+        }
     }
     fn finish(&self) {
         self.bar.finish_and_clear();
+    }
+    fn step(&self, name: &str) {
+        if self.steps {
+            eprintln!("step: {name}");
+        }
     }
 }
