@@ -1,21 +1,28 @@
 //! End to end without images: a simulated session's true labels in, calibration.json out,
-//! every parameter within tolerance of the simulator's truth.
+//! every parameter within tolerance of the simulator's truth, and the system error within
+//! tolerance as reported and against the truth.
+
+mod truth_common;
 
 use std::process::Command;
 
+use nalgebra::Vector3;
 use truscal_geometry::calibration::{Calibration, CalibrationJson};
+use truscal_geometry::Plane;
 use truscal_pipeline::calibrate::CalibrateOptions;
 use truscal_pipeline::detection::NoProgress;
 use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
+use truscal_pipeline::truth::load_truth;
 use truscal_sim::SimOptions;
 
-fn simulate(seed: u64, dir: &std::path::Path) {
+fn simulate(seed: u64, dir: &std::path::Path) -> SimOptions {
     let opts = SimOptions {
         seed,
         write_images: false,
         ..SimOptions::default()
     };
     truscal_sim::simulate_session(&opts, dir).expect("simulate");
+    opts
 }
 
 fn label_opts() -> RunOptions {
@@ -32,7 +39,7 @@ fn labels_calibration_recovers_truth() {
     for seed in [11, 12] {
         let tmp = tempfile::tempdir().expect("tempdir");
         let session = tmp.path().join("session");
-        simulate(seed, &session);
+        let sim = simulate(seed, &session);
         let out = run_calibration(&session, &tmp.path().join("out"), &label_opts(), &NoProgress)
             .expect("calibrate");
         let t = out.truth.as_ref().expect("truth.json is compared");
@@ -51,7 +58,11 @@ fn labels_calibration_recovers_truth() {
             "seed {seed}: needle at 55 mm {:.3} mm",
             t.needle_at_55_mm
         );
-        for (plane, p) in &t.planes {
+        for plane in Plane::ALL {
+            let p = t
+                .planes
+                .get(&plane)
+                .unwrap_or_else(|| panic!("seed {seed}: no {plane} plane"));
             assert!(
                 p.fov_max_mm < 0.25,
                 "seed {seed}: {plane} FOV error {:.3} mm (tolerance 0.25)",
@@ -65,8 +76,24 @@ fn labels_calibration_recovers_truth() {
             "seed {seed}: v_p {:.3} deg",
             t.probe_direction_in_s_plane_deg
         );
+        // Of n, the circle fit sees only the plane of its points: the estimated T plane. So
+        // n is that plane's normal (to 0.01 deg), as far from the true T normal as the T
+        // plane's orientation error allows (itself under 0.3 deg), and its error against the
+        // true n is the true axis' tilt from the T normal, to within that distance.
+        let truth = load_truth(&session.join("truth.json")).expect("truth.json");
+        let cal = &out.run.calibration;
+        let normal = |c: &Calibration| c.planes[&Plane::T].image_to_flange.0.rotation * Vector3::z();
+        let n = cal.probe.rotation_axis.into_inner();
+        let off_normal = |v: Vector3<f64>| n.angle(&v).min(n.angle(&-v)).to_degrees();
+        let (own, true_normal) = (off_normal(normal(cal)), off_normal(normal(&truth)));
+        assert!(own < 0.01, "seed {seed}: n {own:.4} deg off its T plane's normal");
+        let t_rotation = t.planes[&Plane::T].rotation_deg;
         assert!(
-            t.rotation_axis_deg < t.true_axis_tilt_from_t_normal_deg + 0.3,
+            true_normal <= t_rotation + 1e-6 && t_rotation < 0.3,
+            "seed {seed}: n {true_normal:.3} deg off the true T normal, the T plane {t_rotation:.3} deg off"
+        );
+        assert!(
+            (t.rotation_axis_deg - t.true_axis_tilt_from_t_normal_deg).abs() <= true_normal + 1e-6,
             "seed {seed}: n {:.3} deg off, the true axis {:.3} deg off the T normal",
             t.rotation_axis_deg,
             t.true_axis_tilt_from_t_normal_deg
@@ -81,6 +108,17 @@ fn labels_calibration_recovers_truth() {
         assert!(
             sys.mae_mm < 0.3,
             "seed {seed}: system error MAE {:.3} mm (tolerance 0.3)",
+            sys.mae_mm
+        );
+        let vs = truth_common::validation_against_truth(&sim, &out.session, &out.run);
+        assert_eq!(vs.len(), sys.n);
+        let (image, needle) = (truth_common::image_mae_mm(&vs), truth_common::needle_mae_mm(&vs));
+        assert!(
+            image < 0.3 && needle < 0.3,
+            "seed {seed}: system error against the truth: image side {image:.3} mm, needle side {needle:.3} mm"
+        );
+        eprintln!(
+            "seed {seed}: system MAE {:.3} mm; against the truth: image side {image:.3} mm, needle side {needle:.3} mm",
             sys.mae_mm
         );
 
@@ -131,7 +169,8 @@ fn unknown_spacing_is_estimated() {
     };
     let out = run_calibration(&session, &tmp.path().join("out"), &opts, &NoProgress).expect("calibrate");
     let t = out.truth.as_ref().expect("truth");
-    for (plane, p) in &t.planes {
+    for plane in Plane::ALL {
+        let p = t.planes.get(&plane).unwrap_or_else(|| panic!("no {plane} plane"));
         assert!(
             p.spacing_rel < 0.005,
             "{plane}: spacing error {:.3}% (tolerance 0.5%)",

@@ -8,7 +8,8 @@
 //!
 //! Tolerances are those of the pipeline issue (as in `end_to_end.rs`): tip <= 0.2 mm, S and T
 //! image-to-flange reconstruction over the field of view <= 0.25 mm, needle position at 55 mm
-//! <= 0.4 mm, system error MAE <= 0.3 mm. On 12 seeds, with the default options (LMedS start,
+//! <= 0.4 mm, system error MAE <= 0.3 mm, as reported and against the truth (its image side,
+//! see `truth_common`). On 12 seeds, with the default options (LMedS start,
 //! then k-sigma rejection) and decoys:
 //! - every seed whose decoy-free run (same noise, no decoys) meets the tolerances meets them
 //!   too (the 0.5 px noise alone brings some figures near their tolerance, e.g. a system MAE
@@ -17,16 +18,21 @@
 //! - every decoy kept as an inlier has a residual under 1 mm (indistinguishable from a
 //!   detection, e.g. moved along the needle's track, hence harmless).
 //!
-//! With outlier handling disabled (`outlier_sigma = inf` in every solver, poor stages
-//! accepted) every seed misses at least one tolerance, and the former behaviour (k-sigma
-//! rejection started from the least-squares fit of all points, `robust_start = false`)
-//! misses one on some seeds. All figures are printed (`--nocapture`) for the record.
+//! The alternatives are compared with the default rather than required to fail (they may
+//! improve): with outlier handling disabled (`outlier_sigma = inf` in every solver, poor
+//! stages accepted) the worst figure relative to its tolerance is worse than the default's on
+//! every seed, and the former behaviour (k-sigma rejection started from the least-squares fit
+//! of all points, `robust_start = false`) is nowhere better by more than 0.05 of a tolerance
+//! and not better on average over the seeds. All figures are printed (`--nocapture`) for the
+//! record.
 //!
 //! The rejected observations are listed: in `calibration.json` (each stage's `outliers`) and
 //! in `report.html` (`table-outliers`, one row per rejected frame); over the 12 seeds at
 //! least 90 % of the injected decoys are listed in both (measured 130 of 132, 0.985; the two
 //! unlisted ones, on seed 37, are harmless decoys kept as inliers with residuals of 0.33 and
 //! 0.08 mm).
+
+mod truth_common;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -72,22 +78,29 @@ struct Figures {
     fov_t_mm: f64,
     needle_at_55_mm: f64,
     mae_mm: f64,
+    /// The system error's image side against the truth (see `truth_common`), MAE mm.
+    truth_mae_mm: f64,
     /// Validation tips the MAE is over.
     n: usize,
 }
 
 impl Figures {
-    /// The tolerances this test holds the calibration to; `None` when all are met, else the
-    /// first one missed.
-    fn missed(&self) -> Option<String> {
-        let checks = [
+    /// Each figure with its tolerance (mm).
+    fn checks(&self) -> [(&'static str, f64, f64); 6] {
+        [
             ("tip", self.tip_mm, 0.2),
             ("S FOV", self.fov_s_mm, 0.25),
             ("T FOV", self.fov_t_mm, 0.25),
             ("needle at 55 mm", self.needle_at_55_mm, 0.4),
             ("system MAE", self.mae_mm, 0.3),
-        ];
-        checks
+            ("system error against the truth", self.truth_mae_mm, 0.3),
+        ]
+    }
+
+    /// The tolerances this test holds the calibration to; `None` when all are met, else the
+    /// first one missed.
+    fn missed(&self) -> Option<String> {
+        self.checks()
             .iter()
             // `x <= tol` is false for NaN: a NaN figure misses.
             .find(|(_, x, tol)| {
@@ -99,10 +112,20 @@ impl Figures {
             .map(|(name, x, tol)| format!("{name} {x:.3} mm > {tol}"))
     }
 
+    /// The largest figure relative to its tolerance (above 1: a tolerance missed; NaN counts
+    /// as infinite).
+    fn worst_ratio(&self) -> f64 {
+        self.checks()
+            .iter()
+            .map(|(_, x, tol)| if x.is_nan() { f64::INFINITY } else { x / tol })
+            .fold(0.0, f64::max)
+    }
+
     fn line(&self) -> String {
         format!(
-            "tip {:.3} mm, FOV S/T {:.3}/{:.3} mm, needle@55 {:.3} mm, system MAE {:.3} mm over {} clean tips",
-            self.tip_mm, self.fov_s_mm, self.fov_t_mm, self.needle_at_55_mm, self.mae_mm, self.n
+            "tip {:.3} mm, FOV S/T {:.3}/{:.3} mm, needle@55 {:.3} mm, system MAE {:.3} mm over {} clean tips \
+             ({:.3} mm against the truth)",
+            self.tip_mm, self.fov_s_mm, self.fov_t_mm, self.needle_at_55_mm, self.mae_mm, self.n, self.truth_mae_mm
         )
     }
 }
@@ -180,6 +203,7 @@ fn corrupted_tracks(labels: &Tracks, seed: u64, sim: &SimOptions, fraction: f64)
 }
 
 fn figures(
+    sim: &SimOptions,
     session: &Session,
     tracks: &Tracks,
     opts: &CalibrateOptions,
@@ -202,6 +226,7 @@ fn figures(
         fov_t_mm: fov(Plane::T),
         needle_at_55_mm: t.needle_at_55_mm,
         mae_mm: sys.mae_mm,
+        truth_mae_mm: truth_common::image_mae_mm(&truth_common::validation_against_truth(sim, session, &run)),
         n: sys.n,
     };
     (f, run)
@@ -300,9 +325,10 @@ fn least_squares_start() -> CalibrateOptions {
 }
 
 #[test]
-fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
+fn ten_percent_decoys_in_every_stage_are_survived_best_with_outlier_handling() {
     let mut failures = Vec::new();
     let mut former_missed = 0;
+    let mut ratio_sum = [0.0_f64; 2];
     let mut checked = 0;
     let (mut total_decoys, mut listed_json, mut listed_html) = (0, 0, 0);
     for seed in SEEDS {
@@ -325,10 +351,10 @@ fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
         let replaced = decoys.len();
         assert!(replaced >= 11, "seed {seed}: only {replaced} decoys");
 
-        let (baseline, _) = figures(&session, &clean, &CalibrateOptions::default(), dir);
-        let (robust, robust_run) = figures(&session, &tracks, &CalibrateOptions::default(), dir);
-        let (former, _) = figures(&session, &tracks, &least_squares_start(), dir);
-        let (off, _) = figures(&session, &tracks, &no_outlier_handling(), dir);
+        let (baseline, _) = figures(&sim, &session, &clean, &CalibrateOptions::default(), dir);
+        let (robust, robust_run) = figures(&sim, &session, &tracks, &CalibrateOptions::default(), dir);
+        let (former, _) = figures(&sim, &session, &tracks, &least_squares_start(), dir);
+        let (off, _) = figures(&sim, &session, &tracks, &no_outlier_handling(), dir);
         let missed = |f: &Figures| f.missed().map_or(String::new(), |m| format!("  [misses: {m}]"));
         eprintln!("seed {seed}, {replaced} decoys:");
         eprintln!("  no decoys (0.5 px noise only), defaults:  {}", baseline.line());
@@ -383,18 +409,31 @@ fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
             robust.fov_t_mm - baseline.fov_t_mm,
             robust.needle_at_55_mm - baseline.needle_at_55_mm,
             robust.mae_mm - baseline.mae_mm,
+            robust.truth_mae_mm - baseline.truth_mae_mm,
         ];
         if !cost.iter().all(|c| *c <= 0.1) {
             failures.push(format!(
                 "seed {seed}: decoys cost {cost:.3?} mm over the decoy-free run"
             ));
         }
-        if off.missed().is_none() {
+        // The alternatives are compared with the default, not required to fail: without
+        // outlier handling the worst figure (relative to its tolerance) is worse on every
+        // seed, and k-sigma rejection from the least-squares fit is nowhere better by more
+        // than 0.05 of a tolerance.
+        let (r, f, o) = (robust.worst_ratio(), former.worst_ratio(), off.worst_ratio());
+        if o <= r {
             failures.push(format!(
-                "seed {seed}: without outlier handling every tolerance is still met ({})",
+                "seed {seed}: without outlier handling worst/tolerance {o:.3}, with {r:.3} ({})",
                 off.line()
             ));
         }
+        if r > f + 0.05 {
+            failures.push(format!(
+                "seed {seed}: worst/tolerance {r:.3} with the LMedS start, {f:.3} from least squares"
+            ));
+        }
+        ratio_sum[0] += r;
+        ratio_sum[1] += f;
     }
     let (fj, fh) = (
         listed_json as f64 / total_decoys as f64,
@@ -406,11 +445,18 @@ fn ten_percent_decoys_in_every_stage_are_survived_only_with_outlier_handling() {
         SEEDS.len()
     );
     assert!(fj >= 0.9 && fh >= 0.9, "listed fractions {fj:.3} / {fh:.3}");
-    // The robust start is what makes the difference: k-sigma rejection from the
-    // least-squares fit of all points misses a tolerance on some seeds.
+    // Over the seeds the robust start is at least as good as the least-squares one.
+    let [r, f] = ratio_sum;
+    eprintln!(
+        "mean worst/tolerance over {} seeds: {:.3} (LMedS start), {:.3} (least-squares start); \
+         {former_missed} seeds miss a tolerance from least squares",
+        SEEDS.len(),
+        r / SEEDS.len() as f64,
+        f / SEEDS.len() as f64
+    );
     assert!(
-        former_missed > 0,
-        "k-sigma from least squares met every tolerance on every seed"
+        r <= f,
+        "mean worst/tolerance {r:.3} (LMedS start) vs {f:.3} (least-squares start), summed"
     );
     assert!(
         checked >= 10,
