@@ -31,25 +31,55 @@ fn detect_on_a_labelled_folder_writes_one_row_per_image() {
         labels.lines().count() - 1,
         "one tracks.csv row per labelled image"
     );
-    // Visible needles found within 5 px (the fixture set's hard cases included).
-    let mut close = 0;
-    let mut visible = 0;
-    for line in labels.lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        if let (Ok(u), Ok(v)) = (f[2].parse::<f64>(), f[3].parse::<f64>()) {
-            visible += 1;
-            if seen
-                .get(f[0])
-                .is_some_and(|&(du, dv)| (du - u).hypot(dv - v) <= 5.0)
-            {
-                close += 1;
+    // The detection targets (as detect/tests/accuracy.rs holds the detectors to on these
+    // frames): >= 98 % of the visible needles found, median error <= 0.7 px, p95 <= 2 px,
+    // per plane, and no detection in more than 2 % of the needle-free frames.
+    for plane in ["S", "T"] {
+        let (mut errs, mut visible, mut empty, mut false_pos) = (Vec::new(), 0, 0, 0);
+        for line in labels.lines().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            if f[1] != plane {
+                continue;
+            }
+            let found = seen.get(f[0]);
+            match (f[2].parse::<f64>(), f[3].parse::<f64>()) {
+                (Ok(u), Ok(v)) => {
+                    visible += 1;
+                    if let Some(&(du, dv)) = found {
+                        errs.push((du - u).hypot(dv - v));
+                    }
+                }
+                _ => {
+                    empty += 1;
+                    false_pos += usize::from(found.is_some());
+                }
             }
         }
+        errs.sort_by(f64::total_cmp);
+        assert!(
+            visible > 0 && !errs.is_empty(),
+            "{plane}: {} of {visible} found",
+            errs.len()
+        );
+        // the quantiles as detect/tests/accuracy.rs takes them (the value at rank round((n - 1) q))
+        let pick = |q: f64| errs[((errs.len() as f64 - 1.0) * q).round() as usize];
+        let (found, median, p95) = (errs.len(), pick(0.5), pick(0.95));
+        eprintln!(
+            "{plane}: {found} of {visible} found, median {median:.3} px, p95 {p95:.3} px; {false_pos} of {empty} needle-free frames with a detection"
+        );
+        assert!(
+            found as f64 >= 0.98 * visible as f64,
+            "{plane}: {found} of {visible} found"
+        );
+        assert!(
+            median <= 0.7 && p95 <= 2.0,
+            "{plane}: median {median:.3} px, p95 {p95:.3} px"
+        );
+        assert!(
+            false_pos as f64 <= 0.02 * empty as f64,
+            "{plane}: {false_pos} of {empty} needle-free frames with a detection"
+        );
     }
-    assert!(
-        close as f64 >= 0.8 * visible as f64,
-        "{close} of {visible} within 5 px"
-    );
 }
 
 /// `--stats` prints the throughput, the time shares of decode and of each plane's detection, and
@@ -79,7 +109,19 @@ fn stats_print_throughput_shares_and_the_copy_floor() {
             .parse()
             .unwrap_or_else(|_| panic!("no number before {pat:?} in:\n{text}"))
     };
-    assert!(number_before(" frames/s") > 0.0);
+    // the throughput is the frames counted over the time taken, both as printed (the time
+    // to 10 ms), and the frames are the fixture's 40 labelled images
+    let (frames, secs, fps) = (
+        number_before(" frames ("),
+        number_before(" s: "),
+        number_before(" frames/s"),
+    );
+    assert_eq!(frames, 40.0, "{text}");
+    let rate = frames / secs;
+    assert!(
+        (fps - rate).abs() <= rate * 0.005 / secs + 0.1,
+        "{fps} frames/s printed, {frames} frames in {secs} s in:\n{text}"
+    );
     let shares = number_before("%, detect S") + number_before("%, detect T") + number_before("%\n");
     assert!(
         (shares - 100.0).abs() <= 2.0,
@@ -93,7 +135,18 @@ fn stats_print_throughput_shares_and_the_copy_floor() {
         let words: Vec<&str> = line.split_whitespace().collect();
         let ms: f64 = words[2].parse().expect("ms per frame");
         let ratio: f64 = words[6].trim_end_matches('x').parse().expect("copy ratio");
-        assert!(ms > 0.0 && ratio > 1.0, "{line}");
+        // the ratio is the detection time over the copy's, both as printed (the copy to
+        // 0.1 us, the ratio to 1x)
+        let copy_us: f64 = line
+            .rsplit('(')
+            .next()
+            .and_then(|r| r.trim_end_matches(')').trim_end_matches("us").trim().parse().ok())
+            .unwrap_or_else(|| panic!("copy time in {line}"));
+        let want = 1000.0 * ms / copy_us;
+        assert!(
+            (ratio - want).abs() <= 0.5 + want * 0.05 / copy_us,
+            "{line}: {ratio}x printed, {ms} ms / {copy_us} us = {want:.1}x"
+        );
         // the detector's stages, named, with shares that add up to 100 % (each rounded)
         let line = text
             .lines()

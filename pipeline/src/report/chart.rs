@@ -428,7 +428,9 @@ mod tests {
         });
         let svg = render_grid((600, 300), 1, 2, &[a, b]).expect("renders");
         assert!(svg.starts_with("<svg"), "{}", &svg[..40.min(svg.len())]);
-        assert!(svg.contains("A &amp; B") || svg.contains("A & B"));
+        // the title is escaped (a bare `&` is not XML)
+        assert!(svg.contains("A &amp; B"), "{svg}");
+        assert!(!svg.contains("A & B"), "unescaped title in {svg}");
         assert!(svg.contains("hist"));
     }
 
