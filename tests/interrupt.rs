@@ -147,7 +147,8 @@ fn snapshot(dir: &Path) -> Vec<(String, u64, Option<std::time::SystemTime>)> {
 }
 
 /// Starts `truscal calibrate --log-steps`, waits for `when` and sends `sig` if the run still
-/// runs then; returns whether it did (false: the run ended first, or never printed the step).
+/// runs then; returns whether the signal ended the run (false: the run ended first, or never
+/// printed the step).
 fn interrupted_run(out: &Path, extra: &[&str], sig: Sig, when: When) -> bool {
     let mut args = vec!["--log-steps"];
     args.extend_from_slice(extra);
@@ -194,20 +195,17 @@ fn interrupted_run(out: &Path, extra: &[&str], sig: Sig, when: When) -> bool {
     let status = child.wait().expect("wait");
     drop(rx);
     reader.join().expect("stderr reader");
-    if running {
-        let ok = match sig {
+    // Hit only if the signal ended the run (no SIGINT handler: the default action, or an
+    // exit with 128 + 2): a run that ended just before the signal arrived exits cleanly.
+    let hit = running
+        && match sig {
             Sig::Kill => status.signal() == Some(9),
-            // Default action, or a handler that exits with 128 + 2 (or finishes cleanly).
-            Sig::Int => status.signal() == Some(2) || status.code() == Some(130) || status.success(),
+            Sig::Int => status.signal() == Some(2) || status.code() == Some(130),
         };
-        assert!(ok, "{sig:?} at {when:?}: {status:?}");
-    } else {
-        assert!(
-            status.success(),
-            "{sig:?} at {when:?}: the run failed by itself: {status:?}"
-        );
+    if !hit {
+        assert!(status.success(), "{sig:?} at {when:?}: {status:?}");
     }
-    running
+    hit
 }
 
 /// Attempts per point: a signal can only miss when the run ends between printing its step and
