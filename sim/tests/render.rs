@@ -42,24 +42,33 @@ fn s_needle(tip: [f64; 2], elevation_mm: f64, tilt_deg: f64) -> PlaneNeedle {
     )
 }
 
+/// The brightest of +-2 rows at the needle wall (half a diameter above the axis), `t` pixels
+/// behind the axis point `origin` (pixels) along the needle (negative: ahead of it).
+fn wall_gray(img: &GrayImage, n: &PlaneNeedle, origin: [f64; 2], t: f64) -> f64 {
+    let d = n.direction;
+    let (u, v) = (
+        origin[0] - d.x * t,
+        origin[1] - 0.5 * n.diameter_mm / 0.1 - d.y * t,
+    );
+    let (g, _, _) = max_box(
+        img,
+        u.round() as i64,
+        u.round() as i64,
+        v.round() as i64 - 2,
+        v.round() as i64 + 2,
+    );
+    g
+}
+
 /// Mean brightness along the needle wall (half a diameter above the axis), `from..to`
 /// pixels behind the tip (negative: beyond the tip), with the brightest of +-2 rows.
 fn along_wall(img: &GrayImage, n: &PlaneNeedle, from_px: f64, to_px: f64) -> f64 {
-    let d = n.direction;
-    let (tu, tv) = (n.tip_mm.x / 0.1, n.tip_mm.y / 0.1 - 0.5 * n.diameter_mm / 0.1);
+    let tip = [n.tip_mm.x / 0.1, n.tip_mm.y / 0.1];
     let mut s = 0.0;
     let mut k = 0.0;
     let mut t = from_px;
     while t <= to_px {
-        let (u, v) = (tu - d.x * t, tv - d.y * t);
-        let (g, _, _) = max_box(
-            img,
-            u.round() as i64,
-            u.round() as i64,
-            v.round() as i64 - 2,
-            v.round() as i64 + 2,
-        );
-        s += g;
+        s += wall_gray(img, n, tip, t);
         k += 1.0;
         t += 1.0;
     }
@@ -72,18 +81,7 @@ fn along_wall(img: &GrayImage, n: &PlaneNeedle, from_px: f64, to_px: f64) -> f64
 /// `opts` undone) and smoothed over 5 px, crosses halfway between its shaft level (10-80 px
 /// behind) and its level beyond (15-80 px beyond); the crossing nearest the label.
 fn wall_end_px(img: &GrayImage, opts: &RenderOptions, n: &PlaneNeedle, l: [f64; 2]) -> f64 {
-    let d = n.direction;
-    let raw = |t: f64| {
-        let (u, v) = (l[0] - d.x * t, l[1] - 0.5 * n.diameter_mm / 0.1 - d.y * t);
-        let (g, _, _) = max_box(
-            img,
-            u.round() as i64,
-            u.round() as i64,
-            v.round() as i64 - 2,
-            v.round() as i64 + 2,
-        );
-        10f64.powf(g / 255.0 * opts.dynamic_range_db / 20.0)
-    };
+    let raw = |t: f64| 10f64.powf(wall_gray(img, n, l, t) / 255.0 * opts.dynamic_range_db / 20.0);
     let at = |t: f64| (-2..=2).map(|k| raw(t + f64::from(k))).sum::<f64>() / 5.0;
     let level =
         |from: i32, to: i32| (from..=to).map(|t| raw(f64::from(t))).sum::<f64>() / f64::from(to - from + 1);
