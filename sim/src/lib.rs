@@ -16,6 +16,7 @@
 //! and degrees at the API.
 #![deny(clippy::unwrap_used)]
 
+pub mod appearance;
 pub mod error;
 pub mod labels;
 pub mod options;
@@ -25,6 +26,7 @@ pub mod scene;
 pub mod session;
 pub mod write;
 
+pub use appearance::{Appearance, AppearanceMode, ScreenFrame};
 pub use error::SimError;
 pub use labels::{fan_contains, s_axis_label, t_axis_label};
 pub use options::{
@@ -32,8 +34,8 @@ pub use options::{
     Sweep,
 };
 pub use render::{
-    render_s_frame, render_t_frame, Decoy, Ellipse, FrameSpec, PlaneNeedle, RenderOptions, RenderedFrame,
-    TissueMap,
+    render_s_frame, render_t_frame, Decoy, Ellipse, FarWall, FrameSpec, PlaneNeedle, RenderOptions,
+    RenderedFrame, TissueMap,
 };
 pub use scene::{derive_seed, Scene};
 pub use session::{simulate_session, SimReport, StageReport};

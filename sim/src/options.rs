@@ -5,6 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::appearance::AppearanceMode;
 use crate::render::RenderOptions;
 
 /// The sagittal plane's linear array image (S): rectangular, beams down the columns.
@@ -197,6 +198,34 @@ impl Default for StageOptions {
     }
 }
 
+impl StageOptions {
+    /// The default stages at about `scale` times their frames (0.05-1): fewer probe-init
+    /// poses and validation states, sweeps over the same range in longer steps; the pivot
+    /// stage (no frames) is kept. For quick sessions in tests and benchmarks.
+    pub fn scaled(scale: f64) -> Self {
+        let d = Self::default();
+        let f = if scale.is_finite() {
+            scale.clamp(0.05, 1.0)
+        } else {
+            1.0
+        };
+        let n = |x: usize| ((x as f64 * f).round() as usize).max(6);
+        let sweep = |s: Sweep| Sweep {
+            step: s.step / f,
+            ..s
+        };
+        Self {
+            probe_init_s: n(d.probe_init_s),
+            probe_init_t: n(d.probe_init_t),
+            needle_sweep_mm: sweep(d.needle_sweep_mm),
+            probe_sweep_mm: sweep(d.probe_sweep_mm),
+            rotation_sweep_deg: sweep(d.rotation_sweep_deg),
+            combined_states: n(d.combined_states),
+            ..d
+        }
+    }
+}
+
 /// Hard cases, each applied to a random fraction of the image frames (seeded).
 ///
 /// Default: all fractions 0 (a clean session). Frames with hard cases are flagged in
@@ -278,6 +307,10 @@ pub struct SimOptions {
     pub t_frames_in_translation: bool,
     /// Write PNG frames (false: poses and labels only, for fast tests). Default true.
     pub write_images: bool,
+    /// How the frames look: [`AppearanceMode::Clean`] (default) or a look drawn per session
+    /// from the seed ([`AppearanceMode::Random`], see [`crate::appearance`]).
+    #[serde(default, skip_serializing_if = "AppearanceMode::is_clean")]
+    pub appearance: AppearanceMode,
 }
 
 impl Default for SimOptions {
@@ -294,6 +327,7 @@ impl Default for SimOptions {
             render: RenderOptions::default(),
             t_frames_in_translation: false,
             write_images: true,
+            appearance: AppearanceMode::Clean,
         }
     }
 }

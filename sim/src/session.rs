@@ -3,16 +3,19 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use nalgebra::Isometry3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use truscal_geometry::calibration::Calibration;
-use truscal_geometry::Plane;
+use truscal_geometry::{ImageToFlange, Plane};
 
+use crate::appearance::world::{self, FrameGeom, FrameView};
+use crate::appearance::{ranges, Appearance, ScreenFrame};
 use crate::labels::{s_axis_label, t_axis_label};
 use crate::options::SimOptions;
 use crate::plan::{plan_session, HardFlags, StagePlan, State};
-use crate::render::{render_s_frame, render_t_frame, Decoy, FrameSpec, TissueMap};
+use crate::render::{render_s_frame, render_t_frame, Decoy, FrameSpec, RenderOptions, TissueMap};
 use crate::scene::{derive_seed, Scene};
 use crate::write::{self, LabelRow};
 use crate::SimError;
@@ -45,8 +48,11 @@ pub struct SimReport {
     pub elapsed: Duration,
     /// Wall time spent rendering and encoding frames.
     pub render_elapsed: Duration,
-    /// The true calibration (also in `truth.json`).
+    /// The true calibration (also in `truth.json`; of the written frames, so with a
+    /// screen frame the S plane's pixel (0, 0) is the frame's corner).
     pub truth: Calibration,
+    /// What the random appearance drew (also in `appearance.json`); `None` for a clean session.
+    pub appearance: Option<Appearance>,
 }
 
 impl SimReport {
@@ -100,6 +106,89 @@ fn check(opts: &SimOptions) -> Result<(), SimError> {
     Ok(())
 }
 
+/// How the session's frames look: the options' own renderer, or a drawn appearance.
+struct Look {
+    clean: RenderOptions,
+    appearance: Option<Appearance>,
+}
+
+impl Look {
+    fn render(&self, plane: Plane) -> &RenderOptions {
+        match &self.appearance {
+            Some(a) => a.render(plane),
+            None => &self.clean,
+        }
+    }
+
+    /// The S image's screen frame, if any.
+    fn screen(&self) -> Option<&ScreenFrame> {
+        self.appearance.as_ref().and_then(|a| a.s_screen.as_ref())
+    }
+
+    /// The truth of the written frames (the S plane's origin at the screen frame's corner).
+    fn written_truth(&self, scene: &Scene, opts: &SimOptions) -> Calibration {
+        let mut truth = scene.truth.clone();
+        if let (Some(sc), Some(pc)) = (self.screen(), truth.planes.get_mut(&Plane::S)) {
+            pc.image_to_flange =
+                ImageToFlange(sc.image_to_flange(&pc.image_to_flange.0, opts.s_plane.spacing_mm));
+        }
+        truth
+    }
+}
+
+/// The rendered image's extent `(width, height)` of a plane, mm.
+fn extent_mm(opts: &SimOptions, plane: Plane) -> [f64; 2] {
+    match plane {
+        Plane::S => [
+            opts.s_plane.width_px as f64 * opts.s_plane.spacing_mm[0],
+            opts.s_plane.height_px as f64 * opts.s_plane.spacing_mm[1],
+        ],
+        Plane::T => [
+            opts.t_plane.width_px as f64 * opts.t_plane.spacing_mm[0],
+            opts.t_plane.height_px as f64 * opts.t_plane.spacing_mm[1],
+        ],
+    }
+}
+
+/// Every imaged frame's geometry, for placing the world clutter.
+fn frame_geoms(scene: &Scene, opts: &SimOptions, plan: &[StagePlan], look: &Look) -> Vec<FrameGeom> {
+    let mut out = Vec::new();
+    for (si, stage) in plan.iter().enumerate() {
+        for state in &stage.states {
+            for &plane in &state.planes {
+                let render = look.render(plane);
+                let b = scene.plane_to_base(plane, &state.left, &state.motors);
+                let n = scene.needle_in_plane(
+                    plane,
+                    &state.right,
+                    &state.left,
+                    &state.motors,
+                    opts.needle_diameter_mm,
+                );
+                let spec = FrameSpec::with_needle((!state.hard.no_needle).then_some(n));
+                let seen = label_of(opts, render, plane, &spec).is_some();
+                // S: the tip; T: where the axis crosses the plane (the tip when it stops short)
+                let at = match plane {
+                    Plane::T if n.direction.z.abs() > 1e-9 && n.tip_mm.z / n.direction.z >= 0.0 => {
+                        n.axis_point(n.tip_mm.z / n.direction.z)
+                    }
+                    _ => n.tip_mm,
+                };
+                out.push(FrameGeom {
+                    group: 2 * si + plane as usize,
+                    plane,
+                    plane_to_base: b,
+                    extent_mm: extent_mm(opts, plane),
+                    fan: (plane == Plane::T).then_some(opts.t_plane),
+                    elevation_sigma_mm: render.elevation_sigma_mm,
+                    needle: seen.then(|| (b * at, b.rotation * n.direction.into_inner())),
+                });
+            }
+        }
+    }
+    out
+}
+
 /// One frame to render.
 struct FrameJob {
     path: PathBuf,
@@ -131,7 +220,9 @@ fn tissue_for(opts: &SimOptions, stage: &str, plane: Plane) -> TissueMap {
     }
 }
 
-/// The frame content of one state in one plane (needle from the true geometry).
+/// The frame content of one state in one plane (needle from the true geometry; with a drawn
+/// appearance, the world clutter the plane cuts, and on a needle-free frame clutter as strong
+/// as the needle).
 fn frame_spec(
     scene: &Scene,
     opts: &SimOptions,
@@ -139,6 +230,7 @@ fn frame_spec(
     state: &State,
     plane: Plane,
     tissue: &TissueMap,
+    look: &Look,
 ) -> FrameSpec {
     let h: HardFlags = state.hard;
     let needle = (!h.no_needle).then(|| {
@@ -167,7 +259,7 @@ fn frame_spec(
             decoys.push(Decoy::random(ext, 4.0, i == 2, &mut rng));
         }
     }
-    FrameSpec {
+    let mut spec = FrameSpec {
         needle,
         decoys,
         tissue: tissue.clone(),
@@ -181,20 +273,46 @@ fn frame_spec(
         } else {
             0.0
         },
+    };
+    if let Some(a) = &look.appearance {
+        // The drawn needle echo already spans weak needles: a hard case lowers the contrast
+        // down to the weakest the ranges allow, not below (a needle labelled visible stays so).
+        let floor_db = ranges::NEEDLE_ECHO_DB.0 - a.render(plane).needle_echo_db + spec.tissue_gain_db;
+        spec.needle_gain_db = spec.needle_gain_db.max(floor_db);
+        let b: Isometry3<f64> = scene.plane_to_base(plane, &state.left, &state.motors);
+        let view = FrameView {
+            plane_to_base: &b,
+            plane,
+            render: a.render(plane),
+            extent_mm: extent_mm(opts, plane),
+            fan: (plane == Plane::T).then_some(&opts.t_plane),
+            tissue_gain_db: spec.tissue_gain_db,
+        };
+        let (clutter, cysts) = world::project(&a.world, &view, &spec.tissue);
+        spec.decoys.extend(clutter);
+        spec.tissue.regions.extend(cysts);
+        if h.no_needle {
+            let seed = derive_seed(opts.seed, stage, 3000 + 2 * state.frame as u64 + plane as u64);
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            spec.decoys.extend(world::needle_free_clutter(&mut rng, &view));
+        }
     }
+    spec
 }
 
-fn label_of(opts: &SimOptions, plane: Plane, spec: &FrameSpec) -> Option<[f64; 2]> {
+/// The label of a frame in the rendered image's pixels (before any screen frame).
+fn label_of(opts: &SimOptions, render: &RenderOptions, plane: Plane, spec: &FrameSpec) -> Option<[f64; 2]> {
     let n = spec.needle.as_ref()?;
     match plane {
-        Plane::S => s_axis_label(&opts.s_plane, &opts.render, n),
-        Plane::T => t_axis_label(&opts.t_plane, &opts.render, n),
+        Plane::S => s_axis_label(&opts.s_plane, render, n),
+        Plane::T => t_axis_label(&opts.t_plane, render, n),
     }
 }
 
 fn prepare_stage(
     scene: &Scene,
     opts: &SimOptions,
+    look: &Look,
     out_dir: &Path,
     stage: &StagePlan,
     jobs: &mut Vec<FrameJob>,
@@ -214,7 +332,15 @@ fn prepare_stage(
     for state in &stage.states {
         let mut elev = Vec::new();
         for &plane in &state.planes {
-            let spec = frame_spec(scene, opts, &stage.name, state, plane, &tissues[plane as usize]);
+            let spec = frame_spec(
+                scene,
+                opts,
+                &stage.name,
+                state,
+                plane,
+                &tissues[plane as usize],
+                look,
+            );
             let z = scene
                 .needle_in_plane(
                     plane,
@@ -227,7 +353,10 @@ fn prepare_stage(
                 .z;
             elev.push((plane, z));
             let image = write::image_path(plane, state.frame);
-            let axis_px = label_of(opts, plane, &spec);
+            let axis_px = label_of(opts, look.render(plane), plane, &spec).map(|uv| match look.screen() {
+                Some(sc) if plane == Plane::S => sc.to_frame(uv),
+                _ => uv,
+            });
             report.labelled += axis_px.is_some() as usize;
             match plane {
                 Plane::S => report.s_frames += 1,
@@ -267,26 +396,66 @@ fn prepare_stage(
 ///
 /// Frames are rendered in parallel with rayon; each frame's RNG is seeded from
 /// `(seed, stage, frame, plane)`, so the bytes do not depend on the thread count.
+///
+/// With [`crate::AppearanceMode::Random`] the look is drawn from the seed
+/// ([`Appearance::draw`]): the T fan replaces `opts.t_plane`, each plane renders with its own
+/// drawn [`RenderOptions`] (`opts.render` is then only the base of that draw), clutter is placed
+/// in the robot base around the session's frames, `session.toml` may leave out the fan's apex,
+/// the S frames may sit in a larger black frame (labels and `truth.json` follow its offset), and
+/// `appearance.json` records every draw.
 pub fn simulate_session(opts: &SimOptions, out_dir: &Path) -> Result<SimReport, SimError> {
     let start = Instant::now();
     check(opts)?;
+    let mut appearance = (!opts.appearance.is_clean()).then(|| Appearance::draw(opts));
+    let opts = &match &appearance {
+        Some(a) => SimOptions {
+            t_plane: a.t_plane,
+            ..opts.clone()
+        },
+        None => opts.clone(),
+    };
+    check(opts)?;
     let scene = Scene::new(opts)?;
     let plan = plan_session(&scene, opts);
+    if let Some(a) = appearance.as_mut() {
+        let drawn = Look {
+            clean: opts.render,
+            appearance: Some(a.clone()),
+        };
+        let frames = frame_geoms(&scene, opts, &plan, &drawn);
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, "clutter", 0));
+        a.world = world::place(&mut rng, &frames, &a.clutter);
+    }
+    let look = Look {
+        clean: opts.render,
+        appearance,
+    };
+    let truth = look.written_truth(&scene, opts);
     write::create_dir(out_dir)?;
-    write::write_session_toml(out_dir, opts)?;
-    write::write_truth_json(out_dir, &scene, opts)?;
+    let apex = look.appearance.as_ref().is_none_or(|a| a.apex_in_session_toml);
+    write::write_session_toml_apex(out_dir, opts, apex)?;
+    write::write_truth_json(out_dir, &truth, &scene.pivot_point_mm, opts)?;
+    if let Some(a) = &look.appearance {
+        write::write_appearance_json(out_dir, a)?;
+    }
     let mut jobs = Vec::new();
     let mut stages = Vec::new();
     for stage in &plan {
-        stages.push(prepare_stage(&scene, opts, out_dir, stage, &mut jobs)?);
+        stages.push(prepare_stage(&scene, opts, &look, out_dir, stage, &mut jobs)?);
     }
     let t_render = Instant::now();
     jobs.par_iter().try_for_each(|job| {
+        let render = look.render(job.plane);
         let frame = match job.plane {
-            Plane::S => render_s_frame(&opts.s_plane, &opts.render, &job.spec, job.seed),
-            Plane::T => render_t_frame(&opts.t_plane, &opts.render, &job.spec, job.seed),
+            Plane::S => render_s_frame(&opts.s_plane, render, &job.spec, job.seed),
+            Plane::T => render_t_frame(&opts.t_plane, render, &job.spec, job.seed),
         };
-        write::write_png(&job.path, &frame.image)
+        match look.screen() {
+            Some(sc) if job.plane == Plane::S => {
+                write::write_png(&job.path, &sc.embed(&frame.image, opts.s_plane.spacing_mm))
+            }
+            _ => write::write_png(&job.path, &frame.image),
+        }
     })?;
     Ok(SimReport {
         out_dir: out_dir.to_path_buf(),
@@ -294,6 +463,7 @@ pub fn simulate_session(opts: &SimOptions, out_dir: &Path) -> Result<SimReport, 
         images_written: jobs.len(),
         elapsed: start.elapsed(),
         render_elapsed: t_render.elapsed(),
-        truth: scene.truth,
+        truth,
+        appearance: look.appearance,
     })
 }

@@ -5,16 +5,18 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use truscal_geometry::calibration::Calibration;
 use truscal_geometry::frames::isometry_to_ros;
 use truscal_geometry::{MotorState, Plane};
 
+use crate::appearance::Appearance;
 use crate::options::{NoiseOptions, SimOptions};
 use crate::plan::StagePlan;
-use crate::scene::{derive_seed, Scene};
+use crate::scene::derive_seed;
 use crate::SimError;
 
 /// The columns of `poses.csv` in the spec's order.
@@ -65,38 +67,65 @@ pub fn image_path(plane: Plane, frame: u32) -> String {
 
 /// Writes `session.toml` (spacings, T fan apex, needle diameter of `opts`) into `dir`.
 pub fn write_session_toml(dir: &Path, opts: &SimOptions) -> Result<(), SimError> {
+    write_session_toml_apex(dir, opts, true)
+}
+
+/// [`write_session_toml`], the T fan's `apex_px` only when `with_apex` (it is optional in the
+/// spec: without it, detection has to find the fan).
+pub fn write_session_toml_apex(dir: &Path, opts: &SimOptions, with_apex: bool) -> Result<(), SimError> {
     let s = opts.s_plane.spacing_mm;
     let t = opts.t_plane.spacing_mm;
     let a = opts.t_plane.apex_px;
+    let apex = if with_apex {
+        format!("apex_px = [{:?}, {:?}]\n", a[0], a[1])
+    } else {
+        String::new()
+    };
     let text = format!(
         "format = \"session/1\"\n\n[planes.S]\nspacing_mm = [{:?}, {:?}]\n\n[planes.T]\nspacing_mm = [{:?}, {:?}]\n\
-         apex_px = [{:?}, {:?}]\n\n[needle]\ndiameter_mm = {:?}\n",
-        s[0], s[1], t[0], t[1], a[0], a[1], opts.needle_diameter_mm
+         {apex}\n[needle]\ndiameter_mm = {:?}\n",
+        s[0], s[1], t[0], t[1], opts.needle_diameter_mm
     );
     write_text(&dir.join("session.toml"), &text)
 }
 
-/// Writes `truth.json`: the calibration/1 document of the truth plus `pivot_point_mm`
-/// (in `B`) and `simulator` (seed, options).
-pub(crate) fn write_truth_json(dir: &Path, scene: &Scene, opts: &SimOptions) -> Result<(), SimError> {
-    let mut j = scene.truth.to_json();
-    let p = scene.pivot_point_mm;
+/// Writes `appearance.json`: what the random appearance drew ([`Appearance`]).
+pub(crate) fn write_appearance_json(dir: &Path, appearance: &Appearance) -> Result<(), SimError> {
+    let text = serde_json::to_string_pretty(appearance).map_err(|e| SimError::Serialise {
+        what: "appearance.json",
+        why: e.to_string(),
+    })?;
+    write_text(&dir.join("appearance.json"), &text)
+}
+
+/// Writes `truth.json`: the calibration/1 document of `truth` plus `pivot_point_mm`
+/// (in `B`) and `simulator` (seed, options; with a random appearance also
+/// `"appearance": "appearance.json"`).
+pub(crate) fn write_truth_json(
+    dir: &Path,
+    truth: &Calibration,
+    pivot_point_mm: &Point3<f64>,
+    opts: &SimOptions,
+) -> Result<(), SimError> {
+    let mut j = truth.to_json();
+    let p = pivot_point_mm;
     j.extra
         .insert("pivot_point_mm".into(), serde_json::json!([p.x, p.y, p.z]));
     let options = serde_json::to_value(opts).map_err(|e| SimError::Serialise {
         what: "options",
         why: e.to_string(),
     })?;
-    j.extra.insert(
-        "simulator".into(),
-        serde_json::json!({
-            "crate": "truscal-sim",
-            "version": env!("CARGO_PKG_VERSION"),
-            "seed": opts.seed,
-            "labels": "true needle-axis pixels: S the tip, T the axis crossing the plane",
-            "options": options,
-        }),
-    );
+    let mut simulator = serde_json::json!({
+        "crate": "truscal-sim",
+        "version": env!("CARGO_PKG_VERSION"),
+        "seed": opts.seed,
+        "labels": "true needle-axis pixels: S the tip, T the axis crossing the plane",
+        "options": options,
+    });
+    if !opts.appearance.is_clean() {
+        simulator["appearance"] = serde_json::json!("appearance.json");
+    }
+    j.extra.insert("simulator".into(), simulator);
     let text = serde_json::to_string_pretty(&j).map_err(|e| SimError::Serialise {
         what: "truth.json",
         why: e.to_string(),

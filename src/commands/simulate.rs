@@ -4,7 +4,35 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use truscal_sim::{HardCaseOptions, SimOptions};
+use truscal_sim::{AppearanceMode, HardCaseOptions, SimOptions, StageOptions};
+
+/// How the frames look (`--appearance`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Appearance {
+    /// The simulator's fixed look.
+    Clean,
+    /// Every appearance factor drawn per session from the seed (see the README).
+    Random,
+}
+
+impl From<Appearance> for AppearanceMode {
+    fn from(a: Appearance) -> Self {
+        match a {
+            Appearance::Clean => AppearanceMode::Clean,
+            Appearance::Random => AppearanceMode::Random,
+        }
+    }
+}
+
+/// Checks a `--stage-scale` value: finite, 0.05 to 1.
+pub fn parse_stage_scale(s: &str) -> Result<f64, String> {
+    let x = s.trim().parse::<f64>().map_err(|e| format!("{s:?}: {e}"))?;
+    if (0.05..=1.0).contains(&x) {
+        Ok(x)
+    } else {
+        Err(format!("{s:?}: expected a scale from 0.05 to 1"))
+    }
+}
 
 /// Options of `truscal simulate`.
 #[derive(Debug, clap::Args)]
@@ -22,6 +50,14 @@ pub struct Args {
     /// Also record T frames during probe-translation (the needle crosses the T plane).
     #[arg(long)]
     pub t_in_translation: bool,
+    /// How the frames look: clean (the fixed look) or random (every appearance factor drawn
+    /// from the seed; what was drawn goes to appearance.json).
+    #[arg(long, value_enum, default_value_t = Appearance::Clean)]
+    pub appearance: Appearance,
+    /// Stage sizes: about this fraction (0.05-1) of the default frames per stage (fewer
+    /// poses, longer sweep steps over the same ranges).
+    #[arg(long, default_value_t = 1.0, value_parser = parse_stage_scale)]
+    pub stage_scale: f64,
     /// Write poses and labels only, no PNG frames.
     #[arg(long)]
     pub no_images: bool,
@@ -43,6 +79,12 @@ impl Args {
             hard: HardCaseOptions::mixed(self.hard),
             t_frames_in_translation: self.t_in_translation,
             write_images: !self.no_images,
+            appearance: self.appearance.into(),
+            stages: if self.stage_scale < 1.0 {
+                StageOptions::scaled(self.stage_scale)
+            } else {
+                StageOptions::default()
+            },
             ..SimOptions::default()
         })
     }

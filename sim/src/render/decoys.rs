@@ -32,6 +32,51 @@ pub enum Decoy {
         /// Echo over tissue for a perpendicular beam, dB.
         echo_db: f64,
     },
+    /// A curved tissue interface: the cut of the plane through a spherical cap (an organ's
+    /// capsule, a fascia, a vessel wall). Specular: each point echoes with
+    /// `|normal . beam|^specular_exponent`, the normal being the sphere's 3-D normal (a cap
+    /// the plane cuts at a slant turns its echo away from the array).
+    Boundary {
+        /// Sphere centre in the plane frame `(x, y, z)`, mm (`z`: distance off the plane).
+        center_mm: [f64; 3],
+        /// Sphere radius, mm.
+        radius_mm: f64,
+        /// Unit axis of the cap, plane frame: the cap holds the sphere's points whose
+        /// outward normal lies within `cap_half_angle_deg` of it.
+        cap_axis: [f64; 3],
+        /// Half-angle of the cap, degrees.
+        cap_half_angle_deg: f64,
+        /// Echo over tissue where the beam meets the surface head-on, dB.
+        echo_db: f64,
+        /// Directivity exponent (tissue interfaces are rougher than a needle: about 1-4).
+        specular_exponent: f64,
+        /// Fraction of the echo removed behind a head-on part of the interface.
+        shadow: f64,
+    },
+    /// A compact echo: a calcification, or a small point-like reflector, with a chosen shadow.
+    Echo {
+        /// Centre `(x, y)`, mm.
+        center_mm: [f64; 2],
+        /// Radius of the disc holding the scatterers, mm.
+        radius_mm: f64,
+        /// RMS echo of the cluster over tissue, dB (one scatterer: its peak).
+        echo_db: f64,
+        /// Strong scatterers in the disc (random phases; 1: one point at the centre).
+        scatterers: u32,
+        /// Fraction of the echo removed behind it (0: none).
+        shadow: f64,
+    },
+    /// A fluid-filled cyst's posterior enhancement: behind the disc, the tissue echo is
+    /// stronger by the attenuation the fluid spared (`enhancement_db_per_mm` times the
+    /// beam's chord through the disc). The anechoic inside is a region of the tissue map.
+    Cyst {
+        /// Centre `(x, y)`, mm.
+        center_mm: [f64; 2],
+        /// Radius of the disc, mm.
+        radius_mm: f64,
+        /// Enhancement per mm of fluid crossed (round trip), dB/mm.
+        enhancement_db_per_mm: f64,
+    },
 }
 
 impl Decoy {
@@ -71,6 +116,10 @@ pub(crate) fn render_decoy(
     let kps = k_per_sample(grid, opts);
     let mut shadows = no_shadows(grid);
     match *decoy {
+        Decoy::Boundary { .. } | Decoy::Echo { .. } | Decoy::Cyst { .. } => {
+            super::clutter::render_clutter(specular, transmission, grid, opts, decoy, levels, rng);
+            return;
+        }
         Decoy::Calcification {
             center_mm,
             radius_mm,

@@ -10,6 +10,7 @@
 //!
 //! Every frame is a pure function of its inputs and a `u64` seed.
 
+mod clutter;
 mod compress;
 mod decoys;
 mod grid;
@@ -74,6 +75,59 @@ pub struct RenderOptions {
     /// Elevation sensitivity below which a tip (T: cross-section) counts as not visible
     /// and its label is left empty. Default 0.1.
     pub visibility_threshold: f64,
+    /// Spacing of the reverberation lines along the beam, in needle diameters (sound
+    /// bouncing across the lumen; an 18 G needle's inner diameter is 0.66 of its outer).
+    /// Default 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub reverb_spacing_diameters: f64,
+    /// The echo of the needle's far (back) wall, behind the near-wall echo; `None`: not
+    /// seen. Default `None`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub far_wall: Option<FarWall>,
+    /// Bevel: over this length behind the tip (mm, along the axis) the needle's echoes and
+    /// its shadow fall linearly to zero at the tip (less metal in the beam toward the bevel's
+    /// point). The label stays at the true tip. Default 0 (a blunt echo up to the tip).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub tip_falloff_mm: f64,
+    /// Whether the needle rings down (the comet tail of `ring_down_db`, `ring_down_mm`).
+    /// Default true.
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub comet_tail: bool,
+    /// Speckle grain: fraction of beam-space samples (axial step x beam spacing) holding a
+    /// scatterer, at the same mean power. 1: fully developed speckle (many scatterers per
+    /// resolution cell, Rayleigh statistics); below about 0.1 the speckle turns sparse and
+    /// grainy (few scatterers per cell, heavier tails). Default 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub scatterer_fraction: f64,
+}
+
+/// The echo of the needle's far wall (the back of the lumen).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FarWall {
+    /// Level relative to the near-wall echo at the same axis point, dB (negative: weaker).
+    pub level_db: f64,
+    /// Distance behind the near-wall echo along the beam, in needle diameters.
+    pub offset_diameters: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+fn is_true(x: &bool) -> bool {
+    *x
 }
 
 impl Default for RenderOptions {
@@ -98,6 +152,11 @@ impl Default for RenderOptions {
             ring_down_mm: 2.0,
             shadow_strength: 0.8,
             visibility_threshold: 0.1,
+            reverb_spacing_diameters: 1.0,
+            far_wall: None,
+            tip_falloff_mm: 0.0,
+            comet_tail: true,
+            scatterer_fraction: 1.0,
         }
     }
 }
@@ -222,6 +281,7 @@ fn render_in_grid(
         grid,
         &spec.tissue,
         tissue_gain,
+        opts.scatterer_fraction,
         &mut rng,
     );
     field.add(&specular);

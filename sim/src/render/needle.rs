@@ -1,7 +1,9 @@
 //! The needle's echoes: a specular echo from the wall nearest the transducer (half a
-//! diameter off the axis toward the array), reverberation lines below it spaced one
-//! diameter along the beam, and an acoustic shadow. The elevation beam profile weights
-//! every part of the needle by its distance from the plane.
+//! diameter off the axis toward the array), reverberation lines below it (spaced
+//! `reverb_spacing_diameters` along the beam), optionally the far wall's echo and a
+//! ring-down, an acoustic shadow, and a bevel over which all of them fade toward the tip.
+//! The elevation beam profile weights every part of the needle by its distance from the
+//! plane.
 
 use nalgebra::Vector3;
 
@@ -163,13 +165,26 @@ pub(crate) fn render_needle(
     let density = levels.line_density(opts.needle_echo_db + gain_db);
     let kps = k_per_sample(grid, opts);
     let reverb_gain = 10f64.powf(-opts.reverb_decay_db / 20.0);
-    let reverb_step = n.diameter_mm / grid.ax_step_mm;
+    let reverb_step = opts.reverb_spacing_diameters * n.diameter_mm / grid.ax_step_mm;
+    let far_wall = opts.far_wall.map(|f| {
+        (
+            10f64.powf(f.level_db / 20.0),
+            f.offset_diameters * n.diameter_mm / grid.ax_step_mm,
+        )
+    });
     let mut shadows = no_shadows(grid);
     let mut walls = Field::zeros(grid.n_lat, grid.n_ax);
     // Long enough to cross any image: the image diagonals are < 150 mm.
     let n_steps = (250.0 / step) as usize;
     for i in 0..n_steps {
-        let p = n.axis_point(i as f64 * step);
+        let behind_tip_mm = i as f64 * step;
+        let p = n.axis_point(behind_tip_mm);
+        // the bevel: less metal toward the point, a weaker echo and shadow
+        let bevel = if opts.tip_falloff_mm > 0.0 {
+            (behind_tip_mm / opts.tip_falloff_mm).min(1.0)
+        } else {
+            1.0
+        };
         if p.z.abs() > z_max {
             // Moving away from the plane for good once beyond the slab.
             if (p.z * d.z) < 0.0 && i > 0 {
@@ -190,10 +205,13 @@ pub(crate) fn render_needle(
             let wall = p - perp * (radius / sin);
             let w = opts.elevation_weight(wall.z);
             let ar = grid.beam_at([wall.x, wall.y]);
-            let amp = density * step / grid.lat_step_mm(ar[1]) * w * sin.powf(opts.specular_exponent);
+            let amp = density * step / grid.lat_step_mm(ar[1]) * w * sin.powf(opts.specular_exponent) * bevel;
             if amp > 0.0 {
                 splat(specular, grid, kps, ar, amp, None);
                 splat(&mut walls, grid, kps, ar, amp, None);
+                if let Some((gain, offset)) = far_wall {
+                    splat(specular, grid, kps, [ar[0], ar[1] + offset], amp * gain, None);
+                }
                 let mut ra = amp;
                 for k in 1..=opts.reverb_count {
                     ra *= reverb_gain;
@@ -208,10 +226,12 @@ pub(crate) fn render_needle(
             c,
             radius,
             c[1] + radius / grid.ax_step_mm,
-            opts.shadow_strength * w_axis,
+            opts.shadow_strength * w_axis * bevel,
         );
     }
     apply_shadows(transmission, grid, &shadows);
-    let ring_gain = 10f64.powf(opts.ring_down_db / 20.0) / levels.axial_sum.max(1e-9);
-    add_ring_down(specular, &walls, grid, kps, opts.ring_down_mm, ring_gain);
+    if opts.comet_tail {
+        let ring_gain = 10f64.powf(opts.ring_down_db / 20.0) / levels.axial_sum.max(1e-9);
+        add_ring_down(specular, &walls, grid, kps, opts.ring_down_mm, ring_gain);
+    }
 }

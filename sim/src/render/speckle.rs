@@ -147,19 +147,30 @@ impl Kernels {
 }
 
 /// Fills `field` with tissue scatterers: complex Gaussian samples scaled by
-/// `sqrt(echogenicity) * gain * transmission`.
-#[allow(clippy::needless_range_loop)]
+/// `sqrt(echogenicity) * gain * transmission`. With `fraction < 1` only that fraction of the
+/// samples (drawn at random) holds a scatterer, `1 / sqrt(fraction)` stronger: the same mean
+/// power, sparser speckle.
+#[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
 pub(crate) fn fill_tissue<R: RngCore>(
     field: &mut Field,
     transmission: &[f32],
     grid: &BeamGrid,
     tissue: &TissueMap,
     gain: f64,
+    fraction: f64,
     rng: &mut R,
 ) {
     if !gain.is_finite() || gain <= 0.0 {
         return;
     }
+    // (fraction 1 draws nothing extra, so fully developed speckle is what it always was)
+    let sparse = fraction < 1.0;
+    let keep_below = (fraction.clamp(0.0, 1.0) * u32::MAX as f64) as u32;
+    let gain = if sparse {
+        gain / fraction.max(1e-6).sqrt()
+    } else {
+        gain
+    };
     let nl = grid.n_lat;
     let trig: Vec<(f64, f64)> = match grid.kind {
         GridKind::Convex {
@@ -184,7 +195,10 @@ pub(crate) fn fill_tissue<R: RngCore>(
                 }
             };
             let e = tissue.echogenicity(p[0], p[1], depth);
-            let amp = (e.sqrt() * gain) as f32 * transmission[idx] * inv_sqrt2;
+            let mut amp = (e.sqrt() * gain) as f32 * transmission[idx] * inv_sqrt2;
+            if sparse && rng.next_u32() >= keep_below {
+                amp = 0.0;
+            }
             let (g1, g2) = (fast_normal(rng), fast_normal(rng));
             field.re[idx] = amp * g1;
             field.im[idx] = amp * g2;
