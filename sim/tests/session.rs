@@ -9,7 +9,7 @@ use truscal_geometry::frames::isometry_from_ros;
 use truscal_geometry::kinematics::base_to_plane;
 use truscal_geometry::{LeftFlangeToBase, MotorState, Plane};
 use truscal_sim::write::POSE_COLUMNS;
-use truscal_sim::{simulate_session, SimOptions, StageOptions, Sweep};
+use truscal_sim::{simulate_session, AppearanceMode, SimOptions, StageOptions, Sweep};
 
 type Row = BTreeMap<String, String>;
 
@@ -183,11 +183,28 @@ fn written_session_follows_the_spec() {
 #[test]
 fn labels_are_reproduced_by_projecting_the_truth() {
     let dir = tempfile::tempdir().expect("tempdir");
-    for t_frames in [false, true] {
+    // a random appearance whose S frames sit in a screen frame: labels and truth of the frame
+    let framed = (1..200)
+        .find(|s| {
+            truscal_sim::Appearance::draw(&SimOptions {
+                seed: *s,
+                appearance: AppearanceMode::Random,
+                ..SimOptions::default()
+            })
+            .s_screen
+            .is_some()
+        })
+        .expect("a framed seed");
+    for (seed, t_frames, appearance) in [
+        (11, false, AppearanceMode::Clean),
+        (11, true, AppearanceMode::Clean),
+        (framed, true, AppearanceMode::Random),
+    ] {
         let opts = SimOptions {
-            seed: 11,
+            seed,
             write_images: false,
             t_frames_in_translation: t_frames,
+            appearance,
             ..SimOptions::default()
         };
         simulate_session(&opts, dir.path()).expect("simulate");

@@ -78,3 +78,41 @@ impl ScreenFrame {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+
+    #[test]
+    fn the_image_sits_at_the_offset_and_the_transform_follows_it() {
+        let sc = ScreenFrame {
+            offset_px: [30, 12],
+            size_px: [60, 40],
+            depth_ticks: true,
+        };
+        let img = GrayImage::from_fn(20, 25, |u, v| Luma([(1 + u + 10 * v) as u8]));
+        let out = sc.embed(&img, [0.1, 0.4]);
+        assert_eq!(out.dimensions(), (60, 40));
+        for (u, v, px) in img.enumerate_pixels() {
+            assert_eq!(out.get_pixel(u + 30, v + 12), px);
+        }
+        // black but for the ticks (every 10 mm = 25 rows at 0.4 mm: rows 12, 13), left of the image
+        for (u, v, px) in out.enumerate_pixels() {
+            let inside = (30..50).contains(&u) && (12..37).contains(&v);
+            let tick = (24..=28).contains(&u) && (12..14).contains(&v);
+            if !inside {
+                assert_eq!(px.0[0] > 0, tick, "({u}, {v})");
+            }
+        }
+        // framed pixel (u + ou, v + ov) maps where the rendered (u, v) did
+        let rendered = Isometry3::translation(5.0, -2.0, 1.0)
+            * nalgebra::UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);
+        let framed = sc.image_to_flange(&rendered, [0.1, 0.4]);
+        let (u, v) = (7.0, 3.0);
+        let a = rendered * Point3::new(u * 0.1, v * 0.4, 0.0);
+        let [fu, fv] = sc.to_frame([u, v]);
+        let b = framed * Point3::new(fu * 0.1, fv * 0.4, 0.0);
+        assert!((a - b).norm() < 1e-12);
+    }
+}

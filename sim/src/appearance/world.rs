@@ -477,3 +477,237 @@ pub(crate) fn needle_free_clutter(rng: &mut ChaCha8Rng, view: &FrameView) -> Vec
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::{render_s_frame, FrameSpec, PlaneNeedle};
+    use crate::LinearPlane;
+    use rand::SeedableRng;
+
+    fn view<'a>(id: &'a Isometry3<f64>, r: &'a RenderOptions) -> FrameView<'a> {
+        FrameView {
+            plane_to_base: id,
+            plane: Plane::S,
+            render: r,
+            extent_mm: [80.0, 60.0],
+            fan: None,
+            tissue_gain_db: 0.0,
+        }
+    }
+
+    fn gray(img: &image::GrayImage, u: i64, v: i64) -> f64 {
+        f64::from(img.get_pixel(u.clamp(0, 799) as u32, v.clamp(0, 599) as u32).0[0])
+    }
+
+    /// A weak spot of multiple k peaks about k times as far above the local speckle median as
+    /// the speckle's own 99th percentile (mean over spots and seeds within 25 %).
+    #[test]
+    fn weak_spots_peak_at_their_multiple_of_the_speckle_p99() {
+        let id = Isometry3::identity();
+        let r = RenderOptions::default();
+        let tissue = TissueMap::uniform(1.0);
+        for k in [1.5, 3.0] {
+            let centres = [[20.0, 20.0], [60.0, 20.0], [20.0, 45.0], [60.0, 45.0]];
+            let world = WorldClutter {
+                spots: centres
+                    .iter()
+                    .map(|c| WorldSpot {
+                        center_mm: [c[0], c[1], 0.0],
+                        p99_multiple: k,
+                    })
+                    .collect(),
+                ..WorldClutter::default()
+            };
+            let (decoys, _) = project(&world, &view(&id, &r), &tissue);
+            assert_eq!(decoys.len(), 4);
+            let mut ratios = Vec::new();
+            for seed in 0..8 {
+                let mut spec = FrameSpec::with_needle(None);
+                spec.decoys = decoys.clone();
+                let f = render_s_frame(&LinearPlane::default(), &r, &spec, seed);
+                for c in centres {
+                    let (u, v) = ((c[0] / 0.1) as i64, (c[1] / 0.1) as i64);
+                    let mut peak = 0.0f64;
+                    for dv in -2..=2 {
+                        for du in -3..=3 {
+                            peak = peak.max(gray(&f.image, u + du, v + dv));
+                        }
+                    }
+                    let mut around: Vec<f64> = Vec::new();
+                    for dv in -60..=60 {
+                        for du in -60..=60 {
+                            if du * du + dv * dv > 400 {
+                                around.push(gray(&f.image, u + du, v + dv));
+                            }
+                        }
+                    }
+                    around.sort_by(f64::total_cmp);
+                    let med = around[around.len() / 2];
+                    let p99 = around[(around.len() as f64 * 0.99) as usize];
+                    ratios.push((peak - med) / (p99 - med));
+                }
+            }
+            let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+            assert!(
+                (mean - k).abs() < 0.25 * k,
+                "multiple {k}: spots peak at {mean:.2} x p99"
+            );
+        }
+    }
+
+    /// A boundary of echo fraction f facing the beam peaks 20 log10(f) dB under the needle's
+    /// wall echo of the same look (within 2 dB).
+    #[test]
+    fn boundaries_echo_at_their_fraction_of_the_needle() {
+        let id = Isometry3::identity();
+        let r = RenderOptions {
+            needle_echo_db: 22.0,
+            reverb_count: 0,
+            comet_tail: false,
+            shadow_strength: 0.0,
+            ..RenderOptions::default()
+        };
+        let tissue = TissueMap::uniform(1.0);
+        let f = 0.4;
+        // sphere of 40 mm about (40, 70): its top at (40, 30), facing the array
+        let world = WorldClutter {
+            boundaries: vec![WorldBoundary {
+                center_mm: [40.0, 70.0, 0.0],
+                radius_mm: 40.0,
+                cap_axis: [0.0, -1.0, 0.0],
+                cap_half_angle_deg: 20.0,
+                echo_fraction: f,
+                specular_exponent: 2.0,
+                shadow: 0.0,
+                anchored: false,
+            }],
+            ..WorldClutter::default()
+        };
+        let (decoys, _) = project(&world, &view(&id, &r), &tissue);
+        let level = |spec: &FrameSpec| {
+            let mut s = 0.0;
+            for seed in 0..4 {
+                let img = render_s_frame(&LinearPlane::default(), &r, spec, seed).image;
+                for u in 385..=415 {
+                    s += (290..=310).map(|v| gray(&img, u, v)).fold(0.0, f64::max);
+                }
+            }
+            s / (4.0 * 31.0) / (255.0 / r.dynamic_range_db)
+        };
+        let mut boundary = FrameSpec::with_needle(None);
+        boundary.decoys = decoys;
+        // a needle whose near wall runs along v = 300 (axis one radius below)
+        let n = PlaneNeedle::from_pixel([700.0, 306.35], 0.0, nalgebra::Vector3::x(), [0.1, 0.1], 1.27);
+        let needle = FrameSpec::with_needle(Some(n));
+        let got = level(&boundary) - level(&needle);
+        let want = 20.0 * f.log10();
+        assert!(
+            (got - want).abs() < 2.0,
+            "boundary {got:.1} dB against the needle, expected {want:.1}"
+        );
+    }
+
+    /// Anchored boundaries pass within 0.5 mm of the needle's axis (within 12 mm behind the tip)
+    /// where their cap holds that point; anchored cysts hold the axis or lie within 2 mm of it.
+    #[test]
+    fn anchored_clutter_touches_the_needle_path() {
+        let frames: Vec<FrameGeom> = (0..3)
+            .map(|i| FrameGeom {
+                group: 0,
+                plane: Plane::S,
+                plane_to_base: Isometry3::translation(0.0, 0.0, 10.0 * i as f64),
+                extent_mm: [80.0, 60.0],
+                fan: None,
+                elevation_sigma_mm: 1.0,
+                needle: Some((Point3::new(50.0, 30.0, 10.0 * i as f64), Vector3::x())),
+            })
+            .collect();
+        let rates = ClutterRates {
+            boundaries_per_frame: 0.0,
+            anchored_boundaries: 12,
+            cysts_per_frame: 0.0,
+            anchored_cysts: 12,
+            calcifications_per_frame: 0.0,
+            spots_per_frame: 0.0,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let w = place(&mut rng, &frames, &rates);
+        assert_eq!(w.boundaries.len(), 12);
+        assert_eq!(w.cysts.len(), 12);
+        let axis_points = |z: f64| (0..=120).map(move |k| Point3::new(50.0 - 0.1 * k as f64, 30.0, z));
+        for b in &w.boundaries {
+            let c = Point3::from(b.center_mm);
+            let a = Vector3::from(b.cap_axis);
+            let best = (0..3)
+                .flat_map(|i| axis_points(10.0 * i as f64))
+                .filter(|p| ((p - c) / b.radius_mm).dot(&a) >= b.cap_half_angle_deg.to_radians().cos() - 1e-9)
+                .map(|p| ((p - c).norm() - b.radius_mm).abs())
+                .fold(f64::INFINITY, f64::min);
+            assert!(best <= 0.5 + 1e-9, "anchored boundary {best} mm off the needle");
+        }
+        for cy in &w.cysts {
+            let c = Point3::from(cy.center_mm);
+            let d = (0..3)
+                .flat_map(|i| axis_points(10.0 * i as f64))
+                .map(|p| (p - c).norm())
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                d <= cy.radius_mm + 2.0 + 1e-9,
+                "anchored cyst {d} mm from the needle"
+            );
+        }
+    }
+    /// Needle-free frames get 1-3 specular segments at the needle's wall level and 1-3 compact
+    /// echoes at its peak level (each +-3 dB), inside the image (T: inside the fan).
+    #[test]
+    fn needle_free_clutter_is_as_strong_as_the_needle() {
+        let id = Isometry3::identity();
+        let fan = crate::ConvexPlane::default();
+        let r = RenderOptions {
+            needle_echo_db: 12.0,
+            ..RenderOptions::default()
+        };
+        for plane in [Plane::S, Plane::T] {
+            let mut v = view(&id, &r);
+            v.plane = plane;
+            if plane == Plane::T {
+                v.fan = Some(&fan);
+                v.extent_mm = [76.8, 57.6];
+            }
+            let peak = needle_peak_db(&r, plane);
+            for seed in 0..20 {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                let d = needle_free_clutter(&mut rng, &v);
+                let segments = d.iter().filter(|d| matches!(d, Decoy::Reflector { .. })).count();
+                let echoes = d.len() - segments;
+                assert!(
+                    (1..=3).contains(&segments) && (1..=3).contains(&echoes),
+                    "{segments} {echoes}"
+                );
+                for x in &d {
+                    match *x {
+                        Decoy::Reflector {
+                            from_mm,
+                            to_mm,
+                            echo_db,
+                        } => {
+                            assert!((echo_db - 12.0).abs() <= 3.0);
+                            let c = [0.5 * (from_mm[0] + to_mm[0]), 0.5 * (from_mm[1] + to_mm[1])];
+                            assert!(v.near_image(c[0], c[1], 0.0));
+                        }
+                        Decoy::Echo {
+                            center_mm, echo_db, ..
+                        } => {
+                            assert!((echo_db - peak).abs() <= 3.0);
+                            if plane == Plane::T {
+                                assert!(fan_contains(&fan, center_mm[0] / 0.12, center_mm[1] / 0.12));
+                            }
+                        }
+                        _ => panic!("unexpected clutter {x:?}"),
+                    }
+                }
+            }
+        }
+    }
+}
