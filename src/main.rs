@@ -30,6 +30,9 @@ enum Command {
     Evaluate(commands::evaluate::Args),
     /// Planning aid: poses and spread each stage needs for a target accuracy, from simulation.
     Plan(commands::plan::Args),
+    /// Robustness benchmark: simulate sessions of random appearance, detect and calibrate each,
+    /// tabulate detection and calibration against the truth.
+    BenchRobustness(commands::bench_robustness::Args),
 }
 
 fn run() -> anyhow::Result<ExitCode> {
@@ -41,6 +44,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Detect(args) => commands::detect::run(&args),
         Command::Evaluate(args) => commands::evaluate::run(&args),
         Command::Plan(args) => commands::plan::run(&args),
+        Command::BenchRobustness(args) => commands::bench_robustness::run(&args),
     }
 }
 

@@ -23,6 +23,7 @@ fn label_opts() -> RunOptions {
         tracks: TrackSource::Labels,
         calibrate: CalibrateOptions::default(),
         force: false,
+        independent_frames: false,
     }
 }
 

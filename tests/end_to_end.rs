@@ -25,6 +25,7 @@ fn detector_calibration_meets_tolerances_on_unseen_seeds() {
             tracks: TrackSource::Detect,
             calibrate: Default::default(),
             force: false,
+            independent_frames: false,
         };
         let out = run_calibration(&session, &tmp.path().join("out"), &opts, &NoProgress).expect("calibrate");
         let stats = out.detect_stats.as_ref().expect("detection ran");

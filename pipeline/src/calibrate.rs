@@ -264,13 +264,24 @@ pub struct CalibrationRun {
 impl CalibrationRun {
     /// The system error over all validation states together.
     pub fn overall_validation(&self) -> ErrorStats {
-        let all: Vec<f64> = self
-            .validation
-            .iter()
-            .flat_map(|v| v.points.iter().map(|p| p.error_mm))
-            .collect();
-        error_stats(&all)
+        overall(&self.validation)
     }
+}
+
+/// The system error over all of `validation`'s states together (mm).
+pub fn overall(validation: &[ValidationResult]) -> ErrorStats {
+    let all: Vec<f64> = validation
+        .iter()
+        .flat_map(|v| v.points.iter().map(|p| p.error_mm))
+        .collect();
+    error_stats(&all)
+}
+
+/// The system error of a given calibration `cal` on the session's validation stages with the
+/// pixel `tracks` (the paper's eq. 8-10, as a calibration run reports it): e.g. the true
+/// parameters with the true pixels give the error the recorded poses alone leave.
+pub fn validate(session: &Session, tracks: &Tracks, cal: &Calibration) -> Vec<ValidationResult> {
+    run_validation(session, tracks, cal, &mut Vec::new())
 }
 
 fn solver(stage: &str) -> impl Fn(GeometryError) -> CalibrateError + '_ {

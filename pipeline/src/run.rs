@@ -37,6 +37,34 @@ pub struct RunOptions {
     pub calibrate: CalibrateOptions,
     /// Write into an existing non-empty output folder.
     pub force: bool,
+    /// With [`TrackSource::Detect`]: detect every frame on its own (no search of a sweep's gaps
+    /// near the neighbours' prediction, nor of probe-init gaps near the kinematics' prediction),
+    /// as `truscal detect --independent-frames`.
+    pub independent_frames: bool,
+}
+
+/// The detector options [`run_calibration`] uses on `session` (see [`RunOptions::independent_frames`]).
+pub fn detect_options(session: &Session, independent_frames: bool) -> DetectOptions {
+    let mut o = DetectOptions::for_session(&session.config);
+    o.sweep.enabled &= !independent_frames;
+    o.kinematic.enabled &= !independent_frames;
+    o
+}
+
+/// Detects the needle in every frame of `session` as [`run_calibration`] does: the tracks,
+/// the warnings of detection, its figures.
+pub fn detect_session(
+    session: &Session,
+    independent_frames: bool,
+    progress: &dyn Progress,
+) -> (Tracks, Vec<Warning>, DetectStats) {
+    let jobs = session_jobs(session, None);
+    detect_session_jobs(
+        session,
+        &jobs,
+        &detect_options(session, independent_frames),
+        progress,
+    )
 }
 
 /// Why the calibrate job failed.
@@ -117,9 +145,7 @@ pub fn run_calibration(
             tracks
         }
         TrackSource::Detect => {
-            let jobs = session_jobs(&session, None);
-            let opts = DetectOptions::for_session(&session.config);
-            let (tracks, w, stats) = detect_session_jobs(&session, &jobs, &opts, progress);
+            let (tracks, w, stats) = detect_session(&session, opts.independent_frames, progress);
             warnings.extend(w);
             detect_stats = Some(stats);
             tracks
@@ -134,6 +160,28 @@ pub fn run_calibration(
         cal_opts.elevation = ElevationBeam::Off;
     }
     finish(session, tracks, warnings, detect_stats, &out, &cal_opts)
+}
+
+/// Calibrates `session` from tracks already detected ([`detect_session`]) and writes the
+/// outputs into `out_dir`, as [`run_calibration`] with [`TrackSource::Detect`] does; `warnings`
+/// are the session's and detection's.
+pub fn calibrate_detected(
+    session: Session,
+    tracks: Tracks,
+    warnings: Vec<Warning>,
+    detect_stats: DetectStats,
+    out_dir: &Path,
+    opts: &RunOptions,
+) -> Result<RunOutput, RunError> {
+    let out = OutputDir::prepare(out_dir, opts.force)?;
+    finish(
+        session,
+        tracks,
+        warnings,
+        Some(detect_stats),
+        &out,
+        &opts.calibrate,
+    )
 }
 
 /// Calibrates a loaded session from `tracks` and writes the outputs into `out` (see

@@ -58,14 +58,42 @@ fn angle_deg(a: &Unit<Vector3<f64>>, b: &Unit<Vector3<f64>>) -> f64 {
     a.dot(b).clamp(-1.0, 1.0).acos().to_degrees()
 }
 
-fn compare_plane(est: &PlaneCalibration, truth: &PlaneCalibration, size_px: (u32, u32)) -> PlaneComparison {
-    let (w, h) = (f64::from(size_px.0.max(1) - 1), f64::from(size_px.1.max(1) - 1));
+/// A rectangle of pixels `[u0, u1] x [v0, v1]` (inclusive, pixel coordinates).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PixelRect {
+    /// First column.
+    pub u0: f64,
+    /// First row.
+    pub v0: f64,
+    /// Last column.
+    pub u1: f64,
+    /// Last row.
+    pub v1: f64,
+}
+
+impl PixelRect {
+    /// The whole of an image of `(width, height)` pixels.
+    pub fn of_size(size_px: (u32, u32)) -> Self {
+        Self {
+            u0: 0.0,
+            v0: 0.0,
+            u1: f64::from(size_px.0.max(1) - 1),
+            v1: f64::from(size_px.1.max(1) - 1),
+        }
+    }
+}
+
+fn compare_plane(est: &PlaneCalibration, truth: &PlaneCalibration, rect: PixelRect) -> PlaneComparison {
+    let (w, h) = (rect.u1 - rect.u0, rect.v1 - rect.v0);
     let mut sum = 0.0;
     let mut max: f64 = 0.0;
     let n = 9;
     for i in 0..n {
         for j in 0..n {
-            let (u, v) = (w * i as f64 / (n - 1) as f64, h * j as f64 / (n - 1) as f64);
+            let (u, v) = (
+                rect.u0 + w * i as f64 / (n - 1) as f64,
+                rect.v0 + h * j as f64 / (n - 1) as f64,
+            );
             let a = est.image_to_flange.0 * est.spacing.pixel_to_plane_mm(u, v);
             let b = truth.image_to_flange.0 * truth.spacing.pixel_to_plane_mm(u, v);
             let d = (a - b).norm();
@@ -95,13 +123,33 @@ pub fn compare(
     truth: &Calibration,
     size_px: &BTreeMap<Plane, (u32, u32)>,
 ) -> TruthComparison {
+    let rects = size_px
+        .iter()
+        .map(|(p, s)| (*p, PixelRect::of_size(*s)))
+        .collect();
+    compare_in(est, truth, &rects)
+}
+
+/// [`compare`] with the field-of-view error measured over each plane's pixel rectangle (the
+/// imaged region of a frame that holds more than the image, e.g. a screen capture's); a plane
+/// without one uses 800 x 600 pixels. The error of a rigid map with a spacing is affine in the
+/// pixel, so its largest value over the rectangle is at a corner: `fov_max_mm` is the largest
+/// over the corners and the centre.
+pub fn compare_in(
+    est: &Calibration,
+    truth: &Calibration,
+    rects: &BTreeMap<Plane, PixelRect>,
+) -> TruthComparison {
     let planes = est
         .planes
         .iter()
         .filter_map(|(plane, pc)| {
             let t = truth.planes.get(plane)?;
-            let size = size_px.get(plane).copied().unwrap_or((800, 600));
-            Some((*plane, compare_plane(pc, t, size)))
+            let rect = rects
+                .get(plane)
+                .copied()
+                .unwrap_or_else(|| PixelRect::of_size((800, 600)));
+            Some((*plane, compare_plane(pc, t, rect)))
         })
         .collect();
     let c0 = est.probe.rotation_center_mm - truth.probe.rotation_center_mm;

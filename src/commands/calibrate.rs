@@ -52,6 +52,10 @@ pub struct Args {
     /// with --labels, nor to a --tracks file without scores (labels).
     #[arg(long, value_name = "MM", value_parser = parse_sigma)]
     pub elevation_sigma_mm: Option<f64>,
+    /// When detecting: detect every frame on its own (no search of a sweep's gaps near the
+    /// neighbours' prediction, nor of probe-init gaps near the robot kinematics' prediction).
+    #[arg(long, conflicts_with_all = ["tracks", "labels"])]
+    pub independent_frames: bool,
     /// Write into an existing non-empty output folder.
     #[arg(long)]
     pub force: bool,
@@ -117,6 +121,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             ..CalibrateOptions::default()
         },
         force: args.force,
+        independent_frames: args.independent_frames,
     };
     let single = sessions.len() == 1;
     let mut failed = 0;

@@ -55,6 +55,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         tracks: TrackSource::Detect,
         calibrate: CalibrateOptions::default(),
         force: true,
+        independent_frames: false,
     };
     println!(
         "detecting the needle in every frame and calibrating into {}",

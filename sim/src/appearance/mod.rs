@@ -7,7 +7,8 @@
 //!   focus), the B-mode renderer's [`RenderOptions`]: needle echo, reverberations (count,
 //!   decay, spacing), acoustic shadow, far-wall echo, comet tail, specular directivity, pulse
 //!   wavelength and axial / lateral PSF widths, focus, elevation beam, speckle grain, display
-//!   dynamic range and gain, attenuation and its time-gain compensation, electronic noise;
+//!   dynamic range and gain, attenuation and its time-gain compensation, electronic noise
+//!   (as a signal-to-noise ratio at the image's bottom);
 //! - per session: the needle's bevel (tip fall-off, the same needle in both planes), the T
 //!   fan's geometry (apex, array radius, half-angle) and whether `session.toml` gives the
 //!   apex, whether the S image is embedded in a larger black frame (a screen capture) and
@@ -131,8 +132,11 @@ pub mod ranges {
     pub const DYNAMIC_RANGE_DB: (f64, f64) = (45.0, 75.0);
     /// Gray level of background tissue (overall gain).
     pub const TISSUE_GRAY: (f64, f64) = (50.0, 110.0);
-    /// Electronic noise before TGC relative to tissue, dB.
-    pub const NOISE_FLOOR_DB: (f64, f64) = (-60.0, -40.0);
+    /// Signal-to-noise ratio of background tissue at the image's deepest point, dB: the
+    /// electronic noise (added before TGC) sits this far under the tissue echo attenuated over
+    /// the image's depth (an operator sets frequency and depth so that the region imaged is not
+    /// lost in noise; the default look has 13 dB at the S image's bottom).
+    pub const BOTTOM_SNR_DB: (f64, f64) = (6.0, 30.0);
     /// Round-trip attenuation, dB/mm.
     pub const ATTENUATION_DB_PER_MM: (f64, f64) = (0.4, 1.0);
     /// Time-gain compensation minus attenuation, dB/mm (negative: the image darkens with depth).
@@ -243,8 +247,14 @@ fn log_uniform(rng: &mut ChaCha8Rng, r: (f64, f64)) -> f64 {
     uniform(rng, (r.0.ln(), r.1.ln())).exp()
 }
 
-/// One plane's renderer drawn around `base` (fields not drawn keep `base`'s values).
-fn draw_render(rng: &mut ChaCha8Rng, base: &RenderOptions, tip_falloff_mm: f64) -> RenderOptions {
+/// One plane's renderer drawn around `base` (fields not drawn keep `base`'s values), for an
+/// image reaching `depth_mm` below the array.
+fn draw_render(
+    rng: &mut ChaCha8Rng,
+    base: &RenderOptions,
+    tip_falloff_mm: f64,
+    depth_mm: f64,
+) -> RenderOptions {
     use ranges::*;
     let wavelength = uniform(rng, WAVELENGTH_MM);
     let attenuation = uniform(rng, ATTENUATION_DB_PER_MM);
@@ -275,7 +285,7 @@ fn draw_render(rng: &mut ChaCha8Rng, base: &RenderOptions, tip_falloff_mm: f64) 
         scatterer_fraction: if full_speckle { 1.0 } else { fraction },
         dynamic_range_db: uniform(rng, DYNAMIC_RANGE_DB),
         tissue_gray: uniform(rng, TISSUE_GRAY),
-        noise_floor_db: uniform(rng, NOISE_FLOOR_DB),
+        noise_floor_db: -attenuation * depth_mm - uniform(rng, BOTTOM_SNR_DB),
         attenuation_db_per_mm: attenuation,
         tgc_db_per_mm: attenuation + uniform(rng, TGC_MINUS_ATTENUATION_DB_PER_MM),
         ..*base
@@ -299,6 +309,18 @@ fn draw_fan(rng: &mut ChaCha8Rng, base: &ConvexPlane) -> ConvexPlane {
     }
 }
 
+/// The deepest range of a fan's image below its array, mm (the farthest image corner).
+fn fan_depth_mm(p: &ConvexPlane) -> f64 {
+    let [sx, sy] = p.spacing_mm;
+    let (w, h) = (p.width_px as f64 * sx, p.height_px as f64 * sy);
+    let (ax, ay) = (p.apex_px[0] * sx, p.apex_px[1] * sy);
+    [(0.0, h), (w, h)]
+        .iter()
+        .map(|(x, y)| (x - ax).hypot(y - ay))
+        .fold(0.0, f64::max)
+        - p.radius_mm
+}
+
 impl Appearance {
     /// The session-level draw for `opts` (its seed, planes and base renderer); the world
     /// clutter is placed later, once the session's poses are known ([`world::place`]).
@@ -306,9 +328,10 @@ impl Appearance {
         use ranges::*;
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, "appearance", 0));
         let tip_falloff_mm = uniform(&mut rng, TIP_FALLOFF_MM);
-        let s_render = draw_render(&mut rng, &opts.render, tip_falloff_mm);
-        let t_render = draw_render(&mut rng, &opts.render, tip_falloff_mm);
         let t_plane = draw_fan(&mut rng, &opts.t_plane);
+        let s_depth = opts.s_plane.height_px as f64 * opts.s_plane.spacing_mm[1];
+        let s_render = draw_render(&mut rng, &opts.render, tip_falloff_mm, s_depth);
+        let t_render = draw_render(&mut rng, &opts.render, tip_falloff_mm, fan_depth_mm(&t_plane));
         let apex_in_session_toml = rng.random_bool(APEX_GIVEN_PROBABILITY);
         let framed = rng.random_bool(SCREEN_FRAME_PROBABILITY);
         let screen = ScreenFrame::draw(&mut rng, &opts.s_plane);

@@ -17,6 +17,8 @@ pub struct ScreenFrame {
     pub offset_px: [u32; 2],
     /// Size of the written frame `(width, height)`, pixels.
     pub size_px: [u32; 2],
+    /// Size of the rendered image inside it `(width, height)`, pixels.
+    pub image_px: [u32; 2],
     /// Depth ticks every 10 mm in the left margin (bright marks, as scanners draw them).
     pub depth_ticks: bool,
 }
@@ -34,6 +36,7 @@ impl ScreenFrame {
         Self {
             offset_px: [left, top],
             size_px: [plane.width_px + left + right, plane.height_px + top + bottom],
+            image_px: [plane.width_px, plane.height_px],
             depth_ticks: rng.random_bool(0.5),
         }
     }
@@ -89,6 +92,7 @@ mod tests {
         let sc = ScreenFrame {
             offset_px: [30, 12],
             size_px: [60, 40],
+            image_px: [20, 25],
             depth_ticks: true,
         };
         let img = GrayImage::from_fn(20, 25, |u, v| Luma([(1 + u + 10 * v) as u8]));
