@@ -32,8 +32,9 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Folder for robustness.csv, robustness.json, warnings.txt, and the sessions
-    /// (sessions/seed-N) and their calibrations (calibrations/seed-N), kept. Default: a new
-    /// temporary folder for the tables (its path printed); sessions deleted after use.
+    /// (sessions/seed-N) and their calibrations (calibrations/seed-N: calibration.json,
+    /// tracks.csv, report.html; only tracks.csv where the calibration failed), kept. Default: a
+    /// new temporary folder for the tables (its path printed); sessions deleted after use.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Detect every frame on its own (no gap search near the sweep's or the robot kinematics'
@@ -131,12 +132,19 @@ fn bench_one(
     };
     let mut all_warnings = session.warnings.clone();
     all_warnings.extend(detect_warnings);
+    // (a failed calibration writes nothing: its tracks are kept for analysis all the same)
+    let kept_tracks = tracks.clone();
     match calibrate_detected(session, tracks, all_warnings, stats, &cal_dir, &opts) {
         Ok(out) => {
             warnings = out.warnings.iter().map(ToString::to_string).collect();
             result.measure_calibration(&out.run, &report);
         }
-        Err(e) => result.failed(&e.to_string()),
+        Err(e) => {
+            result.failed(&e.to_string());
+            std::fs::create_dir_all(&cal_dir)
+                .with_context(|| format!("{}: cannot create", cal_dir.display()))?;
+            kept_tracks.write_file(&cal_dir.join("tracks.csv"))?;
+        }
     }
     result.warnings = warnings.len();
     result.seconds = Timing {
