@@ -245,16 +245,7 @@ fn frame_spec(
     let mut decoys = Vec::new();
     if h.decoys {
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, stage, 1000 + state.frame as u64 * 2));
-        let ext = match plane {
-            Plane::S => [
-                opts.s_plane.width_px as f64 * opts.s_plane.spacing_mm[0],
-                opts.s_plane.height_px as f64 * opts.s_plane.spacing_mm[1],
-            ],
-            Plane::T => [
-                opts.t_plane.width_px as f64 * opts.t_plane.spacing_mm[0],
-                opts.t_plane.height_px as f64 * opts.t_plane.spacing_mm[1],
-            ],
-        };
+        let ext = extent_mm(opts, plane);
         for i in 0..3 {
             decoys.push(Decoy::random(ext, 4.0, i == 2, &mut rng));
         }

@@ -10,8 +10,11 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use truscal_sim::{
     render_s_frame, render_t_frame, simulate_session, ConvexPlane, Decoy, FrameSpec, HardCaseOptions,
-    LinearPlane, PlaneNeedle, RenderOptions, SimOptions, StageOptions, Sweep, TissueMap,
+    LinearPlane, PlaneNeedle, RenderOptions, SimOptions, TissueMap,
 };
+
+mod common;
+use common::small_options;
 
 /// FNV-1a, 64 bit.
 fn fnv(bytes: &[u8], mut h: u64) -> u64 {
@@ -108,32 +111,9 @@ fn file_bytes(dir: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
 fn session_digest() -> u64 {
     let dir = tempfile::tempdir().expect("tempdir");
     let opts = SimOptions {
-        seed: 31,
         hard: HardCaseOptions::mixed(0.3),
         t_frames_in_translation: true,
-        stages: StageOptions {
-            pivot_poses: 6,
-            probe_init_s: 4,
-            probe_init_t: 4,
-            needle_sweep_mm: Sweep {
-                start: 0.0,
-                end: 10.0,
-                step: 5.0,
-            },
-            probe_sweep_mm: Sweep {
-                start: 0.0,
-                end: 10.0,
-                step: 5.0,
-            },
-            rotation_sweep_deg: Sweep {
-                start: -6.0,
-                end: 6.0,
-                step: 6.0,
-            },
-            combined_states: 2,
-            ..StageOptions::default()
-        },
-        ..SimOptions::default()
+        ..small_options(31)
     };
     simulate_session(&opts, dir.path()).expect("simulate");
     let mut files = BTreeMap::new();
@@ -156,7 +136,7 @@ const FRAMES_BEFORE: [u64; 8] = [
     0x35c0_f20f_7d22_b68f,
     0x05d7_1021_540c_46a6,
 ];
-const SESSION_BEFORE: u64 = 0x41a2_82c3_e796_49ff;
+const SESSION_BEFORE: u64 = 0xabd0_717d_f9b4_037d;
 
 #[test]
 fn clean_frames_and_sessions_are_unchanged() {

@@ -9,7 +9,10 @@ use truscal_geometry::frames::isometry_from_ros;
 use truscal_geometry::kinematics::base_to_plane;
 use truscal_geometry::{LeftFlangeToBase, MotorState, Plane};
 use truscal_sim::write::POSE_COLUMNS;
-use truscal_sim::{simulate_session, AppearanceMode, SimOptions, StageOptions, Sweep};
+mod common;
+
+use common::small_options;
+use truscal_sim::{simulate_session, AppearanceMode, SimOptions};
 
 type Row = BTreeMap<String, String>;
 
@@ -56,35 +59,6 @@ const STAGES: [&str; 9] = [
     "validation/probe-rotation",
     "validation/combined",
 ];
-
-fn small_options(seed: u64) -> SimOptions {
-    SimOptions {
-        seed,
-        stages: StageOptions {
-            pivot_poses: 6,
-            probe_init_s: 3,
-            probe_init_t: 3,
-            needle_sweep_mm: Sweep {
-                start: 0.0,
-                end: 10.0,
-                step: 5.0,
-            },
-            probe_sweep_mm: Sweep {
-                start: 0.0,
-                end: 10.0,
-                step: 5.0,
-            },
-            rotation_sweep_deg: Sweep {
-                start: -6.0,
-                end: 6.0,
-                step: 6.0,
-            },
-            combined_states: 2,
-            ..StageOptions::default()
-        },
-        ..SimOptions::default()
-    }
-}
 
 #[test]
 fn written_session_follows_the_spec() {

@@ -7,23 +7,28 @@ use rand_chacha::ChaCha8Rng;
 
 use super::decoys::Decoy;
 use super::grid::BeamGrid;
-use super::needle::{apply_shadows, cast_shadow, k_per_sample, no_shadows, splat, Levels};
+use super::needle::{cast_shadow, splat, BeamShadows, Levels};
 use super::speckle::Field;
-use super::RenderOptions;
+
+/// Where a decoy renders: the coherent echoes, the tissue transmission, the shadows (applied by
+/// the caller) and the phase advance per range sample.
+pub(crate) struct Target<'a> {
+    pub specular: &'a mut Field,
+    pub transmission: &'a mut [f32],
+    pub shadows: &'a mut BeamShadows,
+    pub kps: f64,
+}
 
 /// Adds a [`Decoy::Boundary`], [`Decoy::Echo`] or [`Decoy::Cyst`] to the frame (other kinds
-/// are left to [`super::decoys::render_decoy`]).
+/// are left to [`super::decoys::render_decoy`], which calls this and applies the shadows).
 pub(crate) fn render_clutter(
-    specular: &mut Field,
-    transmission: &mut [f32],
+    t: &mut Target,
     grid: &BeamGrid,
-    opts: &RenderOptions,
     decoy: &Decoy,
     levels: &Levels,
     rng: &mut ChaCha8Rng,
 ) {
-    let kps = k_per_sample(grid, opts);
-    let mut shadows = no_shadows(grid);
+    let kps = t.kps;
     match *decoy {
         Decoy::Boundary {
             center_mm,
@@ -67,9 +72,9 @@ pub(crate) fn render_clutter(
                 if amp <= 0.0 {
                     continue;
                 }
-                splat(specular, grid, kps, ar, amp, None);
+                splat(t.specular, grid, kps, ar, amp, None);
                 cast_shadow(
-                    &mut shadows,
+                    t.shadows,
                     grid,
                     ar,
                     0.5 * r * dphi,
@@ -96,12 +101,12 @@ pub(crate) fn render_clutter(
                     let p = [center_mm[0] + rho * ang.cos(), center_mm[1] + rho * ang.sin()];
                     (p, Some(rng.random_range(0.0..std::f64::consts::TAU)))
                 };
-                splat(specular, grid, kps, grid.beam_at(p), amp, phase);
+                splat(t.specular, grid, kps, grid.beam_at(p), amp, phase);
             }
             let c = grid.beam_at(center_mm);
             let half = radius_mm.max(0.5 * grid.lat_step_mm(c[1]));
             cast_shadow(
-                &mut shadows,
+                t.shadows,
                 grid,
                 c,
                 half,
@@ -113,10 +118,9 @@ pub(crate) fn render_clutter(
             center_mm,
             radius_mm,
             enhancement_db_per_mm,
-        } => enhance_behind(transmission, grid, center_mm, radius_mm, enhancement_db_per_mm),
-        Decoy::Calcification { .. } | Decoy::Reflector { .. } => return,
+        } => enhance_behind(t.transmission, grid, center_mm, radius_mm, enhancement_db_per_mm),
+        Decoy::Calcification { .. } | Decoy::Reflector { .. } => {}
     }
-    apply_shadows(transmission, grid, &shadows);
 }
 
 /// Posterior enhancement of a disc: every beam crossing it gains

@@ -117,8 +117,13 @@ pub(crate) fn render_decoy(
     let mut shadows = no_shadows(grid);
     match *decoy {
         Decoy::Boundary { .. } | Decoy::Echo { .. } | Decoy::Cyst { .. } => {
-            super::clutter::render_clutter(specular, transmission, grid, opts, decoy, levels, rng);
-            return;
+            let mut target = super::clutter::Target {
+                specular,
+                transmission,
+                shadows: &mut shadows,
+                kps,
+            };
+            super::clutter::render_clutter(&mut target, grid, decoy, levels, rng);
         }
         Decoy::Calcification {
             center_mm,
