@@ -10,7 +10,8 @@ use rayon::prelude::*;
 use truscal_geometry::calibration::Calibration;
 use truscal_geometry::{ImageToFlange, Plane};
 
-use crate::appearance::world::{self, FrameGeom, FrameView};
+use crate::appearance::cut::{self, FrameView};
+use crate::appearance::world::{self, FrameGeom};
 use crate::appearance::{ranges, Appearance, ScreenFrame};
 use crate::labels::{s_axis_label, t_axis_label};
 use crate::options::SimOptions;
@@ -153,7 +154,7 @@ fn extent_mm(opts: &SimOptions, plane: Plane) -> [f64; 2] {
 /// Every imaged frame's geometry, for placing the world clutter.
 fn frame_geoms(scene: &Scene, opts: &SimOptions, plan: &[StagePlan], look: &Look) -> Vec<FrameGeom> {
     let mut out = Vec::new();
-    for (si, stage) in plan.iter().enumerate() {
+    for stage in plan {
         for state in &stage.states {
             for &plane in &state.planes {
                 let render = look.render(plane);
@@ -175,12 +176,11 @@ fn frame_geoms(scene: &Scene, opts: &SimOptions, plan: &[StagePlan], look: &Look
                     _ => n.tip_mm,
                 };
                 out.push(FrameGeom {
-                    group: 2 * si + plane as usize,
                     plane,
                     plane_to_base: b,
                     extent_mm: extent_mm(opts, plane),
                     fan: (plane == Plane::T).then_some(opts.t_plane),
-                    elevation_sigma_mm: render.elevation_sigma_mm,
+                    render: *render,
                     needle: seen.then(|| (b * at, b.rotation * n.direction.into_inner())),
                 });
             }
@@ -279,13 +279,13 @@ fn frame_spec(
             fan: (plane == Plane::T).then_some(&opts.t_plane),
             tissue_gain_db: spec.tissue_gain_db,
         };
-        let (clutter, cysts) = world::project(&a.world, &view, &spec.tissue);
+        let (clutter, cysts) = cut::project(&a.world, &view, &spec.tissue);
         spec.decoys.extend(clutter);
         spec.tissue.regions.extend(cysts);
         if h.no_needle {
             let seed = derive_seed(opts.seed, stage, 3000 + 2 * state.frame as u64 + plane as u64);
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            spec.decoys.extend(world::needle_free_clutter(&mut rng, &view));
+            spec.decoys.extend(cut::needle_free_clutter(&mut rng, &view));
         }
     }
     spec
@@ -457,4 +457,71 @@ pub fn simulate_session(opts: &SimOptions, out_dir: &Path) -> Result<SimReport, 
         truth,
         appearance: look.appearance,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::AppearanceMode;
+
+    /// Each frame sees the drawn rate of each clutter kind not anchored on the needle: the
+    /// thinning makes the mean over frames equal the rate in expectation; pooled over twelve
+    /// sessions, within 35 % (a cyst or boundary seen by a whole sweep counts many times).
+    #[test]
+    fn frames_see_about_the_drawn_clutter_rates() {
+        let (mut seen, mut want) = ([0.0f64; 4], [0.0f64; 4]);
+        for seed in 1..=12 {
+            let opts = SimOptions {
+                seed,
+                appearance: AppearanceMode::Random,
+                ..SimOptions::default()
+            };
+            let mut a = Appearance::draw(&opts);
+            let opts = SimOptions {
+                t_plane: a.t_plane,
+                ..opts
+            };
+            let scene = Scene::new(&opts).expect("scene");
+            let plan = plan_session(&scene, &opts);
+            let look = Look {
+                clean: opts.render,
+                appearance: Some(a.clone()),
+            };
+            let frames = frame_geoms(&scene, &opts, &plan, &look);
+            let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, "clutter", 0));
+            a.world = world::place(&mut rng, &frames, &a.clutter);
+            a.world.boundaries.retain(|b| !b.anchored);
+            a.world.cysts.retain(|c| !c.anchored);
+            for f in &frames {
+                let (decoys, _) = cut::project(&a.world, &f.view(), &TissueMap::uniform(1.0));
+                for d in decoys {
+                    let k = match d {
+                        Decoy::Boundary { .. } => 0,
+                        Decoy::Cyst { .. } => 1,
+                        Decoy::Echo { scatterers: 1, .. } => 3,
+                        _ => 2,
+                    };
+                    seen[k] += 1.0 / frames.len() as f64;
+                }
+            }
+            let c = a.clutter;
+            for (w, r) in want.iter_mut().zip([
+                c.boundaries_per_frame,
+                c.cysts_per_frame,
+                c.calcifications_per_frame,
+                c.spots_per_frame,
+            ]) {
+                *w += r;
+            }
+        }
+        for (kind, (got, rate)) in ["boundaries", "cysts", "calcifications", "spots"]
+            .iter()
+            .zip(seen.iter().zip(want))
+        {
+            assert!(
+                (got / rate - 1.0).abs() < 0.35,
+                "{kind}: {got:.2} seen per frame over 12 sessions, drawn rates {rate:.2}"
+            );
+        }
+    }
 }

@@ -23,6 +23,7 @@
 //!
 //! Everything drawn is written to the session's `appearance.json` ([`Appearance`]).
 
+pub(crate) mod cut;
 pub mod screen;
 pub mod world;
 

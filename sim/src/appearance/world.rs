@@ -10,11 +10,12 @@
 //! - calcifications: small bright spheres, half of them with an acoustic shadow;
 //! - weak spots: point reflectors 1.5-3 times the local speckle's 99th percentile.
 //!
-//! Each frame draws, for each kind, a Poisson number of objects inside its own slab (the
-//! plane +- 1.5 elevation sigma) with a mean of the kind's rate over the number of frames of
-//! its stage that see the same place (a sweep that keeps the plane still shares its clutter),
-//! so that about the rate is seen per frame. Some boundaries and cysts are anchored on the
-//! needle's path: through, or close to, the needle's axis in a random frame.
+//! Each frame draws, for each kind, a Poisson number (mean: the kind's rate) of candidates it
+//! sees (inside its image and its elevation slab), and keeps each with probability one over the
+//! number of the session's frames that see it ([`super::cut`]): a sweep that keeps its plane
+//! still shares its clutter, and on average exactly the rate is seen per frame. Some boundaries
+//! and cysts are anchored on the needle's path, through or close to its axis in a random frame,
+//! on top.
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use rand::Rng;
@@ -23,10 +24,10 @@ use rand_distr::{Distribution, Poisson};
 use serde::{Deserialize, Serialize};
 use truscal_geometry::Plane;
 
-use super::{needle_peak_db, ranges, uniform, ClutterRates};
-use crate::labels::fan_contains;
+use super::cut::FrameView;
+use super::{ranges, uniform, ClutterRates};
 use crate::options::ConvexPlane;
-use crate::render::{Decoy, Ellipse, RenderOptions, TissueMap};
+use crate::render::RenderOptions;
 
 /// A spherical-cap interface in `B`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -102,11 +103,9 @@ pub struct WorldClutter {
     pub spots: Vec<WorldSpot>,
 }
 
-/// One recorded frame's geometry, for placing and projecting clutter.
+/// One recorded frame's geometry, for placing clutter.
 #[derive(Debug, Clone)]
 pub(crate) struct FrameGeom {
-    /// Frames of one stage and plane share a group.
-    pub group: usize,
     /// The plane.
     pub plane: Plane,
     /// `B_T_img`: the plane's metric frame to the base.
@@ -115,58 +114,28 @@ pub(crate) struct FrameGeom {
     pub extent_mm: [f64; 2],
     /// The T fan (T frames).
     pub fan: Option<ConvexPlane>,
-    /// Elevation sigma of the plane, mm.
-    pub elevation_sigma_mm: f64,
+    /// The plane's renderer.
+    pub render: RenderOptions,
     /// The needle's axis point at the plane (S: the tip; T: where the axis crosses), in `B`,
     /// and its direction, when the frame shows the needle.
     pub needle: Option<(Point3<f64>, Vector3<f64>)>,
 }
 
 impl FrameGeom {
-    fn inside(&self, x: f64, y: f64) -> bool {
-        let [w, h] = self.extent_mm;
-        if !(0.0..=w).contains(&x) || !(0.0..=h).contains(&y) {
-            return false;
+    /// The frame as [`super::cut`] sees it.
+    pub fn view(&self) -> FrameView<'_> {
+        FrameView {
+            plane_to_base: &self.plane_to_base,
+            plane: self.plane,
+            render: &self.render,
+            extent_mm: self.extent_mm,
+            fan: self.fan.as_ref(),
+            tissue_gain_db: 0.0,
         }
-        match &self.fan {
-            Some(f) => fan_contains(f, x / f.spacing_mm[0], y / f.spacing_mm[1]),
-            None => true,
-        }
-    }
-
-    /// A random in-plane point of the image (inside the fan), mm.
-    fn random_point(&self, rng: &mut ChaCha8Rng) -> [f64; 2] {
-        let [w, h] = self.extent_mm;
-        let mut p = [0.5 * w, 0.5 * h];
-        for _ in 0..40 {
-            p = [rng.random_range(0.03..0.97) * w, rng.random_range(0.05..0.97) * h];
-            if self.inside(p[0], p[1]) {
-                break;
-            }
-        }
-        p
     }
 
     fn to_base(&self, x: f64, y: f64, z: f64) -> Point3<f64> {
         self.plane_to_base * Point3::new(x, y, z)
-    }
-
-    /// How many frames of the same group see this frame's image (at five points, mean).
-    fn overlap(&self, group: &[&FrameGeom]) -> f64 {
-        let [w, h] = self.extent_mm;
-        let pts = [[0.5, 0.5], [0.25, 0.25], [0.75, 0.25], [0.25, 0.75], [0.75, 0.75]];
-        let mut seen = 0usize;
-        for [a, b] in pts {
-            let p = self.to_base(a * w, b * h, 0.0);
-            seen += group
-                .iter()
-                .filter(|g| {
-                    let q = g.plane_to_base.inverse_transform_point(&p);
-                    q.z.abs() < 1.5 * g.elevation_sigma_mm && g.inside(q.x, q.y)
-                })
-                .count();
-        }
-        (seen as f64 / pts.len() as f64).max(1.0)
     }
 }
 
@@ -217,29 +186,40 @@ fn cyst_at(rng: &mut ChaCha8Rng, center_b: Point3<f64>, radius_mm: f64, anchored
     }
 }
 
+/// How many of `frames` see an object (by `sees`), at least 1.
+fn seen_by(frames: &[FrameGeom], sees: impl Fn(&FrameView) -> bool) -> usize {
+    frames.iter().filter(|g| sees(&g.view())).count().max(1)
+}
+
 /// Places the session's clutter around `frames` at `rates`.
 pub(crate) fn place(rng: &mut ChaCha8Rng, frames: &[FrameGeom], rates: &ClutterRates) -> WorldClutter {
     let mut world = WorldClutter::default();
+    // keep a candidate seen by n frames with probability 1 / n
+    let keep = |rng: &mut ChaCha8Rng, n: usize| rng.random::<f64>() * n as f64 <= 1.0;
     for f in frames {
-        let group: Vec<&FrameGeom> = frames.iter().filter(|g| g.group == f.group).collect();
-        let share = f.overlap(&group);
-        let slab = 1.5 * f.elevation_sigma_mm;
-        for _ in 0..poisson(rng, rates.boundaries_per_frame / share) {
-            let [x, y] = f.random_point(rng);
+        let view = f.view();
+        let slab = 1.5 * f.render.elevation_sigma_mm;
+        for _ in 0..poisson(rng, rates.boundaries_per_frame) {
+            let [x, y] = view.random_point(rng);
             let b = boundary_through(rng, f, Point3::new(x, y, 0.0), false);
-            world.boundaries.push(b);
+            if keep(rng, seen_by(frames, |v| v.boundary(&b).is_some())) {
+                world.boundaries.push(b);
+            }
         }
-        for _ in 0..poisson(rng, rates.cysts_per_frame / share) {
-            let [x, y] = f.random_point(rng);
+        for _ in 0..poisson(rng, rates.cysts_per_frame) {
+            let [x, y] = view.random_point(rng);
             let r = uniform(rng, ranges::CYST_RADIUS_MM);
             let z = rng.random_range(-0.5..0.5) * r;
-            world.cysts.push(cyst_at(rng, f.to_base(x, y, z), r, false));
+            let c = cyst_at(rng, f.to_base(x, y, z), r, false);
+            if keep(rng, seen_by(frames, |v| v.cyst(&c).is_some())) {
+                world.cysts.push(c);
+            }
         }
-        for _ in 0..poisson(rng, rates.calcifications_per_frame / share) {
-            let [x, y] = f.random_point(rng);
+        for _ in 0..poisson(rng, rates.calcifications_per_frame) {
+            let [x, y] = view.random_point(rng);
             let z = rng.random_range(-slab..slab);
             let shadowed = rng.random_bool(ranges::CALCIFICATION_SHADOW_PROBABILITY);
-            world.calcifications.push(WorldCalcification {
+            let c = WorldCalcification {
                 center_mm: arr(&f.to_base(x, y, z)),
                 radius_mm: rng.random_range(0.3..1.5),
                 echo_db: uniform(rng, ranges::CALCIFICATION_ECHO_DB),
@@ -249,15 +229,21 @@ pub(crate) fn place(rng: &mut ChaCha8Rng, frames: &[FrameGeom], rates: &ClutterR
                 } else {
                     0.0
                 },
-            });
+            };
+            if keep(rng, seen_by(frames, |v| v.calcification(&c).is_some())) {
+                world.calcifications.push(c);
+            }
         }
-        for _ in 0..poisson(rng, rates.spots_per_frame / share) {
-            let [x, y] = f.random_point(rng);
+        for _ in 0..poisson(rng, rates.spots_per_frame) {
+            let [x, y] = view.random_point(rng);
             let z = rng.random_range(-slab..slab);
-            world.spots.push(WorldSpot {
+            let s = WorldSpot {
                 center_mm: arr(&f.to_base(x, y, z)),
                 p99_multiple: uniform(rng, ranges::SPOT_P99_MULTIPLE),
-            });
+            };
+            if keep(rng, seen_by(frames, |v| v.spot_seen(&s))) {
+                world.spots.push(s);
+            }
         }
     }
     let with_needle: Vec<&FrameGeom> = frames.iter().filter(|f| f.needle.is_some()).collect();
@@ -292,321 +278,10 @@ pub(crate) fn place(rng: &mut ChaCha8Rng, frames: &[FrameGeom], rates: &ClutterR
     world
 }
 
-/// Where a frame is and how it renders, for [`project`].
-pub(crate) struct FrameView<'a> {
-    /// `B_T_img` of the frame.
-    pub plane_to_base: &'a Isometry3<f64>,
-    /// The plane.
-    pub plane: Plane,
-    /// Its renderer.
-    pub render: &'a RenderOptions,
-    /// Image extent, mm.
-    pub extent_mm: [f64; 2],
-    /// The T fan (T frames).
-    pub fan: Option<&'a ConvexPlane>,
-    /// Tissue brightness change of the frame, dB (heavy speckle).
-    pub tissue_gain_db: f64,
-}
-
-impl FrameView<'_> {
-    fn local(&self, c: &[f64; 3]) -> Point3<f64> {
-        self.plane_to_base
-            .inverse_transform_point(&Point3::new(c[0], c[1], c[2]))
-    }
-
-    /// Depth below the array surface of an in-plane point, mm.
-    fn depth_mm(&self, x: f64, y: f64) -> f64 {
-        match self.fan {
-            None => y,
-            Some(f) => {
-                let (ax, ay) = (f.apex_px[0] * f.spacing_mm[0], f.apex_px[1] * f.spacing_mm[1]);
-                ((x - ax).hypot(y - ay) - f.radius_mm).max(0.0)
-            }
-        }
-    }
-
-    fn near_image(&self, x: f64, y: f64, margin_mm: f64) -> bool {
-        let [w, h] = self.extent_mm;
-        x > -margin_mm && y > -margin_mm && x < w + margin_mm && y < h + margin_mm
-    }
-}
-
-/// Median of Rayleigh speckle over its RMS, dB: `10 log10(ln 2)`.
-const SPECKLE_MEDIAN_DB: f64 = -1.592;
-/// The speckle's 99th percentile over its median, dB: `10 log10(ln 100 / ln 2)`.
-const SPECKLE_P99_OVER_MEDIAN_DB: f64 = 8.225;
-
-/// The clutter `view` shows: decoys to render, and the cysts' anechoic discs (tissue-map
-/// regions, to be drawn over the frame's own).
-pub(crate) fn project(
-    world: &WorldClutter,
-    view: &FrameView,
-    tissue: &TissueMap,
-) -> (Vec<Decoy>, Vec<Ellipse>) {
-    let r = view.render;
-    let mut decoys = Vec::new();
-    let mut regions = Vec::new();
-    let needle_db = r.needle_echo_db;
-    for b in &world.boundaries {
-        let c = view.local(&b.center_mm);
-        if c.z.abs() >= b.radius_mm {
-            continue;
-        }
-        let cut = (b.radius_mm.powi(2) - c.z.powi(2)).sqrt();
-        if !view.near_image(c.x, c.y, cut) {
-            continue;
-        }
-        let a = view
-            .plane_to_base
-            .rotation
-            .inverse_transform_vector(&Vector3::new(b.cap_axis[0], b.cap_axis[1], b.cap_axis[2]));
-        decoys.push(Decoy::Boundary {
-            center_mm: [c.x, c.y, c.z],
-            radius_mm: b.radius_mm,
-            cap_axis: [a.x, a.y, a.z],
-            cap_half_angle_deg: b.cap_half_angle_deg,
-            echo_db: needle_db + 20.0 * b.echo_fraction.max(1e-6).log10(),
-            specular_exponent: b.specular_exponent,
-            shadow: b.shadow,
-        });
-    }
-    for cy in &world.cysts {
-        let c = view.local(&cy.center_mm);
-        if c.z.abs() >= cy.radius_mm {
-            continue;
-        }
-        let disc = (cy.radius_mm.powi(2) - c.z.powi(2)).sqrt();
-        if disc < 0.3 || !view.near_image(c.x, c.y, disc) {
-            continue;
-        }
-        regions.push(Ellipse {
-            center_mm: [c.x, c.y],
-            semi_axes_mm: [disc, disc],
-            angle_deg: 0.0,
-            echogenicity: cy.echogenicity,
-            capsule_echogenicity: 0.0,
-            capsule_mm: 0.0,
-        });
-        decoys.push(Decoy::Cyst {
-            center_mm: [c.x, c.y],
-            radius_mm: disc,
-            enhancement_db_per_mm: r.attenuation_db_per_mm * cy.spared_attenuation,
-        });
-    }
-    for ca in &world.calcifications {
-        let c = view.local(&ca.center_mm);
-        let w = r.elevation_weight((c.z.abs() - ca.radius_mm).max(0.0));
-        if w < 0.05 || !view.near_image(c.x, c.y, 0.0) {
-            continue;
-        }
-        let disc = (ca.radius_mm.powi(2) - c.z.powi(2))
-            .max((0.3 * ca.radius_mm).powi(2))
-            .sqrt();
-        decoys.push(Decoy::Echo {
-            center_mm: [c.x, c.y],
-            radius_mm: disc,
-            echo_db: ca.echo_db + 20.0 * w.log10(),
-            scatterers: ca.scatterers,
-            shadow: ca.shadow * w,
-        });
-    }
-    let tissue_db = r.tissue_gain_db + view.tissue_gain_db;
-    for s in &world.spots {
-        let c = view.local(&s.center_mm);
-        let w = r.elevation_weight(c.z);
-        if w < 0.05 || !view.near_image(c.x, c.y, 0.0) {
-            continue;
-        }
-        let e = tissue.echogenicity(c.x, c.y, view.depth_mm(c.x, c.y)).max(1e-4);
-        let peak_db =
-            10.0 * e.log10() + tissue_db + SPECKLE_MEDIAN_DB + s.p99_multiple * SPECKLE_P99_OVER_MEDIAN_DB;
-        decoys.push(Decoy::Echo {
-            center_mm: [c.x, c.y],
-            radius_mm: 0.0,
-            echo_db: peak_db + 20.0 * w.log10(),
-            scatterers: 1,
-            shadow: 0.0,
-        });
-    }
-    (decoys, regions)
-}
-
-/// Clutter of a needle-free frame: specular segments and compact echoes as strong as the
-/// needle's (its wall echo; in T its cross-section's peak), at random places in the image.
-pub(crate) fn needle_free_clutter(rng: &mut ChaCha8Rng, view: &FrameView) -> Vec<Decoy> {
-    let geom = FrameGeom {
-        group: 0,
-        plane: view.plane,
-        plane_to_base: *view.plane_to_base,
-        extent_mm: view.extent_mm,
-        fan: view.fan.copied(),
-        elevation_sigma_mm: view.render.elevation_sigma_mm,
-        needle: None,
-    };
-    let mut out = Vec::new();
-    let (lo, hi) = ranges::NEEDLE_FREE_CLUTTER;
-    for _ in 0..rng.random_range(lo..=hi) {
-        let [x, y] = geom.random_point(rng);
-        let len = rng.random_range(5.0..25.0);
-        // about perpendicular to the beam there (the angle a specular echo needs)
-        let beam = match view.fan {
-            None => 0.0,
-            Some(f) => {
-                let (ax, ay) = (f.apex_px[0] * f.spacing_mm[0], f.apex_px[1] * f.spacing_mm[1]);
-                (x - ax).atan2(y - ay)
-            }
-        };
-        let ang = -beam + rng.random_range(-20.0f64..20.0).to_radians();
-        let (s, c) = ang.sin_cos();
-        out.push(Decoy::Reflector {
-            from_mm: [x - 0.5 * len * c, y - 0.5 * len * s],
-            to_mm: [x + 0.5 * len * c, y + 0.5 * len * s],
-            echo_db: view.render.needle_echo_db + uniform(rng, ranges::NEEDLE_FREE_LEVEL_DB),
-        });
-    }
-    let peak = needle_peak_db(view.render, view.plane);
-    for _ in 0..rng.random_range(lo..=hi) {
-        let [x, y] = geom.random_point(rng);
-        out.push(Decoy::Echo {
-            center_mm: [x, y],
-            radius_mm: rng.random_range(0.2..0.6),
-            echo_db: peak + uniform(rng, ranges::NEEDLE_FREE_LEVEL_DB),
-            scatterers: rng.random_range(1..=3),
-            shadow: rng.random_range(0.0..0.8),
-        });
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::{render_s_frame, FrameSpec, PlaneNeedle};
-    use crate::LinearPlane;
     use rand::SeedableRng;
-
-    fn view<'a>(id: &'a Isometry3<f64>, r: &'a RenderOptions) -> FrameView<'a> {
-        FrameView {
-            plane_to_base: id,
-            plane: Plane::S,
-            render: r,
-            extent_mm: [80.0, 60.0],
-            fan: None,
-            tissue_gain_db: 0.0,
-        }
-    }
-
-    fn gray(img: &image::GrayImage, u: i64, v: i64) -> f64 {
-        f64::from(img.get_pixel(u.clamp(0, 799) as u32, v.clamp(0, 599) as u32).0[0])
-    }
-
-    /// A weak spot of multiple k peaks about k times as far above the local speckle median as
-    /// the speckle's own 99th percentile (mean over spots and seeds within 25 %).
-    #[test]
-    fn weak_spots_peak_at_their_multiple_of_the_speckle_p99() {
-        let id = Isometry3::identity();
-        let r = RenderOptions::default();
-        let tissue = TissueMap::uniform(1.0);
-        for k in [1.5, 3.0] {
-            let centres = [[20.0, 20.0], [60.0, 20.0], [20.0, 45.0], [60.0, 45.0]];
-            let world = WorldClutter {
-                spots: centres
-                    .iter()
-                    .map(|c| WorldSpot {
-                        center_mm: [c[0], c[1], 0.0],
-                        p99_multiple: k,
-                    })
-                    .collect(),
-                ..WorldClutter::default()
-            };
-            let (decoys, _) = project(&world, &view(&id, &r), &tissue);
-            assert_eq!(decoys.len(), 4);
-            let mut ratios = Vec::new();
-            for seed in 0..8 {
-                let mut spec = FrameSpec::with_needle(None);
-                spec.decoys = decoys.clone();
-                let f = render_s_frame(&LinearPlane::default(), &r, &spec, seed);
-                for c in centres {
-                    let (u, v) = ((c[0] / 0.1) as i64, (c[1] / 0.1) as i64);
-                    let mut peak = 0.0f64;
-                    for dv in -2..=2 {
-                        for du in -3..=3 {
-                            peak = peak.max(gray(&f.image, u + du, v + dv));
-                        }
-                    }
-                    let mut around: Vec<f64> = Vec::new();
-                    for dv in -60..=60 {
-                        for du in -60..=60 {
-                            if du * du + dv * dv > 400 {
-                                around.push(gray(&f.image, u + du, v + dv));
-                            }
-                        }
-                    }
-                    around.sort_by(f64::total_cmp);
-                    let med = around[around.len() / 2];
-                    let p99 = around[(around.len() as f64 * 0.99) as usize];
-                    ratios.push((peak - med) / (p99 - med));
-                }
-            }
-            let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
-            assert!(
-                (mean - k).abs() < 0.25 * k,
-                "multiple {k}: spots peak at {mean:.2} x p99"
-            );
-        }
-    }
-
-    /// A boundary of echo fraction f facing the beam peaks 20 log10(f) dB under the needle's
-    /// wall echo of the same look (within 2 dB).
-    #[test]
-    fn boundaries_echo_at_their_fraction_of_the_needle() {
-        let id = Isometry3::identity();
-        let r = RenderOptions {
-            needle_echo_db: 22.0,
-            reverb_count: 0,
-            comet_tail: false,
-            shadow_strength: 0.0,
-            ..RenderOptions::default()
-        };
-        let tissue = TissueMap::uniform(1.0);
-        let f = 0.4;
-        // sphere of 40 mm about (40, 70): its top at (40, 30), facing the array
-        let world = WorldClutter {
-            boundaries: vec![WorldBoundary {
-                center_mm: [40.0, 70.0, 0.0],
-                radius_mm: 40.0,
-                cap_axis: [0.0, -1.0, 0.0],
-                cap_half_angle_deg: 20.0,
-                echo_fraction: f,
-                specular_exponent: 2.0,
-                shadow: 0.0,
-                anchored: false,
-            }],
-            ..WorldClutter::default()
-        };
-        let (decoys, _) = project(&world, &view(&id, &r), &tissue);
-        let level = |spec: &FrameSpec| {
-            let mut s = 0.0;
-            for seed in 0..4 {
-                let img = render_s_frame(&LinearPlane::default(), &r, spec, seed).image;
-                for u in 385..=415 {
-                    s += (290..=310).map(|v| gray(&img, u, v)).fold(0.0, f64::max);
-                }
-            }
-            s / (4.0 * 31.0) / (255.0 / r.dynamic_range_db)
-        };
-        let mut boundary = FrameSpec::with_needle(None);
-        boundary.decoys = decoys;
-        // a needle whose near wall runs along v = 300 (axis one radius below)
-        let n = PlaneNeedle::from_pixel([700.0, 306.35], 0.0, nalgebra::Vector3::x(), [0.1, 0.1], 1.27);
-        let needle = FrameSpec::with_needle(Some(n));
-        let got = level(&boundary) - level(&needle);
-        let want = 20.0 * f.log10();
-        assert!(
-            (got - want).abs() < 2.0,
-            "boundary {got:.1} dB against the needle, expected {want:.1}"
-        );
-    }
 
     /// Anchored boundaries pass within 0.5 mm of the needle's axis (within 12 mm behind the tip)
     /// where their cap holds that point; anchored cysts hold the axis or lie within 2 mm of it.
@@ -614,12 +289,11 @@ mod tests {
     fn anchored_clutter_touches_the_needle_path() {
         let frames: Vec<FrameGeom> = (0..3)
             .map(|i| FrameGeom {
-                group: 0,
                 plane: Plane::S,
                 plane_to_base: Isometry3::translation(0.0, 0.0, 10.0 * i as f64),
                 extent_mm: [80.0, 60.0],
                 fan: None,
-                elevation_sigma_mm: 1.0,
+                render: RenderOptions::default(),
                 needle: Some((Point3::new(50.0, 30.0, 10.0 * i as f64), Vector3::x())),
             })
             .collect();
@@ -656,58 +330,6 @@ mod tests {
                 d <= cy.radius_mm + 2.0 + 1e-9,
                 "anchored cyst {d} mm from the needle"
             );
-        }
-    }
-    /// Needle-free frames get 1-3 specular segments at the needle's wall level and 1-3 compact
-    /// echoes at its peak level (each +-3 dB), inside the image (T: inside the fan).
-    #[test]
-    fn needle_free_clutter_is_as_strong_as_the_needle() {
-        let id = Isometry3::identity();
-        let fan = crate::ConvexPlane::default();
-        let r = RenderOptions {
-            needle_echo_db: 12.0,
-            ..RenderOptions::default()
-        };
-        for plane in [Plane::S, Plane::T] {
-            let mut v = view(&id, &r);
-            v.plane = plane;
-            if plane == Plane::T {
-                v.fan = Some(&fan);
-                v.extent_mm = [76.8, 57.6];
-            }
-            let peak = needle_peak_db(&r, plane);
-            for seed in 0..20 {
-                let mut rng = ChaCha8Rng::seed_from_u64(seed);
-                let d = needle_free_clutter(&mut rng, &v);
-                let segments = d.iter().filter(|d| matches!(d, Decoy::Reflector { .. })).count();
-                let echoes = d.len() - segments;
-                assert!(
-                    (1..=3).contains(&segments) && (1..=3).contains(&echoes),
-                    "{segments} {echoes}"
-                );
-                for x in &d {
-                    match *x {
-                        Decoy::Reflector {
-                            from_mm,
-                            to_mm,
-                            echo_db,
-                        } => {
-                            assert!((echo_db - 12.0).abs() <= 3.0);
-                            let c = [0.5 * (from_mm[0] + to_mm[0]), 0.5 * (from_mm[1] + to_mm[1])];
-                            assert!(v.near_image(c[0], c[1], 0.0));
-                        }
-                        Decoy::Echo {
-                            center_mm, echo_db, ..
-                        } => {
-                            assert!((echo_db - peak).abs() <= 3.0);
-                            if plane == Plane::T {
-                                assert!(fan_contains(&fan, center_mm[0] / 0.12, center_mm[1] / 0.12));
-                            }
-                        }
-                        _ => panic!("unexpected clutter {x:?}"),
-                    }
-                }
-            }
         }
     }
 }
