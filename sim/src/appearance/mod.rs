@@ -324,7 +324,7 @@ fn fan_depth_mm(p: &ConvexPlane) -> f64 {
 
 impl Appearance {
     /// The session-level draw for `opts` (its seed, planes and base renderer); the world
-    /// clutter is placed later, once the session's poses are known ([`world::place`]).
+    /// clutter is placed later, once the session's poses are known (by `simulate_session`).
     pub fn draw(opts: &SimOptions) -> Self {
         use ranges::*;
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(opts.seed, "appearance", 0));

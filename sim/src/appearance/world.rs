@@ -12,7 +12,7 @@
 //!
 //! Each frame draws, for each kind, a Poisson number (mean: the kind's rate) of candidates it
 //! sees (inside its image and its elevation slab), and keeps each with probability one over the
-//! number of the session's frames that see it ([`super::cut`]): a sweep that keeps its plane
+//! number of the session's frames that see it (`appearance::cut`): a sweep that keeps its plane
 //! still shares its clutter, and on average exactly the rate is seen per frame. Some boundaries
 //! and cysts are anchored on the needle's path, through or close to its axis in a random frame,
 //! on top.
