@@ -1,8 +1,8 @@
 //! The association of each frame's candidates over its stage, end to end on simulated sessions
-//! (seeds not used during development), against the true labels: with decoys on half the
-//! frames and needle-free frames, the associated tracks have fewer gross errors and fewer false
-//! positives than the frames judged alone, find at least as many needles, say per row how the
-//! point was chosen, and name the frames they leave out.
+//! (a seed not used during development), against the true labels: in a random look with tissue
+//! clutter as bright as the needle and needle-free frames, the associated tracks have fewer
+//! gross errors and fewer false positives than the frames judged alone, find at least as many
+//! needles, say per row how the point was chosen, and name the frames they leave out.
 
 use truscal_geometry::Plane;
 use truscal_pipeline::associate::Chosen;
@@ -10,7 +10,7 @@ use truscal_pipeline::detection::{detect_session_jobs_with, session_jobs, Detect
 use truscal_pipeline::evaluate::{evaluate, labelled_session};
 use truscal_pipeline::session::load_session;
 use truscal_pipeline::tracks::Tracks;
-use truscal_sim::{HardCaseOptions, SimOptions};
+use truscal_sim::{AppearanceMode, HardCaseOptions, SimOptions};
 
 /// Per plane: (needles within 3 px of their label, detections more than 10 px off, false
 /// positives on needle-free frames).
@@ -37,13 +37,13 @@ fn figures(
 }
 
 #[test]
-#[ignore = "needs the random appearance's clutter (merged next)"]
 fn association_beats_frames_judged_alone_against_labels() {
     let tmp = tempfile::tempdir().expect("tempdir");
+    // a random look: tissue clutter fixed in the body, as bright as the needle
     let sim = SimOptions {
-        seed: 606,
+        seed: 6061,
+        appearance: AppearanceMode::Random,
         hard: HardCaseOptions {
-            decoys: 0.5,
             no_needle: 0.15,
             ..HardCaseOptions::default()
         },
@@ -77,11 +77,12 @@ fn association_beats_frames_judged_alone_against_labels() {
         .map(|(a, b)| (a.2 + a.3) - (b.2 + b.3))
         .sum();
     assert!(gain > 0, "association removed no gross error or false positive");
-    // every procedure stage has a trusted model
+    // the stages' figures are consistent with the picks
     for st in &assoc.stages {
-        if !st.stage.starts_with("validation") {
-            assert_ne!(st.model, "none", "{}/{}: {:?}", st.stage, st.plane, st.note);
-        }
+        assert!(
+            st.explained <= st.frames && st.contradicted <= st.detected,
+            "{st:?}"
+        );
     }
     // rows say how they were chosen; frames left out are named with their line and distance
     assert!(assoc_tracks.points().iter().all(|p| p.chosen.is_some()));

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod association;
+pub mod bench_robustness;
 pub mod calibrate;
 pub mod demo;
 pub mod detect;
