@@ -55,12 +55,40 @@ fn restore_sigpipe() {
     }
 }
 
+/// The message of `err` and of its causes, each said once: the workspace's error types already
+/// include their causes' text (in the user's words), so the chain stops at the first of them;
+/// a cause whose text the message so far already holds is left out.
+fn message(err: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        if out.contains(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+        let ours = cause.is::<truscal_pipeline::error::PipelineError>()
+            || cause.is::<truscal_pipeline::run::RunError>()
+            || cause.is::<truscal_pipeline::calibrate::CalibrateError>()
+            || cause.is::<truscal_pipeline::mha::MhaError>()
+            || cause.is::<truscal_sim::SimError>();
+        if ours {
+            break;
+        }
+    }
+    out
+}
+
 fn main() -> ExitCode {
     restore_sigpipe();
     match run() {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("truscal: error: {err:#}");
+            use std::io::Write as _;
+            let _ = std::io::stdout().flush();
+            eprintln!("truscal: error: {}", message(&err));
             ExitCode::from(2)
         }
     }

@@ -138,7 +138,7 @@ fn bad_frame_case(name: &str, corrupt: fn(&Target, &Path), expect: Expect) {
     assert_eq!(n, lines.len() + more, "{name}: {stderr}");
     let json = read_json(&out);
     assert_eq!(json["format"], "calibration/1", "{name}");
-    assert_eq!(json["warnings"].as_u64(), Some(n as u64), "{name}");
+    assert_eq!(json["warnings"].as_array().map(Vec::len), Some(n), "{name}");
     assert!(
         n >= b.warnings + targets.len(),
         "{name}: {n} warnings, clean run {}: {stderr}",

@@ -21,8 +21,7 @@ fn simulate(seed: u64, dir: &std::path::Path) {
 fn label_opts() -> RunOptions {
     RunOptions {
         tracks: TrackSource::Labels,
-        calibrate: CalibrateOptions::default(),
-        force: false,
+        ..RunOptions::default()
     }
 }
 

@@ -122,7 +122,7 @@ fn evaluate_writes_every_frame_with_its_label_detection_and_error() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let out = tmp.path().join("eval");
     let o = Command::new(env!("CARGO_BIN_EXE_truscal"))
-        .args(["evaluate", "fixtures/sim", "--quiet", "--worst", "2", "--out"])
+        .args(["evaluate", "fixtures/sim", "--worst", "2", "--out"])
         .arg(&out)
         .output()
         .expect("run truscal");
@@ -228,7 +228,7 @@ fn evaluate_leaves_unreadable_frames_out_of_the_figures() {
     std::fs::write(dir.join("labels.csv"), rows).expect("write");
     let out = tmp.path().join("eval");
     let o = Command::new(env!("CARGO_BIN_EXE_truscal"))
-        .args(["evaluate", "--quiet", "--out"])
+        .args(["evaluate", "--out"])
         .arg(&out)
         .arg(&dir)
         .output()

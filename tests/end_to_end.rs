@@ -5,7 +5,7 @@
 //! <= 0.4 mm, system error MAE <= 0.3 mm.
 
 use truscal_pipeline::detection::NoProgress;
-use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
+use truscal_pipeline::run::{run_calibration, RunOptions};
 use truscal_sim::SimOptions;
 
 #[test]
@@ -21,11 +21,7 @@ fn detector_calibration_meets_tolerances_on_unseen_seeds() {
             &session,
         )
         .expect("simulate");
-        let opts = RunOptions {
-            tracks: TrackSource::Detect,
-            calibrate: Default::default(),
-            force: false,
-        };
+        let opts = RunOptions::default();
         let out = run_calibration(&session, &tmp.path().join("out"), &opts, &NoProgress).expect("calibrate");
         let stats = out.detect_stats.as_ref().expect("detection ran");
         assert!(

@@ -243,6 +243,7 @@ fn listed_decoys(
         warnings: Vec::new(),
         written: Vec::new(),
         detect_stats: None,
+        refused: None,
     };
     let html = render_report(
         &out,

@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
-use truscal_pipeline::calibrate::CalibrateOptions;
 use truscal_pipeline::detection::NoProgress;
 use truscal_pipeline::report::{render_report, ReportOptions};
 use truscal_pipeline::run::{run_calibration, RunOptions, RunOutput, TrackSource};
@@ -39,8 +38,7 @@ const PLOTS: [&str; 4] = [
 fn label_opts() -> RunOptions {
     RunOptions {
         tracks: TrackSource::Labels,
-        calibrate: CalibrateOptions::default(),
-        force: false,
+        ..RunOptions::default()
     }
 }
 
@@ -292,9 +290,14 @@ fn report_shows_every_table_figure_and_the_runs_numbers() {
     assert!(s_matrix.contains(&format!("<td>{:.3}</td>", m[(0, 3)])));
     assert_eq!(s_matrix.matches("<tr>").count(), 4, "4x4 matrix rows");
 
-    // Warnings: the count and one line each.
+    // Warnings: the count (once) and one line each.
+    assert!(!out.warnings.is_empty(), "this run has warnings (no frame files)");
     let warnings = section(&html, "warnings", "</details>");
-    assert!(warnings.contains(&format!("{} warning", out.warnings.len())));
+    assert!(warnings.contains(&format!(
+        "id=\"warning-count\">{}</span> warning",
+        out.warnings.len()
+    )));
+    assert_eq!(html.matches("id=\"warning-count\"").count(), 1);
     assert_eq!(warnings.matches("<li>").count(), out.warnings.len());
 
     // No frame files: no thumbnails, a note, and the report still renders.

@@ -7,6 +7,7 @@ use std::fs;
 use std::io::Write;
 use std::path::{Component, Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
 
 use serde::Serialize;
 
@@ -104,45 +105,146 @@ fn remove_stale_temps(dir: &Path) {
     }
 }
 
+/// `path` made absolute and free of `.` and `..` as far as it exists (symbolic links
+/// resolved), with its missing tail appended as written.
+fn resolve(path: &Path) -> PathBuf {
+    let abs = if path.is_absolute() {
+        path.to_path_buf()
+    } else {
+        std::env::current_dir().map_or_else(|_| path.to_path_buf(), |d| d.join(path))
+    };
+    let mut tail = Vec::new();
+    let mut head = abs.as_path();
+    loop {
+        if let Ok(c) = fs::canonicalize(head) {
+            let mut out = c;
+            for part in tail.iter().rev() {
+                match part {
+                    Component::ParentDir => {
+                        out.pop();
+                    }
+                    Component::Normal(s) => out.push(s),
+                    _ => {}
+                }
+            }
+            return out;
+        }
+        match (head.parent(), head.components().next_back()) {
+            (Some(p), Some(last)) => {
+                tail.push(last);
+                head = p;
+            }
+            _ => return abs,
+        }
+    }
+}
+
+/// Refuses an output folder `out` that is, lies inside or holds one of the `inputs` (each a
+/// word for what it is, e.g. `"session"`, and its path): its outputs would be written into the
+/// input, read back as part of it, or replaced with `--force`.
+pub fn check_outside_inputs(out: &Path, inputs: &[(&str, &Path)]) -> Result<(), PipelineError> {
+    let o = resolve(out);
+    for (what, input) in inputs {
+        let i = resolve(input);
+        let message = if o == i {
+            format!("the output folder is the input {what} itself: choose a folder outside it")
+        } else if o.starts_with(&i) {
+            format!(
+                "the output folder is inside the input {what} {}: choose a folder outside it",
+                input.display()
+            )
+        } else if i.starts_with(&o) {
+            format!(
+                "the output folder holds the input {what} {}: choose another folder",
+                input.display()
+            )
+        } else {
+            continue;
+        };
+        return Err(PipelineError::Output {
+            path: out.to_path_buf(),
+            message,
+        });
+    }
+    Ok(())
+}
+
 /// An output folder whose files are all written atomically.
-#[derive(Debug, Clone, PartialEq, Eq)]
+///
+/// With `force`, a folder holding an earlier run's files is replaced as a whole: the new files
+/// are written over the old ones (each atomically, so an interrupted run leaves complete
+/// files) and [`OutputDir::finish`] then removes whatever this run did not write. Folders the
+/// run created are removed again when it ends (the value is dropped) with them still empty, so
+/// a run that fails leaves no empty output folder.
+#[derive(Debug)]
 pub struct OutputDir {
     dir: PathBuf,
+    /// The folders `prepare` created, outermost first.
+    created: Vec<PathBuf>,
+    /// The folder held entries before this run (`force`): replaced by [`OutputDir::finish`].
+    replace: bool,
+    /// Every file this run wrote or claimed.
+    written: Mutex<Vec<PathBuf>>,
 }
 
 impl OutputDir {
     /// Prepares `dir` for output, creating it (and its parents) when missing.
     ///
-    /// An existing folder that is not empty is refused unless `force`; with `force` its
-    /// files are kept and overwritten one by one as they are written (see
-    /// [`OutputDir::remove_stale`] to drop results of an earlier run first). Temporary files
-    /// left by an earlier writer that was killed (its process has ended) are removed first,
-    /// so they neither linger nor make the folder count as non-empty.
+    /// An existing folder that is not empty is refused unless `force`; with `force` it is
+    /// replaced as a whole (see [`OutputDir::finish`]), except a folder that holds a
+    /// `session.toml` (a session, not an output) or the current folder, which are refused.
+    /// Temporary files left by an earlier writer that was killed (its process has ended) are
+    /// removed first, so they neither linger nor make the folder count as non-empty.
     pub fn prepare(dir: &Path, force: bool) -> Result<Self, PipelineError> {
+        let refuse = |message: &str| PipelineError::Output {
+            path: dir.to_path_buf(),
+            message: message.into(),
+        };
+        let mut created = Vec::new();
+        let mut replace = false;
         match fs::metadata(dir) {
-            Ok(m) if !m.is_dir() => {
-                return Err(PipelineError::Output {
-                    path: dir.to_path_buf(),
-                    message: "exists and is not a folder".into(),
-                })
-            }
+            Ok(m) if !m.is_dir() => return Err(refuse("exists and is not a folder")),
             Ok(_) => {
                 remove_stale_temps(dir);
                 let mut entries = fs::read_dir(dir).map_err(|e| PipelineError::io(dir, "list", e))?;
-                if !force && entries.next().is_some() {
-                    return Err(PipelineError::Output {
-                        path: dir.to_path_buf(),
-                        message: "output folder exists and is not empty (force to write into it)".into(),
-                    });
+                if entries.next().is_some() {
+                    if !force {
+                        return Err(refuse(
+                            "output folder exists and is not empty (--force replaces it)",
+                        ));
+                    }
+                    if dir.join("session.toml").exists() {
+                        return Err(refuse(
+                            "holds a session.toml: a session, not an output folder (--force would replace it)",
+                        ));
+                    }
+                    let cwd = std::env::current_dir().map(|c| resolve(&c));
+                    if cwd.is_ok_and(|c| c.starts_with(resolve(dir))) {
+                        return Err(refuse(
+                            "holds the current folder (--force would replace it): choose another folder",
+                        ));
+                    }
+                    replace = true;
                 }
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                let mut missing = Vec::new();
+                let mut p = Some(dir);
+                while let Some(d) = p.filter(|d| !d.as_os_str().is_empty() && !d.exists()) {
+                    missing.push(d.to_path_buf());
+                    p = d.parent();
+                }
                 fs::create_dir_all(dir).map_err(|e| PipelineError::io(dir, "create folder", e))?;
+                missing.reverse();
+                created = missing;
             }
             Err(e) => return Err(PipelineError::io(dir, "inspect", e)),
         }
         Ok(Self {
             dir: dir.to_path_buf(),
+            created,
+            replace,
+            written: Mutex::new(Vec::new()),
         })
     }
 
@@ -165,12 +267,23 @@ impl OutputDir {
         }
     }
 
-    /// Writes output file `name` atomically (creating its sub-folders) and returns its path.
-    pub fn write(&self, name: &str, bytes: &[u8]) -> Result<PathBuf, PipelineError> {
+    /// The path of output file `name` for a writer of its own (e.g. an image encoder), its
+    /// folder created; the file counts as written by this run (see [`OutputDir::finish`]).
+    pub fn claim(&self, name: &str) -> Result<PathBuf, PipelineError> {
         let path = self.path(name)?;
         if let Some(parent) = path.parent() {
             fs::create_dir_all(parent).map_err(|e| PipelineError::io(parent, "create folder", e))?;
         }
+        self.written
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(path.clone());
+        Ok(path)
+    }
+
+    /// Writes output file `name` atomically (creating its sub-folders) and returns its path.
+    pub fn write(&self, name: &str, bytes: &[u8]) -> Result<PathBuf, PipelineError> {
+        let path = self.claim(name)?;
         write_atomic(&path, bytes)?;
         Ok(path)
     }
@@ -198,6 +311,60 @@ impl OutputDir {
             }
         }
         Ok(())
+    }
+
+    /// Completes the output: a folder prepared with `force` over an earlier run's files loses
+    /// every entry this run did not write (files, and folders without a file of this run;
+    /// temporary files of writers still running are kept). Returns the entries removed.
+    pub fn finish(&self) -> Result<Vec<PathBuf>, PipelineError> {
+        if !self.replace {
+            return Ok(Vec::new());
+        }
+        let written = self.written.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let mut removed = Vec::new();
+        prune(&self.dir, &written, &mut removed)?;
+        Ok(removed)
+    }
+}
+
+/// Removes the entries of `dir` that are not in `keep` and hold nothing of it (see
+/// [`OutputDir::finish`]).
+fn prune(dir: &Path, keep: &[PathBuf], removed: &mut Vec<PathBuf>) -> Result<(), PipelineError> {
+    let entries = fs::read_dir(dir).map_err(|e| PipelineError::io(dir, "list", e))?;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let live_temp = entry
+            .file_name()
+            .to_str()
+            .and_then(temp_owner)
+            .is_some_and(|pid| !process_ended(pid) && pid != std::process::id());
+        if live_temp || keep.contains(&path) {
+            continue;
+        }
+        let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+        if is_dir && keep.iter().any(|k| k.starts_with(&path)) {
+            prune(&path, keep, removed)?;
+            continue;
+        }
+        let gone = if is_dir {
+            fs::remove_dir_all(&path)
+        } else {
+            fs::remove_file(&path)
+        };
+        gone.map_err(|e| PipelineError::io(&path, "remove", e))?;
+        removed.push(path);
+    }
+    Ok(())
+}
+
+impl Drop for OutputDir {
+    /// Removes the folders `prepare` created that are still empty (a run that failed).
+    fn drop(&mut self) {
+        for d in self.created.iter().rev() {
+            if fs::remove_dir(d).is_err() {
+                break;
+            }
+        }
     }
 }
 
@@ -298,5 +465,109 @@ mod tests {
         let file = tmp.path().join("file");
         fs::write(&file, b"x").expect("write");
         assert!(OutputDir::prepare(&file, true).is_err());
+    }
+
+    /// With `force`, a folder of an earlier run is replaced as a whole: the files this run
+    /// writes replace theirs, `finish` removes the rest (a folder too); without writes of its
+    /// own a sub-folder goes whole, one holding a file of this run keeps only that file.
+    #[test]
+    fn forced_output_replaces_the_whole_folder() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let out = tmp.path().join("out");
+        fs::create_dir_all(out.join("overlays/a")).expect("mkdir");
+        for f in [
+            "frames.csv",
+            "worst_S_00_old.png",
+            "overlays/a/1.png",
+            "overlays/b.png",
+        ] {
+            fs::write(out.join(f), b"old").expect("write");
+        }
+        let o = OutputDir::prepare(&out, true).expect("forced");
+        o.write("frames.csv", b"new").expect("write");
+        o.write("overlays/c.png", b"new").expect("write");
+        let mut removed = o.finish().expect("finish");
+        removed.sort();
+        assert_eq!(
+            removed,
+            [
+                out.join("overlays/a"),
+                out.join("overlays/b.png"),
+                out.join("worst_S_00_old.png")
+            ]
+        );
+        assert_eq!(names(&out), ["frames.csv", "overlays"]);
+        assert_eq!(names(&out.join("overlays")), ["c.png"]);
+        assert_eq!(fs::read(out.join("frames.csv")).expect("read"), b"new");
+        // a new or empty folder has nothing to replace
+        let fresh = OutputDir::prepare(&tmp.path().join("fresh"), true).expect("new");
+        assert!(fresh.finish().expect("finish").is_empty());
+    }
+
+    /// A session is never replaced, nor written into without `force`.
+    #[test]
+    fn a_session_is_not_an_output_folder() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        fs::write(tmp.path().join("session.toml"), b"format = \"session/1\"\n").expect("write");
+        let err = OutputDir::prepare(tmp.path(), true).expect_err("a session");
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "{}: holds a session.toml: a session, not an output folder (--force would replace it)",
+                tmp.path().display()
+            )
+        );
+    }
+
+    /// Folders a run created are removed again when they stay empty (a failed run); a folder
+    /// that holds an output, or that existed before, stays.
+    #[test]
+    fn a_failed_run_leaves_no_empty_folder() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let deep = tmp.path().join("a/b/out");
+        drop(OutputDir::prepare(&deep, false).expect("new"));
+        assert!(!tmp.path().join("a").exists(), "created folders left behind");
+        let o = OutputDir::prepare(&deep, false).expect("new");
+        o.write("report.html", b"<html>").expect("write");
+        drop(o);
+        assert!(deep.join("report.html").is_file());
+        fs::create_dir_all(tmp.path().join("kept")).expect("mkdir");
+        drop(OutputDir::prepare(&tmp.path().join("kept"), false).expect("empty"));
+        assert!(tmp.path().join("kept").is_dir(), "a folder of the user's removed");
+    }
+
+    /// An output folder that is, lies in or holds an input is refused, by each relation's
+    /// message; paths are compared resolved (`.`/`..`, relative or absolute).
+    #[test]
+    fn output_inside_or_around_an_input_is_refused() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let s = tmp.path().join("s1");
+        fs::create_dir_all(&s).expect("mkdir");
+        let check = |out: &Path| check_outside_inputs(out, &[("session", &s)]).map_err(|e| e.to_string());
+        assert_eq!(
+            check(&tmp.path().join("s1/../s1")),
+            Err(format!(
+                "{}: the output folder is the input session itself: choose a folder outside it",
+                tmp.path().join("s1/../s1").display()
+            ))
+        );
+        let inner = s.join("out/new");
+        assert_eq!(
+            check(&inner),
+            Err(format!(
+                "{}: the output folder is inside the input session {}: choose a folder outside it",
+                inner.display(),
+                s.display()
+            ))
+        );
+        assert_eq!(
+            check(tmp.path()),
+            Err(format!(
+                "{}: the output folder holds the input session {}: choose another folder",
+                tmp.path().display(),
+                s.display()
+            ))
+        );
+        assert_eq!(check(&tmp.path().join("s1-out")), Ok(()));
     }
 }

@@ -48,7 +48,7 @@ pub use crate::validation::{ValidationPoint, ValidationResult, MAX_TIP_ELEVATION
 pub const MOTOR_ZERO_TOLERANCE: f64 = 0.1;
 
 /// Options of the calibration run; each solver's own options inside.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize)]
 pub struct CalibrateOptions {
     /// Pivot calibration (procedure 1).
     pub pivot: PivotOptions,
@@ -97,7 +97,7 @@ impl Default for CalibrateOptions {
 
 /// Largest acceptable RMS residual per procedure, mm: a calibration whose stage exceeds its
 /// limit is refused (unless accepted explicitly), since its data is likely wrong.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SanityLimits {
     /// Pivot RMS residual (default 1 mm).
     pub pivot_rms_mm: f64,
@@ -151,7 +151,7 @@ pub enum CalibrateError {
         /// The solver's error.
         source: GeometryError,
     },
-    /// A stage's residuals exceed the sanity limit.
+    /// A stage's residuals exceed the sanity limit: the calibration is refused.
     #[error("stage {stage}: RMS residual {rms_mm:.3} mm exceeds the limit of {limit_mm:.3} mm (poor or wrong data; accept with --accept-poor)")]
     Poor {
         /// The stage.
@@ -160,6 +160,22 @@ pub enum CalibrateError {
         rms_mm: f64,
         /// The limit, mm.
         limit_mm: f64,
+        /// The refused run as far as it went, for a report of why: every stage's result, the
+        /// calibration they give and its validation (no cross-validation, uncertainty or
+        /// joint refinement).
+        refused: Option<Box<CalibrationRun>>,
+    },
+    /// A stage without a single frame of the plane it images.
+    #[error("{}:1: stage {stage}: no {plane}-plane frames recorded{hint}", file.display())]
+    NoFrames {
+        /// The stage's `poses.csv`.
+        file: std::path::PathBuf,
+        /// The stage (`probe-init/S`).
+        stage: String,
+        /// The plane.
+        plane: Plane,
+        /// Why, as far as the header tells: ` (no column s_image; ...)`, or empty.
+        hint: String,
     },
     /// A stage had no usable observations.
     #[error("stage {stage}: {why}")]
@@ -262,6 +278,23 @@ pub struct CalibrationRun {
 }
 
 impl CalibrationRun {
+    /// The planes whose pixel spacing was estimated in probe-init (not given by
+    /// `session.toml`, or `estimate_spacing`), with the spacing found, mm/px.
+    pub fn estimated_spacing(&self) -> Vec<(Plane, truscal_geometry::PixelSpacing)> {
+        self.stages
+            .iter()
+            .filter(|st| st.detail.get("spacing_estimated").and_then(Value::as_bool) == Some(true))
+            .filter_map(|st| {
+                let plane = match st.name.rsplit('/').next() {
+                    Some("S") => Plane::S,
+                    Some("T") => Plane::T,
+                    _ => return None,
+                };
+                Some((plane, self.calibration.planes.get(&plane)?.spacing))
+            })
+            .collect()
+    }
+
     /// The system error over all validation states together.
     pub fn overall_validation(&self) -> ErrorStats {
         let all: Vec<f64> = self
@@ -484,9 +517,11 @@ pub(crate) fn run_probe_init(
     let zero = [Motor::Needle, Motor::ProbeTranslation, Motor::ProbeRotation];
     let (frames, obs) = observations(stage, tracks, plane, &zero, warnings);
     if frames == 0 {
-        return Err(CalibrateError::NoData {
+        return Err(CalibrateError::NoFrames {
+            file: stage.poses_file(),
+            hint: image_column_hint(stage, plane),
             stage: name,
-            why: format!("no {plane}-plane frames recorded"),
+            plane,
         });
     }
     let pixels: Vec<(f64, f64)> = obs.iter().map(|o| o.uv).collect();
@@ -520,6 +555,32 @@ pub(crate) fn run_probe_init(
         },
         result,
     ))
+}
+
+/// Why a stage has no frame of `plane`, from its `poses.csv` header: the image column is
+/// missing (and which unknown column may be it) or empty in every row.
+fn image_column_hint(stage: &Stage, plane: Plane) -> String {
+    let column = match plane {
+        Plane::S => "s_image",
+        Plane::T => "t_image",
+    };
+    let text = std::fs::read_to_string(stage.poses_file()).unwrap_or_default();
+    let header: Vec<&str> = text
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(str::trim)
+        .collect();
+    if header.contains(&column) {
+        return format!(" (column {column} is empty in every row)");
+    }
+    let near = header
+        .iter()
+        .find(|h| !crate::session::is_known_column(h) && crate::suggest::closest(h, &[column]).is_some())
+        .map(|h| format!("; the header has {h}: rename it to {column}?"))
+        .unwrap_or_default();
+    format!(" (no column {column}{near})")
 }
 
 /// Procedure 3: the needle direction `v_n` in `R`.
@@ -719,6 +780,7 @@ pub(crate) fn calibrate_tracks(
             rotation_center_mm: c0,
         },
     };
+    let mut poor = None;
     for st in &stages {
         let limit_mm = opts.limits.for_stage(&st.name);
         if st.rms_mm.is_nan() || st.rms_mm > limit_mm {
@@ -726,9 +788,11 @@ pub(crate) fn calibrate_tracks(
                 stage: st.name.clone(),
                 rms_mm: st.rms_mm,
                 limit_mm,
+                refused: None,
             };
             if !opts.accept_poor {
-                return Err(err);
+                poor = Some((st.name.clone(), st.rms_mm, limit_mm));
+                break;
             }
             warnings.push(Warning::new(
                 session.root.join(&st.name),
@@ -736,6 +800,27 @@ pub(crate) fn calibrate_tracks(
                 format!("{err} (accepted)"),
             ));
         }
+    }
+    if let Some((stage, rms_mm, limit_mm)) = poor {
+        let validation = run_validation(session, tracks, &calibration, &mut warnings);
+        let refused = CalibrationRun {
+            calibration: calibration.clone(),
+            stages,
+            validation: validation.clone(),
+            sequential: calibration,
+            sequential_validation: validation,
+            joint: None,
+            sequential_uncertainty: None,
+            cross_validation: Vec::new(),
+            elevation: None,
+            warnings,
+        };
+        return Err(CalibrateError::Poor {
+            stage,
+            rms_mm,
+            limit_mm,
+            refused: Some(Box::new(refused)),
+        });
     }
     let cross_validation = if opts.cross_validate {
         cross_validate(session, &stages, opts, &mut warnings)

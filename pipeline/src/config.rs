@@ -1,5 +1,10 @@
-//! `session.toml` (format `session/1`): plane spacings, regions and fan apex, needle diameter.
-//! Unknown keys give warnings naming them; wrong types and values are errors with the line.
+//! `session.toml` (format `session/1`, see `docs/format.md`): plane spacings, regions and fan
+//! apex, needle diameter.
+//!
+//! Unknown keys give warnings naming them, as the format says, except a key within a small edit
+//! distance of a known key of the same table (`spacng_mm` under `[planes.T]`): a likely typo,
+//! which would otherwise change the result without a word, so an error with "did you mean"
+//! unless [`ReadOptions::allow_unknown_keys`]. Wrong types and values are errors with the line.
 
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -13,6 +18,20 @@ use crate::error::{PipelineError, Warning};
 
 /// The `format` value of `session.toml` this version reads.
 pub const SESSION_FORMAT: &str = "session/1";
+
+/// The keys of each table of `session/1`.
+const ROOT_KEYS: [&str; 3] = ["format", "planes", "needle"];
+const PLANE_NAMES: [&str; 2] = ["S", "T"];
+const PLANE_KEYS: [&str; 3] = ["spacing_mm", "roi_px", "apex_px"];
+const NEEDLE_KEYS: [&str; 1] = ["diameter_mm"];
+
+/// How strictly a session's files are read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ReadOptions {
+    /// Take an unknown `session.toml` key that is close to a known one (a likely typo) as any
+    /// other unknown key: ignored with a warning instead of an error. Default false.
+    pub allow_unknown_keys: bool,
+}
 
 /// A plane's region in a larger capture, in pixels of that capture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -67,10 +86,22 @@ impl SessionConfig {
         self.plane(plane).spacing
     }
 
+    /// Parses the text of a `session.toml` with the default [`ReadOptions`] (a likely typo of
+    /// a key is an error); `file` only names it in errors and warnings.
+    pub fn parse(text: &str, file: &Path) -> Result<(Self, Vec<Warning>), PipelineError> {
+        Self::parse_with(text, file, &ReadOptions::default())
+    }
+
     /// Parses the text of a `session.toml`; `file` only names it in errors and warnings.
     ///
-    /// Unknown keys give a warning naming the key; wrong types and values are errors with the line.
-    pub fn parse(text: &str, file: &Path) -> Result<(Self, Vec<Warning>), PipelineError> {
+    /// An unknown key gives a warning naming it, or, when it is close to a known key of its
+    /// table and `read.allow_unknown_keys` is false, an error ([`PipelineError::UnknownKey`]);
+    /// wrong types and values are errors with the line.
+    pub fn parse_with(
+        text: &str,
+        file: &Path,
+        read: &ReadOptions,
+    ) -> Result<(Self, Vec<Warning>), PipelineError> {
         let doc = DeTable::parse(text).map_err(|e| PipelineError::TomlSyntax {
             path: file.to_path_buf(),
             line: e.span().map(|s| line_of(text, s.start)),
@@ -79,9 +110,16 @@ impl SessionConfig {
         let mut cx = TomlCx {
             text,
             file,
+            read: *read,
             warnings: Vec::new(),
         };
         let root = doc.get_ref();
+        // a misspelt root key first: `fromat` is better reported as such than as no `format`
+        for (k, _) in root.iter() {
+            if !ROOT_KEYS.contains(&k.get_ref().as_ref()) {
+                cx.unknown("at the top level", &ROOT_KEYS, k)?;
+            }
+        }
         let format = root.iter().find(|(k, _)| k.get_ref() == "format");
         let Some((_, fv)) = format else {
             return Err(PipelineError::BadValue {
@@ -115,8 +153,8 @@ impl SessionConfig {
                         let plane = match pk.get_ref().as_ref() {
                             "S" => Plane::S,
                             "T" => Plane::T,
-                            other => {
-                                cx.unknown(&format!("planes.{other}"), pk);
+                            _ => {
+                                cx.unknown("in [planes]", &PLANE_NAMES, pk)?;
                                 continue;
                             }
                         };
@@ -135,11 +173,11 @@ impl SessionConfig {
                                 }
                                 cfg.needle.diameter_mm = Some(d);
                             }
-                            other => cx.unknown(&format!("needle.{other}"), nk),
+                            _ => cx.unknown("in [needle]", &NEEDLE_KEYS, nk)?,
                         }
                     }
                 }
-                other => cx.unknown(other, k),
+                _ => {} // reported above
             }
         }
         Ok((cfg, cx.warnings))
@@ -156,6 +194,7 @@ fn line_of(text: &str, offset: usize) -> usize {
 struct TomlCx<'a> {
     text: &'a str,
     file: &'a Path,
+    read: ReadOptions,
     warnings: Vec<Warning>,
 }
 
@@ -175,13 +214,38 @@ impl TomlCx<'_> {
         }
     }
 
-    fn unknown<T>(&mut self, key: &str, k: &Spanned<T>) {
+    /// An unknown key `k` in `table` (`in [planes.T]`, `at the top level`) whose known keys are
+    /// `known`: an error when it is close to one of them (unless allowed), else a warning.
+    fn unknown(
+        &mut self,
+        table: &str,
+        known: &[&str],
+        k: &Spanned<toml::de::DeString<'_>>,
+    ) -> Result<(), PipelineError> {
         let line = self.line(k.span());
-        self.warnings.push(Warning::new(
-            self.file,
-            line,
-            format!("unknown key {key} ignored (not part of {SESSION_FORMAT})"),
-        ));
+        let key = k.get_ref().to_string();
+        let suggestion = crate::suggest::closest(&key, known);
+        match suggestion {
+            Some(s) if !self.read.allow_unknown_keys => Err(PipelineError::UnknownKey {
+                path: self.file.to_path_buf(),
+                line,
+                key,
+                table: table.to_string(),
+                suggestion: s.to_string(),
+            }),
+            _ => {
+                let why = suggestion.map_or_else(
+                    || format!("not part of {SESSION_FORMAT}"),
+                    |s| format!("did you mean `{s}`?"),
+                );
+                self.warnings.push(Warning::new(
+                    self.file,
+                    line,
+                    format!("unknown key `{key}` {table} ignored ({why})"),
+                ));
+                Ok(())
+            }
+        }
     }
 
     fn table<'v, 'i>(&self, v: &'v TomlValue<'i>, key: &str) -> Result<&'v DeTable<'i>, PipelineError> {
@@ -265,7 +329,7 @@ impl TomlCx<'_> {
                     }
                     pc.apex_px = Some([a[0], a[1]]);
                 }
-                _ => self.unknown(&key, k),
+                _ => self.unknown(&format!("in [planes.{plane}]"), &PLANE_KEYS, k)?,
             }
         }
         Ok(pc)

@@ -140,7 +140,11 @@ fn cross_validate_stage(
             let angles: Vec<f64> = commands(st).iter().map(|c| -c).collect();
             let full = fit_circle(&pts, &angles, &opts.circle).map_err(err)?;
             same_inliers(st, &full.inliers)?;
-            Ok(cross_validate_circle(&pts, &angles, &full, &opts.circle))
+            let mut cv = cross_validate_circle(&pts, &angles, &full, &opts.circle);
+            // The points all lie in the T plane, so every refit's axis is that plane's normal:
+            // its spread is 0 by construction and says nothing about the data.
+            cv.spreads.retain(|p| p.parameter != "rotation axis");
+            Ok(cv)
         }
         StageKind::Validation => Err("validation states are not a calibration stage".into()),
     }

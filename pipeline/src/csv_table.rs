@@ -126,7 +126,13 @@ impl CsvTable {
         self.header
             .iter()
             .filter(|h| !h.is_empty() && !known.contains(&h.as_str()))
-            .map(|h| Warning::new(&self.path, Some(1), format!("unknown column {h} ignored")))
+            .map(|h| {
+                let hint = crate::suggest::closest(h, known)
+                    .filter(|k| !self.has(k))
+                    .map(|k| format!(" (did you mean {k}?)"))
+                    .unwrap_or_default();
+                Warning::new(&self.path, Some(1), format!("unknown column {h} ignored{hint}"))
+            })
             .collect()
     }
 

@@ -33,7 +33,7 @@ use crate::session::{PoseRow, Session};
 use crate::tracks::{TrackPoint, Tracks};
 
 /// How T-plane detections are corrected for the elevation beam.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub enum ElevationBeam {
     /// No correction (e.g. for true or hand-placed labels of the axis crossing).
     Off,

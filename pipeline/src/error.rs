@@ -18,11 +18,25 @@ fn at(file: &Path, line: Option<usize>) -> String {
     }
 }
 
+/// An operating-system error in the user's terms: "no such file or folder" rather than
+/// "No such file or directory (os error 2)"; other errors as the system words them.
+fn io_text(e: &std::io::Error) -> String {
+    use std::io::ErrorKind;
+    match e.kind() {
+        ErrorKind::NotFound => "no such file or folder".into(),
+        ErrorKind::PermissionDenied => "permission denied".into(),
+        ErrorKind::NotADirectory => "a part of the path is a file, not a folder".into(),
+        ErrorKind::IsADirectory => "it is a folder, not a file".into(),
+        ErrorKind::StorageFull => "the disk is full".into(),
+        _ => e.to_string(),
+    }
+}
+
 /// Why a session, a tracks file, a frame or an output could not be read or written.
 #[derive(Debug, Error)]
 pub enum PipelineError {
     /// The operating system refused to read or write a file (missing, permissions, disk full).
-    #[error("{}: cannot {op}: {source}", path.display())]
+    #[error("{}: cannot {op}: {}", path.display(), io_text(source))]
     Io {
         /// The file or folder.
         path: PathBuf,
@@ -52,6 +66,30 @@ pub enum PipelineError {
         /// Dotted key, e.g. `planes.S.spacing_mm`.
         key: String,
         /// What is wrong, with the value found.
+        message: String,
+    },
+    /// A `session.toml` key that is not part of the format but close to one that is (a likely
+    /// typo, which would otherwise change the result without a word).
+    #[error("{}: unknown key `{key}` {table}; did you mean `{suggestion}`?", at(path, *line))]
+    UnknownKey {
+        /// The TOML file.
+        path: PathBuf,
+        /// Line of the key.
+        line: Option<usize>,
+        /// The key as written.
+        key: String,
+        /// Where it is: `in [planes.T]`, `in [needle]`, `at the top level`.
+        table: String,
+        /// The known key it is close to.
+        suggestion: String,
+    },
+    /// An input that is not what the command reads (missing, a file for a folder, a folder
+    /// without session.toml, ...).
+    #[error("{}: {message}", path.display())]
+    Input {
+        /// The path given.
+        path: PathBuf,
+        /// What it is and what was expected, in the user's terms.
         message: String,
     },
     /// A `format` this version of the pipeline does not read.
@@ -240,6 +278,8 @@ impl PipelineError {
             Io { path, .. }
             | TomlSyntax { path, .. }
             | BadValue { path, .. }
+            | UnknownKey { path, .. }
+            | Input { path, .. }
             | UnsupportedFormat { path, .. }
             | BadSpacing { path, .. }
             | Csv { path, .. }
@@ -265,6 +305,7 @@ impl PipelineError {
         match self {
             TomlSyntax { line, .. }
             | BadValue { line, .. }
+            | UnknownKey { line, .. }
             | UnsupportedFormat { line, .. }
             | BadSpacing { line, .. }
             | Csv { line, .. } => *line,
@@ -277,7 +318,7 @@ impl PipelineError {
             | BadImagePath { line, .. }
             | BadField { line, .. }
             | BadRow { line, .. } => Some(*line),
-            Io { .. } | NoStage { .. } | Image { .. } | Output { .. } => None,
+            Io { .. } | Input { .. } | NoStage { .. } | Image { .. } | Output { .. } => None,
         }
     }
 

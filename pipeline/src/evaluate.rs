@@ -9,7 +9,7 @@ use truscal_geometry::{PixelSpacing, Plane};
 
 use crate::detection::{DetectJob, DetectOptions};
 use crate::error::{PipelineError, Warning};
-use crate::session::{Session, SessionConfig};
+use crate::session::{ReadOptions, Session, SessionConfig};
 use crate::tracks::{image_key, parse_labels, Tracks};
 
 /// Frames with labels, ready for detection.
@@ -38,16 +38,22 @@ impl LabelledSet {
     }
 }
 
-/// A folder of images with a `labels.csv` (`image,plane,u,v`, paths relative to the folder)
-/// and, optionally, a `session.toml` giving spacing, fan apex and needle diameter.
+/// [`labelled_folder_with`] with the default [`ReadOptions`].
 pub fn labelled_folder(dir: &Path) -> Result<LabelledSet, PipelineError> {
+    labelled_folder_with(dir, &ReadOptions::default())
+}
+
+/// A folder of images with a `labels.csv` (`image,plane,u,v`, paths relative to the folder)
+/// and, optionally, a `session.toml` giving spacing, fan apex and needle diameter (read as
+/// `read` says).
+pub fn labelled_folder_with(dir: &Path, read: &ReadOptions) -> Result<LabelledSet, PipelineError> {
     let file = dir.join("labels.csv");
     let bytes = std::fs::read(&file).map_err(|e| PipelineError::io(&file, "read", e))?;
     let (labels, mut warnings) = parse_labels(&bytes, &file)?;
     let toml = dir.join("session.toml");
     let config = if toml.is_file() {
         let text = std::fs::read_to_string(&toml).map_err(|e| PipelineError::io(&toml, "read", e))?;
-        let (config, w) = SessionConfig::parse(&text, &toml)?;
+        let (config, w) = SessionConfig::parse_with(&text, &toml, read)?;
         warnings.extend(w);
         config
     } else {

@@ -1,4 +1,4 @@
-//! Session I/O (folders per `shared/spec/session-format.md`, PLUS `.mha` sequences),
+//! Session I/O (folders per `docs/format.md`, PLUS `.mha` sequences),
 //! stage orchestration (detection, the five calibration procedures, validation) and reports.
 #![deny(clippy::unwrap_used)]
 
@@ -20,6 +20,7 @@ pub mod refine;
 pub mod report;
 pub mod run;
 pub mod session;
+mod suggest;
 pub mod sweep;
 pub mod tracks;
 pub mod truth;

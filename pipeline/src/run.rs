@@ -1,5 +1,8 @@
 //! The `calibrate` job: a session folder in, `calibration.json`, `tracks.csv` (and the
-//! report) out, written atomically into an output folder.
+//! report) out, written atomically into an output folder (formats: `docs/format.md`).
+//!
+//! A calibration refused by the sanity limits writes no `calibration.json`, but `tracks.csv`
+//! and a `report.html` marked refused, so the user can see which stage failed and why.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -7,13 +10,13 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 use truscal_geometry::Plane;
 
-use crate::atomic::OutputDir;
+use crate::atomic::{check_outside_inputs, OutputDir};
 use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationRun};
 use crate::detection::{detect_session_jobs, session_jobs, DetectOptions, DetectStats, Progress};
 use crate::elevation::ElevationBeam;
 use crate::error::{PipelineError, Warning};
 use crate::report::{render_report, ReportOptions};
-use crate::session::{load_session, Session};
+use crate::session::{load_session_with, ReadOptions, Session};
 use crate::tracks::{read_tracks_file, Tracks};
 use crate::truth::{compare, load_truth, TruthComparison};
 
@@ -35,8 +38,39 @@ pub struct RunOptions {
     pub tracks: TrackSource,
     /// The solvers' options.
     pub calibrate: CalibrateOptions,
-    /// Write into an existing non-empty output folder.
+    /// Replace an existing non-empty output folder (see [`OutputDir::prepare`]).
     pub force: bool,
+    /// How strictly the session is read (a likely typo of a `session.toml` key).
+    pub read: ReadOptions,
+}
+
+impl Default for RunOptions {
+    /// Detection in the frames, the default solvers and limits, no `force`, strict reading.
+    fn default() -> Self {
+        Self {
+            tracks: TrackSource::Detect,
+            calibrate: CalibrateOptions::default(),
+            force: false,
+            read: ReadOptions::default(),
+        }
+    }
+}
+
+impl RunOptions {
+    /// The options as recorded in `calibration.json` (`options`).
+    pub fn to_json(&self) -> serde_json::Value {
+        let tracks = match &self.tracks {
+            TrackSource::File(p) => serde_json::json!({ "file": p }),
+            TrackSource::Labels => serde_json::json!("labels"),
+            TrackSource::Detect => serde_json::json!("detect"),
+        };
+        serde_json::json!({
+            "tracks": tracks,
+            "force": self.force,
+            "allow_unknown_keys": self.read.allow_unknown_keys,
+            "calibrate": self.calibrate,
+        })
+    }
 }
 
 /// Why the calibrate job failed.
@@ -48,6 +82,22 @@ pub enum RunError {
     /// The calibration could not be produced.
     #[error("calibration failed: {0}")]
     Calibrate(#[from] CalibrateError),
+    /// A stage exceeded its sanity limit: no `calibration.json`, but `tracks.csv` and a report
+    /// marked refused were written.
+    #[error("calibration refused: {}; no calibration.json written, the stages and their residuals are in {}",
+        .0.reason, .0.report.display())]
+    Refused(Box<RefusedRun>),
+}
+
+/// A refused calibration: the run as far as it went and the report written for it.
+#[derive(Debug)]
+pub struct RefusedRun {
+    /// The run: every stage's result, the refused calibration and its validation.
+    pub output: RunOutput,
+    /// Why: the stage, its RMS residual and the limit.
+    pub reason: String,
+    /// The report written (`report.html`, marked refused).
+    pub report: PathBuf,
 }
 
 /// What the calibrate job produced.
@@ -69,6 +119,24 @@ pub struct RunOutput {
     pub written: Vec<PathBuf>,
     /// Detection figures, when the tracks were detected.
     pub detect_stats: Option<DetectStats>,
+    /// Why the calibration was refused, when it was: then `run` is the refused calibration
+    /// and no `calibration.json` was written.
+    pub refused: Option<Refusal>,
+}
+
+/// A stage over its sanity limit, which refuses the calibration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Refusal {
+    /// The stage (as in [`crate::calibrate::StageResult::name`]).
+    pub stage: String,
+    /// Its RMS residual, mm.
+    pub rms_mm: f64,
+    /// Its limit, mm.
+    pub limit_mm: f64,
+    /// The whole message, e.g. `stage pivot: RMS residual 3.001 mm exceeds the limit of ...`.
+    pub reason: String,
+    /// Every stage's limit, mm, in stage order (the first stage over it refused the run).
+    pub limits_mm: Vec<(String, f64)>,
 }
 
 /// The image size (width, height) in pixels of each plane, read from the first frame of
@@ -104,7 +172,12 @@ pub fn run_calibration(
     opts: &RunOptions,
     progress: &dyn Progress,
 ) -> Result<RunOutput, RunError> {
-    let session = load_session(session_dir)?;
+    let session = load_session_with(session_dir, &opts.read)?;
+    let mut inputs = vec![("session", session_dir)];
+    if let TrackSource::File(p) = &opts.tracks {
+        inputs.push(("tracks file", p.as_path()));
+    }
+    check_outside_inputs(out_dir, &inputs)?;
     // Refuse an existing output folder before any long work.
     let out = OutputDir::prepare(out_dir, opts.force)?;
     let mut warnings = session.warnings.clone();
@@ -133,7 +206,50 @@ pub fn run_calibration(
     {
         cal_opts.elevation = ElevationBeam::Off;
     }
-    finish(session, tracks, warnings, detect_stats, &out, &cal_opts)
+    let record = Record {
+        inputs: serde_json::json!({
+            "session": absolute(session_dir),
+            "tracks": match &opts.tracks {
+                TrackSource::File(p) => serde_json::json!(absolute(p)),
+                TrackSource::Labels => serde_json::json!("labels.csv of each stage"),
+                TrackSource::Detect => serde_json::json!("detected in the frames"),
+            },
+        }),
+        options: {
+            let mut o = opts.to_json();
+            o["calibrate"] = serde_json::json!(cal_opts);
+            if matches!(opts.tracks, TrackSource::Detect) {
+                let d = DetectOptions::for_session(&session.config);
+                o["detect"] = serde_json::json!({
+                    "axis_offset_px": { "S": d.s.axis_offset_px, "T": d.t.axis_offset_px },
+                    "apex_px": d.t.apex_px.map(|(u, v)| [u, v]),
+                    "sweep_gap_search": d.sweep.enabled,
+                    "kinematic_gap_search": d.kinematic.enabled,
+                });
+            }
+            o
+        },
+    };
+    finish(session, tracks, warnings, detect_stats, &out, &cal_opts, &record)
+}
+
+/// What `calibration.json` records of the run besides its results: the inputs and options.
+struct Record {
+    inputs: serde_json::Value,
+    options: serde_json::Value,
+}
+
+/// `p` as an absolute path (as given when that fails).
+fn absolute(p: &Path) -> PathBuf {
+    std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
+/// The warnings as `calibration.json` lists them: file, line (or null), message.
+fn warnings_json(warnings: &[Warning]) -> serde_json::Value {
+    warnings
+        .iter()
+        .map(|w| serde_json::json!({ "file": w.file, "line": w.line, "message": w.message }))
+        .collect()
 }
 
 /// Calibrates a loaded session from `tracks` and writes the outputs into `out` (see
@@ -145,8 +261,36 @@ fn finish(
     detect_stats: Option<DetectStats>,
     out: &OutputDir,
     opts: &CalibrateOptions,
+    record: &Record,
 ) -> Result<RunOutput, RunError> {
-    let run = calibrate(&session, &tracks, opts)?;
+    let (run, refused) = match calibrate(&session, &tracks, opts) {
+        Ok(run) => (run, None),
+        Err(e @ CalibrateError::Poor { .. }) => {
+            let reason = e.to_string();
+            let CalibrateError::Poor {
+                stage,
+                rms_mm,
+                limit_mm,
+                refused: Some(run),
+            } = e
+            else {
+                return Err(e.into());
+            };
+            let refusal = Refusal {
+                stage,
+                rms_mm,
+                limit_mm,
+                reason,
+                limits_mm: run
+                    .stages
+                    .iter()
+                    .map(|st| (st.name.clone(), opts.limits.for_stage(&st.name)))
+                    .collect(),
+            };
+            (*run, Some(refusal))
+        }
+        Err(e) => return Err(e.into()),
+    };
     warnings.extend(run.warnings.iter().cloned());
     let truth = match session.truth_path() {
         Some(p) => Some(compare(
@@ -156,18 +300,28 @@ fn finish(
         )),
         None => None,
     };
-    let mut json = run.to_json();
-    if let Some(t) = &truth {
-        if let Ok(v) = serde_json::to_value(t) {
-            json.extra.insert("vs_truth".into(), v);
+    let mut written = Vec::new();
+    if refused.is_some() {
+        // an earlier run's calibration.json must not look like this run's result
+        out.remove_stale(&["calibration.json"])?;
+        written.push(out.write("tracks.csv", tracks.to_csv().as_bytes())?);
+    } else {
+        let mut json = run.to_json();
+        if let Some(t) = &truth {
+            if let Ok(v) = serde_json::to_value(t) {
+                json.extra.insert("vs_truth".into(), v);
+            }
         }
+        json.extra.insert(
+            "truscal_version".into(),
+            serde_json::json!(env!("CARGO_PKG_VERSION")),
+        );
+        json.extra.insert("inputs".into(), record.inputs.clone());
+        json.extra.insert("options".into(), record.options.clone());
+        json.extra.insert("warnings".into(), warnings_json(&warnings));
+        written.push(out.write("tracks.csv", tracks.to_csv().as_bytes())?);
+        written.push(out.write_json("calibration.json", &json)?);
     }
-    json.extra
-        .insert("warnings".into(), serde_json::json!(warnings.len()));
-    let written = vec![
-        out.write("tracks.csv", tracks.to_csv().as_bytes())?,
-        out.write_json("calibration.json", &json)?,
-    ];
     let mut result = RunOutput {
         session,
         tracks,
@@ -176,8 +330,18 @@ fn finish(
         warnings,
         written,
         detect_stats,
+        refused,
     };
     let html = render_report(&result, &ReportOptions::default())?;
-    result.written.push(out.write("report.html", html.as_bytes())?);
-    Ok(result)
+    let report = out.write("report.html", html.as_bytes())?;
+    result.written.push(report.clone());
+    out.finish()?;
+    match result.refused.as_ref().map(|r| r.reason.clone()) {
+        None => Ok(result),
+        Some(reason) => Err(RunError::Refused(Box::new(RefusedRun {
+            output: result,
+            reason,
+            report,
+        }))),
+    }
 }

@@ -1,4 +1,4 @@
-//! Reading a calibration session folder (`shared/spec/session-format.md`, version 1).
+//! Reading a calibration session folder (`docs/format.md`, version 1).
 //!
 //! [`load_session`] reads `session.toml`, every known stage folder (`pivot`, `probe-init`,
 //! `needle-translation`, `probe-translation`, `probe-rotation`) and every `validation/<state>/`
@@ -15,7 +15,7 @@ use std::path::{Component, Path, PathBuf};
 
 use truscal_geometry::{LeftFlangeToBase, MotorState, Plane, RightFlangeToBase};
 
-pub use crate::config::{NeedleConfig, PlaneConfig, RoiPx, SessionConfig, SESSION_FORMAT};
+pub use crate::config::{NeedleConfig, PlaneConfig, ReadOptions, RoiPx, SessionConfig, SESSION_FORMAT};
 pub(crate) use crate::csv_table::{read_csv, relative_path, CsvRow, CsvTable};
 use crate::error::{PipelineError, Warning};
 pub use crate::frame_io::load_frame;
@@ -53,6 +53,15 @@ const OTHER_COLS: [&str; 7] = [
     "s_image",
     "t_image",
 ];
+
+/// Whether `name` is one of the `poses.csv` columns of the format.
+pub(crate) fn is_known_column(name: &str) -> bool {
+    RIGHT_COLS
+        .iter()
+        .chain(&LEFT_COLS)
+        .chain(&OTHER_COLS)
+        .any(|c| *c == name)
+}
 
 impl StageKind {
     /// The five calibration stages in procedure order.
@@ -233,11 +242,75 @@ fn read_file(path: &Path) -> Result<Vec<u8>, PipelineError> {
     fs::read(path).map_err(|e| PipelineError::io(path, "read", e))
 }
 
+/// Checks that `root` is a session folder before reading it, with a message in the user's
+/// terms otherwise: missing, a file, a stage folder of a session, a folder without
+/// `session.toml`.
+pub fn check_session_folder(root: &Path) -> Result<(), PipelineError> {
+    let input = |message: String| PipelineError::Input {
+        path: root.to_path_buf(),
+        message,
+    };
+    match fs::metadata(root) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(input("no such folder".into()));
+        }
+        Err(e) => return Err(PipelineError::io(root, "read", e)),
+        Ok(m) if !m.is_dir() => {
+            return Err(input(
+                "is a file, not a session folder (a session is a folder holding session.toml \
+                 and the stage folders; see docs/format.md)"
+                    .into(),
+            ));
+        }
+        Ok(_) => {}
+    }
+    if root.join("session.toml").is_file() {
+        return Ok(());
+    }
+    if let Some((session, stage)) = stage_of_session(root) {
+        return Err(input(format!(
+            "is the stage {stage} of the session {}, not a session: give the session folder",
+            session.display()
+        )));
+    }
+    Err(input(
+        "no session.toml in this folder: not a session (see docs/format.md)".into(),
+    ))
+}
+
+/// When `dir` is a stage folder of a session (it holds `poses.csv` and the folder above it, or
+/// for a validation state the one above `validation/`, holds `session.toml`): the session
+/// folder and the stage's name in it (`probe-init`, `validation/combined`).
+pub fn stage_of_session(dir: &Path) -> Option<(PathBuf, String)> {
+    if !dir.join("poses.csv").is_file() {
+        return None;
+    }
+    // `s1/probe-init/` as well as `s1/probe-init/.` or a relative `.` inside the stage
+    let dir = fs::canonicalize(dir).ok()?;
+    let name = dir.file_name()?.to_str()?.to_string();
+    let parent = dir.parent()?;
+    if parent.join("session.toml").is_file() {
+        return Some((parent.to_path_buf(), name));
+    }
+    let grand = parent.parent()?;
+    (parent.file_name()? == "validation" && grand.join("session.toml").is_file())
+        .then(|| (grand.to_path_buf(), format!("validation/{name}")))
+}
+
+/// Loads the session folder `root` with the default [`ReadOptions`] (see [`load_session_with`]).
+pub fn load_session(root: &Path) -> Result<Session, PipelineError> {
+    load_session_with(root, &ReadOptions::default())
+}
+
 /// Loads the session folder `root`: `session.toml`, every stage folder and validation state.
 ///
 /// A missing stage folder (or one without `poses.csv`) is skipped with a warning; unknown
-/// folders, keys and columns give warnings. Frames are not read here (see [`load_frame`]).
-pub fn load_session(root: &Path) -> Result<Session, PipelineError> {
+/// folders, keys and columns give warnings (a likely typo of a `session.toml` key is an error
+/// unless `read` allows it, see [`SessionConfig::parse_with`]). A path that is not a session
+/// folder is refused with what it is instead ([`check_session_folder`]). Frames are not read
+/// here (see [`load_frame`]).
+pub fn load_session_with(root: &Path, read: &ReadOptions) -> Result<Session, PipelineError> {
+    check_session_folder(root)?;
     let toml_path = root.join("session.toml");
     let bytes = read_file(&toml_path)?;
     let text = std::str::from_utf8(&bytes).map_err(|e| PipelineError::TomlSyntax {
@@ -245,7 +318,7 @@ pub fn load_session(root: &Path) -> Result<Session, PipelineError> {
         line: Some(bytes[..e.valid_up_to()].iter().filter(|&&b| b == b'\n').count() + 1),
         message: "not UTF-8 text".into(),
     })?;
-    let (config, mut warnings) = SessionConfig::parse(text, &toml_path)?;
+    let (config, mut warnings) = SessionConfig::parse_with(text, &toml_path, read)?;
     let mut stages = Vec::new();
     for kind in StageKind::CALIBRATION {
         let dir = root.join(kind.folder());

@@ -163,21 +163,13 @@ fn unknown_keys_and_folders_are_warnings_naming_them() {
     fs::create_dir_all(tmp.path().join("needle_translation")).expect("mkdir");
     let s = load_session(tmp.path()).expect("loads");
     let w: Vec<String> = s.warnings.iter().map(|w| w.to_string()).collect();
-    assert!(
-        w.iter()
-            .any(|m| m.contains("session.toml:13: unknown key needle.colour")),
-        "{w:?}"
-    );
-    assert!(
-        w.iter()
-            .any(|m| m.contains("session.toml:14: unknown key planes.S.more")),
-        "{w:?}"
-    );
-    assert!(
-        w.iter()
-            .any(|m| m.contains("session.toml:16: unknown key planes.X")),
-        "{w:?}"
-    );
+    for want in [
+        "session.toml:13: unknown key `colour` in [needle] ignored (not part of session/1)",
+        "session.toml:14: unknown key `more` in [planes.S] ignored (not part of session/1)",
+        "session.toml:16: unknown key `X` in [planes] ignored (not part of session/1)",
+    ] {
+        assert!(w.iter().any(|m| m.ends_with(want)), "no {want:?} in {w:?}");
+    }
     assert!(
         w.iter().any(|m| m.contains("unknown folder needle_translation")),
         "{w:?}"
@@ -190,7 +182,13 @@ fn unknown_keys_and_folders_are_warnings_naming_them() {
 fn session_toml_errors_name_file_line_and_key() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let e = load_session(tmp.path()).expect_err("no session.toml").to_string();
-    assert_has(&e, &["session.toml", "cannot read"]);
+    assert_eq!(
+        e,
+        format!(
+            "{}: no session.toml in this folder: not a session (see docs/format.md)",
+            tmp.path().display()
+        )
+    );
 
     let e = error_with(
         "session.toml",
@@ -420,5 +418,62 @@ proptest! {
         body in "(format|=|\"session/1\"|\\[planes\\.[ST]\\]|\\[needle\\]|spacing_mm|roi_px|apex_px|diameter_mm|\\[|\\]|,|-?[0-9]{1,3}(\\.[0-9]+)?|nan|inf|0x1F|\n| ){0,40}"
     ) {
         let _ = SessionConfig::parse(&body, Path::new("session.toml"));
+    }
+}
+
+/// A key close to a known key of its table is a likely typo: an error naming the file, the
+/// line, the table and the key meant, unless allowed (then the warning says it). A misspelt
+/// root key is reported as such, not as a missing `format`.
+#[test]
+fn likely_typos_of_keys_are_errors_unless_allowed() {
+    let cases = [
+        (
+            TOML.replacen("spacing_mm", "spacng_mm", 1),
+            4,
+            "unknown key `spacng_mm` in [planes.S]; did you mean `spacing_mm`?",
+        ),
+        (
+            TOML.replacen("[needle]\ndiameter_mm", "[needle]\ndiameter", 1),
+            12,
+            "unknown key `diameter` in [needle]; did you mean `diameter_mm`?",
+        ),
+        (
+            TOML.replacen("[planes.T]", "[planes.t]", 1),
+            6,
+            "unknown key `t` in [planes]; did you mean `T`?",
+        ),
+        (
+            TOML.replacen("format =", "fromat =", 1),
+            1,
+            "unknown key `fromat` at the top level; did you mean `format`?",
+        ),
+    ];
+    for (text, line, want) in cases {
+        let tmp = session();
+        let file = tmp.path().join("session.toml");
+        fs::write(&file, &text).expect("write");
+        let e = load_session(tmp.path()).expect_err(want).to_string();
+        assert_eq!(e, format!("{}:{line}: {want}", file.display()));
+        let read = ReadOptions {
+            allow_unknown_keys: true,
+        };
+        let s = match load_session_with(tmp.path(), &read) {
+            Ok(s) => s,
+            // without `format` the file is still refused, for that reason
+            Err(e) => {
+                assert!(
+                    want.contains("fromat") && e.to_string().contains("key format: missing"),
+                    "{e}"
+                );
+                continue;
+            }
+        };
+        let (head, meant) = want.split_once("; ").expect("two parts");
+        let warned = format!("{}:{line}: {head} ignored ({meant})", file.display());
+        assert!(
+            s.warnings.iter().any(|w| w.to_string() == warned),
+            "no {warned:?} in {:?}",
+            s.warnings
+        );
     }
 }

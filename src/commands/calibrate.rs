@@ -4,10 +4,13 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
+use std::io::Write as _;
 use truscal_geometry::joint::JointOptions;
 use truscal_pipeline::calibrate::{CalibrateOptions, SanityLimits};
 use truscal_pipeline::elevation::ElevationBeam;
-use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
+
+use truscal_pipeline::run::{run_calibration, RunError, RunOptions, RunOutput, TrackSource};
+use truscal_pipeline::session::ReadOptions;
 
 use super::progress::Bar;
 use super::summary;
@@ -52,20 +55,32 @@ pub struct Args {
     /// with --labels, nor to a --tracks file without scores (labels).
     #[arg(long, value_name = "MM", value_parser = parse_sigma)]
     pub elevation_sigma_mm: Option<f64>,
-    /// Write into an existing non-empty output folder.
+    /// Replace an existing non-empty output folder (every file of an earlier run in it goes).
     #[arg(long)]
     pub force: bool,
-    /// Print only errors and the final line.
+    /// Take an unknown session.toml key that looks like a typo of a known one (`spacng_mm`)
+    /// as any unknown key: ignored with a warning instead of an error.
+    #[arg(long)]
+    pub allow_unknown_keys: bool,
+    /// Also print the detection's figures: frames/s, the time shares of decode and of S and T
+    /// detection, each detector's time per frame and stage shares.
+    #[arg(long)]
+    pub stats: bool,
+    /// No progress and no tables: only the warnings, the result and the warning count.
     #[arg(long, short)]
     pub quiet: bool,
 }
 
 /// The session folders named by `paths`: each path that holds a session.toml, else its
-/// sub-folders that do (sorted).
+/// sub-folders that do (sorted); a path that is neither is kept, for the session reader to say
+/// what it is instead.
 pub fn expand_sessions(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for p in paths {
-        if p.join("session.toml").is_file() || !p.is_dir() {
+        if p.join("session.toml").is_file()
+            || !p.is_dir()
+            || truscal_pipeline::session::stage_of_session(p).is_some()
+        {
             out.push(p.clone());
             continue;
         }
@@ -117,9 +132,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             ..CalibrateOptions::default()
         },
         force: args.force,
+        read: ReadOptions {
+            allow_unknown_keys: args.allow_unknown_keys,
+        },
     };
     let single = sessions.len() == 1;
     let mut failed = 0;
+    let mut warnings = 0;
     let mut rows = vec!["session,status,n,mae_mm,rmse_mm,sd_mm,max_mm,warnings,output".to_string()];
     for session in &sessions {
         let out_dir = if single {
@@ -128,16 +147,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             args.out.join(session_name(session))
         };
         let bar = Bar::new("detecting", args.quiet);
+        if !args.quiet {
+            println!("== {}", session.display());
+        }
         match run_calibration(session, &out_dir, &opts, &bar) {
             Ok(out) => {
-                if !args.quiet {
-                    println!("== {}", session.display());
-                    if let Some(st) = &out.detect_stats {
-                        println!("{}", summary::detect_stats(st));
-                    }
-                    print!("{}", summary::render(&out));
-                    summary::print_warnings(&out, 20);
-                }
+                print_run(&out, args);
+                summary::print_warning_list(&out.warnings, 20, "calibration.json");
+                warnings += out.warnings.len();
                 let sys = out.run.overall_validation();
                 rows.push(format!(
                     "{},ok,{},{:.4},{:.4},{:.4},{:.4},{},{}",
@@ -151,17 +168,46 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                     csv_field(&out_dir.display().to_string())
                 ));
                 println!(
-                    "{}: calibrated; system error MAE {:.3} mm, RMSE {:.3} mm (n = {}); wrote {}",
+                    "{}: calibrated; system error MAE {:.3} mm, RMSE {:.3} mm (n = {})",
                     session.display(),
                     sys.mae_mm,
                     sys.rmse_mm,
                     sys.n,
-                    out_dir.join("calibration.json").display()
                 );
+                for line in summary::estimated_spacing(&out) {
+                    println!("  {line}");
+                }
+                println!("  wrote {}", out_dir.join("calibration.json").display());
+            }
+            Err(RunError::Refused(r)) => {
+                failed += 1;
+                print_run(&r.output, args);
+                summary::print_warning_list(&r.output.warnings, 20, "report.html");
+                warnings += r.output.warnings.len();
+                let _ = std::io::stdout().flush();
+                eprintln!(
+                    "truscal: error: {}: calibration refused:\n{}\n  no calibration.json written; the stages and their residuals: {}",
+                    session.display(),
+                    summary::wrap(&format!("  {}", r.reason), 2),
+                    r.report.display()
+                );
+                rows.push(format!(
+                    "{},refused,,,,,,{},{}",
+                    csv_field(&session.display().to_string()),
+                    r.output.warnings.len(),
+                    csv_field(&r.reason)
+                ));
             }
             Err(e) => {
                 failed += 1;
-                eprintln!("truscal: error: {}: {e}", session.display());
+                let _ = std::io::stdout().flush();
+                // a message that names a file of the session needs no session prefix
+                let text = e.to_string();
+                if text.starts_with(&session.display().to_string()) {
+                    eprintln!("truscal: error: {text}");
+                } else {
+                    eprintln!("truscal: error: {}: {text}", session.display());
+                }
                 rows.push(format!(
                     "{},failed,,,,,,,{}",
                     csv_field(&session.display().to_string()),
@@ -176,7 +222,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("{}: cannot create folder", args.out.display()))?;
         let path = args.out.join("summary.csv");
         truscal_pipeline::atomic::write_atomic(&path, table.as_bytes())?;
-        println!("\n{}", table.replace(',', "\t"));
+        if !args.quiet {
+            println!("\n{}", table.replace(',', "\t"));
+        }
         println!(
             "{} of {} sessions calibrated; summary in {}",
             sessions.len() - failed,
@@ -184,11 +232,26 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             path.display()
         );
     }
+    summary::finish(warnings);
     Ok(if failed == 0 {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(2)
     })
+}
+
+/// The run's figures, unless quiet: the detection line (or `--stats` figures) and the tables.
+fn print_run(out: &RunOutput, args: &Args) {
+    if let Some(st) = &out.detect_stats {
+        if args.stats {
+            println!("{}", summary::detect_stats(st));
+        } else if !args.quiet {
+            println!("{}", summary::detect_line(st));
+        }
+    }
+    if !args.quiet {
+        print!("{}", summary::render(out));
+    }
 }
 
 /// A CSV field, quoted when it holds a comma, quote or newline.

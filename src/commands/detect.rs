@@ -5,17 +5,18 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use truscal_geometry::Plane;
-use truscal_pipeline::atomic::OutputDir;
+use truscal_pipeline::atomic::{check_outside_inputs, OutputDir};
 use truscal_pipeline::detection::{
-    detect_jobs, detect_sequence, detect_session_jobs, session_jobs, DetectJob, DetectOptions, DetectStats,
+    detect_jobs, detect_sequence, detect_session_jobs, session_jobs, DetectJob, DetectOptions,
 };
 use truscal_pipeline::error::Warning;
-use truscal_pipeline::evaluate::labelled_folder;
+use truscal_pipeline::evaluate::labelled_folder_with;
 use truscal_pipeline::mha::SequenceReader;
 use truscal_pipeline::overlay::overlay;
-use truscal_pipeline::session::{load_frame, load_session, Session};
+use truscal_pipeline::session::{load_frame, load_session_with, stage_of_session, ReadOptions, Session};
 use truscal_pipeline::tracks::Tracks;
 
+use super::assumed::Assumed;
 use super::progress::Bar;
 use super::summary;
 
@@ -53,10 +54,14 @@ pub struct Args {
     /// and the shares of each detector's stages.
     #[arg(long)]
     pub stats: bool,
-    /// Write into an existing non-empty output folder.
+    /// Replace an existing non-empty output folder (every file of an earlier run in it goes).
     #[arg(long)]
     pub force: bool,
-    /// No progress bar.
+    /// Take an unknown session.toml key that looks like a typo of a known one (`spacng_mm`)
+    /// as any unknown key: ignored with a warning instead of an error.
+    #[arg(long)]
+    pub allow_unknown_keys: bool,
+    /// No progress and no tables: only the warnings, the result and the warning count.
     #[arg(long, short)]
     pub quiet: bool,
 }
@@ -89,6 +94,12 @@ fn parse_offset(s: &str) -> Result<f64, String> {
 }
 
 impl Args {
+    fn read(&self) -> ReadOptions {
+        ReadOptions {
+            allow_unknown_keys: self.allow_unknown_keys,
+        }
+    }
+
     fn apply(&self, mut o: DetectOptions) -> DetectOptions {
         o.plane = self.plane;
         o.t.max_spots = self.max_spots.max(1);
@@ -117,16 +128,38 @@ struct FolderInput {
     warnings: Vec<Warning>,
     /// The session, if the input is one or a stage of one.
     session: Option<Session>,
+    /// The defaults assumed, where no session.toml applies.
+    assumed: Option<Assumed>,
 }
 
-/// The frames named by a folder input, with their detector options.
+/// The frames named by a folder input, with their detector options: a stage folder of a
+/// session (with the session's session.toml), a labelled folder (with its own session.toml, if
+/// any), or a session.
 fn folder_jobs(args: &Args) -> anyhow::Result<FolderInput> {
     let input = &args.input;
+    if let Some((root, stage)) = stage_of_session(input) {
+        let s = load_session_with(&root, &args.read())?;
+        let opts = args.apply(DetectOptions::for_session(&s.config));
+        let jobs = session_jobs(&s, opts.plane)
+            .into_iter()
+            .filter(|j| j.stage == stage)
+            .collect();
+        return Ok(FolderInput {
+            jobs,
+            opts,
+            warnings: s.warnings.clone(),
+            session: Some(s),
+            assumed: None,
+        });
+    }
     // A labelled folder (labels.csv at its root, which a session never has) may carry a
     // session.toml for spacing, apex and needle diameter.
     if input.join("labels.csv").is_file() {
-        let set = labelled_folder(input)?;
+        let set = labelled_folder_with(input, &args.read())?;
         let opts = args.apply(set.detect_options());
+        let assumed = (!input.join("session.toml").is_file()).then(|| {
+            Assumed::without_session_toml(input, &opts, args.axis_offset_px.is_some(), args.apex.is_some())
+        });
         let jobs = set
             .jobs
             .into_iter()
@@ -137,49 +170,26 @@ fn folder_jobs(args: &Args) -> anyhow::Result<FolderInput> {
             opts,
             warnings: set.warnings,
             session: None,
+            assumed,
         });
     }
-    if input.join("session.toml").is_file() {
-        let s = load_session(input)?;
-        let opts = args.apply(DetectOptions::for_session(&s.config));
-        return Ok(FolderInput {
-            jobs: session_jobs(&s, opts.plane),
-            opts,
-            warnings: s.warnings.clone(),
-            session: Some(s),
-        });
+    if input.is_dir() && !input.join("session.toml").is_file() {
+        anyhow::bail!(
+            "{}: not a session (no session.toml), a stage folder of one (poses.csv, with \
+             session.toml one folder up), a folder of images with labels.csv or a PLUS sequence \
+             (.mha); see docs/format.md",
+            input.display()
+        );
     }
-    if input.join("poses.csv").is_file() {
-        let root = input.parent().and_then(|p| {
-            if p.join("session.toml").is_file() {
-                Some(p)
-            } else {
-                p.parent()
-            }
-        });
-        if let Some(root) = root.filter(|r| r.join("session.toml").is_file()) {
-            let s = load_session(root)?;
-            let opts = args.apply(DetectOptions::for_session(&s.config));
-            let dir = std::fs::canonicalize(input).unwrap_or_else(|_| input.clone());
-            let jobs = session_jobs(&s, opts.plane)
-                .into_iter()
-                .filter(|j| {
-                    s.stage(&j.stage)
-                        .is_some_and(|st| std::fs::canonicalize(&st.dir).ok().as_ref() == Some(&dir))
-                })
-                .collect();
-            return Ok(FolderInput {
-                jobs,
-                opts,
-                warnings: s.warnings.clone(),
-                session: Some(s),
-            });
-        }
-    }
-    anyhow::bail!(
-        "{}: not a session (session.toml), a stage folder (poses.csv), a labelled folder (labels.csv) or a PLUS sequence (.mha)",
-        input.display()
-    )
+    let s = load_session_with(input, &args.read())?;
+    let opts = args.apply(DetectOptions::for_session(&s.config));
+    Ok(FolderInput {
+        jobs: session_jobs(&s, opts.plane),
+        opts,
+        warnings: s.warnings.clone(),
+        session: Some(s),
+        assumed: None,
+    })
 }
 
 fn write_overlays(out: &OutputDir, tracks: &Tracks, jobs: &[DetectJob]) -> anyhow::Result<usize> {
@@ -225,11 +235,7 @@ fn save_overlay(
     frame: &image::GrayImage,
     dets: &[(f64, f64)],
 ) -> anyhow::Result<()> {
-    let path = out.path(name)?;
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("{}: cannot create folder", parent.display()))?;
-    }
+    let path = out.claim(name)?;
     overlay(frame, None, dets)
         .save(&path)
         .with_context(|| format!("{}: cannot write overlay", path.display()))
@@ -263,51 +269,71 @@ fn write_sequence_overlays(
 
 /// Runs `truscal detect`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
+    let input = &args.input;
+    if !input.exists() {
+        anyhow::bail!("{}: no such file or folder", input.display());
+    }
+    if input.is_file() && !is_sequence(input) {
+        anyhow::bail!(
+            "{}: is a file, not a PLUS sequence (.mha); detect reads a session folder, a stage \
+             folder of one, a folder of images with labels.csv, or a .mha file",
+            input.display()
+        );
+    }
+    check_outside_inputs(&args.out, &[("input", input.as_path())])?;
     let out = OutputDir::prepare(&args.out, args.force)?;
     let bar = Bar::new("detecting", args.quiet);
-    let (tracks, stats, warnings): (Tracks, DetectStats, Vec<Warning>) = if is_sequence(&args.input) {
+    let (tracks, stats, mut warnings, assumed, jobs) = if is_sequence(input) {
         let plane = args
             .plane
             .context("a PLUS sequence holds one plane: say which with --plane S or --plane T")?;
         let opts = args.apply(DetectOptions::default());
-        let (tracks, stats, warnings) = detect_sequence(&args.input, plane, &opts, &bar)?;
-        if args.overlays {
-            let n = write_sequence_overlays(&out, &tracks, &args.input, plane)?;
-            eprintln!("{n} overlays written to {}", out.dir().join("overlays").display());
-        }
-        (tracks, stats, warnings)
+        let assumed =
+            Assumed::without_session_toml(input, &opts, args.axis_offset_px.is_some(), args.apex.is_some());
+        let (tracks, stats, warnings) = detect_sequence(input, plane, &opts, &bar)?;
+        (tracks, stats, warnings, Some(assumed), None)
     } else {
         let FolderInput {
             jobs,
             opts,
             mut warnings,
             session,
+            assumed,
         } = folder_jobs(args)?;
         let (tracks, w, stats) = match &session {
             Some(s) => detect_session_jobs(s, &jobs, &opts, &bar),
             None => detect_jobs(&jobs, &opts, &bar),
         };
         warnings.extend(w);
-        if args.overlays {
-            let n = write_overlays(&out, &tracks, &jobs)?;
-            eprintln!("{n} overlays written to {}", out.dir().join("overlays").display());
-        }
-        (tracks, stats, warnings)
+        (tracks, stats, warnings, assumed, Some(jobs))
     };
+    let path = out.write("tracks.csv", tracks.to_csv().as_bytes())?;
+    if let Some(a) = &assumed {
+        let file = a.write(&out)?;
+        warnings.insert(0, a.warning(&file));
+    }
+    if args.overlays {
+        let n = match (&jobs, args.plane) {
+            (Some(jobs), _) => write_overlays(&out, &tracks, jobs)?,
+            (None, Some(plane)) => write_sequence_overlays(&out, &tracks, input, plane)?,
+            (None, None) => 0,
+        };
+        println!("{n} overlays written to {}", out.dir().join("overlays").display());
+    }
+    out.finish()?;
     for w in &warnings {
         eprintln!("warning: {w}");
     }
-    let path = out.write("tracks.csv", tracks.to_csv().as_bytes())?;
     if args.stats {
         println!("{}", summary::detect_stats(&stats));
     }
     println!(
-        "{} frames, needle found in {}; {} warning(s); wrote {}",
+        "{} frames, needle found in {}; wrote {}",
         stats.frames,
         stats.found,
-        warnings.len(),
         path.display()
     );
+    summary::finish(warnings.len());
     Ok(ExitCode::SUCCESS)
 }
 

@@ -5,14 +5,17 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use truscal_pipeline::atomic::write_atomic;
-use truscal_pipeline::atomic::OutputDir;
+use truscal_pipeline::atomic::{check_outside_inputs, OutputDir};
 use truscal_pipeline::detection::{detect_jobs, detect_session_jobs};
-use truscal_pipeline::evaluate::{evaluate, frames_csv, labelled_folder, labelled_session, PlaneEvaluation};
+use truscal_pipeline::error::Warning;
+use truscal_pipeline::evaluate::{
+    evaluate, frames_csv, labelled_folder_with, labelled_session, LabelledSet, PlaneEvaluation,
+};
 use truscal_pipeline::overlay::overlay;
 use truscal_pipeline::report::evaluation_figure;
-use truscal_pipeline::session::{load_frame, load_session};
+use truscal_pipeline::session::{load_frame, load_session_with, stage_of_session, ReadOptions, Session};
 
+use super::assumed::Assumed;
 use super::progress::Bar;
 use super::summary;
 
@@ -23,14 +26,25 @@ pub struct Args {
     /// whose stages carry labels.csv.
     pub dir: PathBuf,
     /// Folder for `frames.csv` (every frame's label, detection, error and outcome, worst
-    /// first), `errors.svg` (each plane's error distribution) and the worst frames' overlays (label: green circle, detection: red cross);
-    /// files of an earlier evaluation there are replaced.
+    /// first), `errors.svg` (each plane's error distribution) and the worst frames' overlays
+    /// (label: green circle, detection: red cross); a non-empty folder needs --force.
     #[arg(long, default_value = "truscal-evaluate")]
     pub out: PathBuf,
     /// Overlays written per plane, worst first.
     #[arg(long, default_value_t = 8)]
     pub worst: usize,
-    /// No progress bar.
+    /// Replace an existing non-empty output folder (every file of an earlier run in it goes).
+    #[arg(long)]
+    pub force: bool,
+    /// Take an unknown session.toml key that looks like a typo of a known one (`spacng_mm`)
+    /// as any unknown key: ignored with a warning instead of an error.
+    #[arg(long)]
+    pub allow_unknown_keys: bool,
+    /// Also print the detection's figures: frames/s, the time shares of decode and of S and T
+    /// detection, each detector's time per frame and stage shares.
+    #[arg(long)]
+    pub stats: bool,
+    /// No progress and no tables: only the warnings, the result and the warning count.
     #[arg(long, short)]
     pub quiet: bool,
 }
@@ -40,26 +54,32 @@ fn mm(e: &PlaneEvaluation, px: f64) -> String {
         .map_or_else(|| "-".to_string(), |s| format!("{:.3}", px * s))
 }
 
-/// The evaluation table, one row per plane.
+/// The evaluation tables, one row per plane: the counts (visible, found, rate, needle-free,
+/// false positives, left out), then the errors (median, p95, max in px; median, p95 in mm).
 pub fn table(evals: &[PlaneEvaluation]) -> String {
-    let mut s = String::from(
-        "plane  visible  found   rate   median_px  p95_px  max_px  median_mm  p95_mm  needle-free  false-pos  left-out\n",
-    );
+    let mut s = String::from("plane  visible  found    rate  needle-free  false-pos  left-out\n");
     for e in evals {
         s += &format!(
-            "{:<6} {:>7} {:>6} {:>6.1}% {:>10.3} {:>7.3} {:>7.2} {:>10} {:>7} {:>12} {:>10} {:>9}\n",
+            "{:<6} {:>7} {:>6} {:>6.1}% {:>12} {:>10} {:>9}\n",
             e.plane.as_str(),
             e.visible,
             e.found,
             100.0 * e.found_rate(),
+            e.needle_free,
+            e.false_positives,
+            e.left_out
+        );
+    }
+    s += "plane  median_px  p95_px  max_px  median_mm  p95_mm\n";
+    for e in evals {
+        s += &format!(
+            "{:<6} {:>9.3} {:>7.3} {:>7.2} {:>10} {:>7}\n",
+            e.plane.as_str(),
             e.median_px,
             e.p95_px,
             e.max_px,
             mm(e, e.median_px),
             mm(e, e.p95_px),
-            e.needle_free,
-            e.false_positives,
-            e.left_out
         );
     }
     s
@@ -68,8 +88,8 @@ pub fn table(evals: &[PlaneEvaluation]) -> String {
 /// The figures per plane and stage, when the set has frames of more than one stage (a
 /// session): a plane's stages differ in what the needle does (S: tip in the plane or seen
 /// through the probe's sweep; T: tip ending in the plane, or the needle crossing it), and so in
-/// their errors. Frames left out count in no row (the figures are
-/// [`PlaneEvaluation::of_frames`] of the stage's frames).
+/// their errors. One block per plane (`S plane by stage:`), a row per stage. Frames left out
+/// count in no row (the figures are [`PlaneEvaluation::of_frames`] of the stage's frames).
 pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
     let stages: BTreeSet<&str> = evals
         .iter()
@@ -85,8 +105,13 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
             "-".to_string()
         }
     };
-    let mut s = String::from("by stage:\nplane  stage                          visible  found   rate   median_px  p95_px  false-pos\n");
+    let w = stages.iter().map(|s| s.len()).max().unwrap_or(0).max(5);
+    let mut s = String::new();
     for e in evals {
+        s += &format!(
+            "{} plane by stage:\n{:<w$} {:>7} {:>5} {:>6} {:>9} {:>6} {:>9}\n",
+            e.plane, "stage", "visible", "found", "rate", "median_px", "p95_px", "false-pos"
+        );
         for stage in &stages {
             let frames = e.frames.iter().filter(|f| f.stage == *stage).cloned().collect();
             let st = PlaneEvaluation::of_frames(e.plane, frames, e.mm_per_px);
@@ -100,8 +125,7 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
                 format!("{:.1}%", 100.0 * st.found_rate())
             };
             s += &format!(
-                "{:<6} {:<30} {:>7} {:>6} {:>7} {:>10} {:>7} {:>10}\n",
-                e.plane.as_str(),
+                "{:<w$} {:>7} {:>5} {:>6} {:>9} {:>6} {:>9}\n",
                 stage,
                 st.visible,
                 st.found,
@@ -115,53 +139,96 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
     Some(s)
 }
 
+/// The labelled frames `dir` names, with the session they belong to (a session, or a stage
+/// folder of one: then only that stage's frames), and the defaults assumed where no
+/// session.toml applies (a labelled folder without one).
+fn labelled_set(args: &Args) -> anyhow::Result<(Option<Session>, LabelledSet, Option<Assumed>)> {
+    let read = ReadOptions {
+        allow_unknown_keys: args.allow_unknown_keys,
+    };
+    let dir = &args.dir;
+    if let Some((root, stage)) = stage_of_session(dir) {
+        let s = load_session_with(&root, &read)?;
+        let mut set = labelled_session(&s);
+        let keep: Vec<bool> = set.jobs.iter().map(|j| j.stage == stage).collect();
+        let mut k = keep.iter();
+        set.jobs.retain(|_| *k.next().unwrap_or(&false));
+        let mut k = keep.iter();
+        set.labels.retain(|_| *k.next().unwrap_or(&false));
+        anyhow::ensure!(
+            !set.jobs.is_empty(),
+            "{}: stage {stage} has no labels.csv: nothing to evaluate against",
+            dir.display()
+        );
+        return Ok((Some(s), set, None));
+    }
+    if dir.join("labels.csv").is_file() {
+        let set = labelled_folder_with(dir, &read)?;
+        let assumed = (!dir.join("session.toml").is_file())
+            .then(|| Assumed::without_session_toml(dir, &set.detect_options(), false, false));
+        return Ok((None, set, assumed));
+    }
+    if dir.is_dir() && !dir.join("session.toml").is_file() {
+        anyhow::bail!(
+            "{}: not a session (no session.toml), a stage folder of one (poses.csv, with \
+             session.toml one folder up) or a folder of images with labels.csv; see docs/format.md",
+            dir.display()
+        );
+    }
+    let s = load_session_with(dir, &read)?;
+    let set = labelled_session(&s);
+    Ok((Some(s), set, None))
+}
+
 /// Runs `truscal evaluate`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    let session = if args.dir.join("labels.csv").is_file() {
-        None
-    } else {
-        Some(load_session(&args.dir)?)
-    };
-    let set = match &session {
-        None => labelled_folder(&args.dir)?,
-        Some(s) => labelled_session(s),
-    };
+    let (session, set, assumed) = labelled_set(args)?;
     anyhow::ensure!(
         !set.jobs.is_empty(),
-        "{}: no labelled frames found",
+        "{}: no labelled frames found (no stage has a labels.csv)",
         args.dir.display()
     );
+    check_outside_inputs(&args.out, &[("input", args.dir.as_path())])?;
+    let out = OutputDir::prepare(&args.out, args.force)?;
     let opts = set.detect_options();
     let bar = Bar::new("detecting", args.quiet);
-    let (tracks, warnings, stats) = match &session {
+    let (tracks, detect_warnings, stats) = match &session {
         Some(s) => detect_session_jobs(s, &set.jobs, &opts, &bar),
         None => detect_jobs(&set.jobs, &opts, &bar),
     };
-    for w in set.warnings.iter().chain(&warnings) {
-        eprintln!("warning: {w}");
+    let mut warnings: Vec<Warning> = set.warnings.iter().chain(&detect_warnings).cloned().collect();
+    if let Some(a) = &assumed {
+        let file = a.write(&out)?;
+        warnings.insert(0, a.warning(&file));
     }
     let evals = evaluate(&set, &tracks);
-    println!("{}", summary::detect_stats(&stats));
-    print!("{}", table(&evals));
-    if let Some(t) = stage_table(&evals) {
-        print!("{t}");
+    let figure = evaluation_figure(&evals);
+    if let Err(why) = &figure {
+        warnings.push(Warning::new(out.dir(), None, format!("no error figure: {why}")));
+    }
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
+    if args.stats {
+        println!("{}", summary::detect_stats(&stats));
+    }
+    if !args.quiet {
+        print!("{}", table(&evals));
+        if let Some(t) = stage_table(&evals) {
+            print!("{t}");
+        }
     }
     let left_out: usize = evals.iter().map(|e| e.left_out).sum();
     if left_out > 0 {
         println!(
-            "{left_out} labelled frame(s) left out (unreadable, or not their plane's frame size; see the warnings): in no figure above"
+            "{left_out} labelled frame(s) left out (unreadable, or not their plane's frame\n  size; see the warnings): in no figure above"
         );
     }
-    let out = OutputDir::prepare(&args.out, true)?;
-    let csv_path = out.path("frames.csv")?;
-    write_atomic(&csv_path, frames_csv(&evals).as_bytes())?;
+    let csv_path = out.write("frames.csv", frames_csv(&evals).as_bytes())?;
     println!("every frame's outcome in {}", csv_path.display());
-    match evaluation_figure(&evals) {
-        Ok(svg) => {
-            let path = out.write("errors.svg", svg.as_bytes())?;
-            println!("error distribution per plane in {}", path.display());
-        }
-        Err(why) => eprintln!("warning: no error figure: {why}"),
+    if let Ok(svg) = figure {
+        let path = out.write("errors.svg", svg.as_bytes())?;
+        println!("error distribution per plane in {}", path.display());
     }
     let mut written = 0;
     for e in &evals {
@@ -181,13 +248,15 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             let image = f.image.strip_suffix(".png").unwrap_or(&f.image);
             let name = format!("worst_{}_{rank:02}_{}_{}_{}.png", e.plane, err, f.stage, image)
                 .replace(['/', '\\'], "_");
-            let path = out.path(&name)?;
+            let path = out.claim(&name)?;
             img.save(&path)
                 .with_context(|| format!("{}: cannot write overlay", path.display()))?;
             written += 1;
         }
     }
+    out.finish()?;
     println!("{written} worst-frame overlays in {}", out.dir().display());
+    summary::finish(warnings.len());
     Ok(ExitCode::SUCCESS)
 }
 
@@ -227,18 +296,19 @@ mod tests {
             frame("pivot-free", false, None, false),
         ]);
         let t = stage_table(std::slice::from_ref(&e)).expect("two stages");
+        assert!(t.starts_with("T plane by stage:\n"), "{t}");
         let row = |stage: &str| -> Vec<String> {
             t.lines()
-                .find(|l| l.split_whitespace().nth(1) == Some(stage))
+                .find(|l| l.split_whitespace().next() == Some(stage))
                 .unwrap_or_else(|| panic!("no {stage} row in\n{t}"))
                 .split_whitespace()
                 .map(str::to_string)
                 .collect()
         };
-        // plane, stage, visible, found, rate, median, p95, false-pos
-        assert_eq!(row("probe-init")[2..], ["3", "2", "66.7%", "2.000", "2.900", "0"]);
+        // stage, visible, found, rate, median, p95, false-pos
+        assert_eq!(row("probe-init")[1..], ["3", "2", "66.7%", "2.000", "2.900", "0"]);
         assert_eq!(
-            row("probe-rotation")[2..],
+            row("probe-rotation")[1..],
             ["1", "1", "100.0%", "0.500", "0.500", "1"]
         );
         let single = plane(vec![frame("sim", true, Some(1.0), false)]);

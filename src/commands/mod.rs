@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod assumed;
 pub mod calibrate;
 pub mod demo;
 pub mod detect;

@@ -26,6 +26,9 @@ pub struct Args {
     /// 1-sigma pixel noise added to the true labels (detection error), px.
     #[arg(long, default_value_t = 0.5)]
     pub pixel_noise_px: f64,
+    /// No progress and no tables: only the result and the warning count.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// One configuration of the stages to try.
@@ -142,13 +145,20 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         probe_init: 30,
         probe_init_spread_deg: 5.0,
     });
-    println!(
-        "{} simulated sessions per configuration, {:.2} px detection noise, target system MAE {:.2} mm",
-        args.seeds, args.pixel_noise_px, args.target_mm
-    );
-    println!(
-        "pivot poses  spread_deg  probe-init/plane  spread_deg   tip_mm mean/worst   FOV_mm mean/worst   MAE_mm mean/worst  failed  meets"
-    );
+    if !args.quiet {
+        println!(
+            "{}",
+            super::summary::wrap(
+                &format!(
+                    "{} simulated sessions per configuration, {:.2} px detection noise, target system MAE {:.2} mm; spreads in deg, figures in mm (mean and worst over the seeds)",
+                    args.seeds, args.pixel_noise_px, args.target_mm
+                ),
+                2
+            )
+        );
+        println!("pivot        probe-init    tip_mm        FOV_mm        MAE_mm");
+        println!("poses spread states spread   mean  worst   mean  worst   mean  worst fail meets");
+    }
     let mut best: Option<(usize, Config)> = None;
     for cfg in configs {
         let f = run_config(cfg, args)?;
@@ -156,32 +166,36 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let (fov, fov_w) = mean_worst(&f.fov_mm);
         let (mae, mae_w) = mean_worst(&f.mae_mm);
         let meets = f.failed == 0 && mae_w <= args.target_mm;
-        println!(
-            "{:>11} {:>11.0} {:>17} {:>11.0} {:>9.3} / {:<7.3} {:>9.3} / {:<7.3} {:>8.3} / {:<7.3} {:>5}  {}",
-            cfg.pivot_poses,
-            cfg.pivot_spread_deg,
-            cfg.probe_init,
-            cfg.probe_init_spread_deg,
-            tip,
-            tip_w,
-            fov,
-            fov_w,
-            mae,
-            mae_w,
-            f.failed,
-            if meets { "yes" } else { "no" }
-        );
+        if !args.quiet {
+            println!(
+                "{:>5} {:>6.0} {:>6} {:>6.0} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>4} {:>5}",
+                cfg.pivot_poses,
+                cfg.pivot_spread_deg,
+                cfg.probe_init,
+                cfg.probe_init_spread_deg,
+                tip,
+                tip_w,
+                fov,
+                fov_w,
+                mae,
+                mae_w,
+                f.failed,
+                if meets { "yes" } else { "no" }
+            );
+        }
         let cost = cfg.pivot_poses + 2 * cfg.probe_init;
         if meets && best.is_none_or(|(c, _)| cost < c) {
             best = Some((cost, cfg));
         }
     }
-    match best {
-        Some((_, c)) => println!(
-            "\nsmallest configuration meeting {:.2} mm on every seed: {} pivot poses over +-{:.0} deg, {} probe-init states per plane over +-{:.0} deg (default sweeps for the motion stages)",
+    let verdict = match best {
+        Some((_, c)) => format!(
+            "smallest configuration meeting {:.2} mm on every seed: {} pivot poses over +-{:.0} deg, {} probe-init states per plane over +-{:.0} deg (default sweeps for the motion stages)",
             args.target_mm, c.pivot_poses, c.pivot_spread_deg, c.probe_init, c.probe_init_spread_deg
         ),
-        None => println!("\nno configuration tried meets {:.2} mm on every seed", args.target_mm),
-    }
+        None => format!("no configuration tried meets {:.2} mm on every seed", args.target_mm),
+    };
+    println!("\n{}", super::summary::wrap(&verdict, 2));
+    super::summary::finish(0);
     Ok(ExitCode::SUCCESS)
 }

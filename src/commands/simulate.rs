@@ -28,6 +28,9 @@ pub struct Args {
     /// Write into an existing non-empty folder.
     #[arg(long)]
     pub force: bool,
+    /// No progress and no tables: only the result and the warning count.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 impl Args {
@@ -66,13 +69,16 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     check_out_dir(&args.out, args.force)?;
     let report = truscal_sim::simulate_session(&opts, &args.out)
         .with_context(|| format!("simulating into {}", args.out.display()))?;
-    println!(
-        "{} stages, {} frames written in {:.1} s (rendering {:.1} s)",
-        report.stages.len(),
-        report.images_written,
-        report.elapsed.as_secs_f64(),
-        report.render_elapsed.as_secs_f64()
-    );
+    if !args.quiet {
+        println!(
+            "{} stages, {} frames written in {:.1} s (rendering {:.1} s)",
+            report.stages.len(),
+            report.images_written,
+            report.elapsed.as_secs_f64(),
+            report.render_elapsed.as_secs_f64()
+        );
+    }
     println!("session written to {}", args.out.display());
+    super::summary::finish(0);
     Ok(ExitCode::SUCCESS)
 }

@@ -1,6 +1,12 @@
-//! Human-readable summaries of a calibration run, shared by `calibrate` and `demo`.
+//! Human-readable summaries of a calibration run, shared by `calibrate` and `demo`, and the
+//! terminal conventions of every command: lines of the program's own text fit [`WIDTH`]
+//! columns (a word longer than that, such as a path, stays whole); warnings always print, on
+//! stderr, and the last line of every command counts them ([`finish`]).
 
 use std::fmt::Write as _;
+use std::io::Write as _;
+
+use truscal_pipeline::error::Warning;
 
 use truscal_detect::stage_clock::{S_STAGES, T_STAGES};
 use truscal_geometry::joint::JointReport;
@@ -8,12 +14,102 @@ use truscal_pipeline::detection::DetectStats;
 use truscal_pipeline::refine::{main_sigmas, variance_factors, PixelUncertainty, UncertaintyBasis};
 use truscal_pipeline::run::RunOutput;
 
+/// The terminal width the program's own lines fit.
+pub const WIDTH: usize = 80;
+
+/// `text` (one line) wrapped at spaces into lines of at most [`WIDTH`] columns; continuation
+/// lines are indented by the line's own leading spaces plus `indent`. A word longer than a
+/// line stays whole.
+pub fn wrap(text: &str, indent: usize) -> String {
+    let lead = text.len() - text.trim_start_matches(' ').len();
+    let pad = " ".repeat(lead + indent);
+    let mut out = String::new();
+    let mut line = " ".repeat(lead);
+    let mut empty = true;
+    for word in text.split(' ').filter(|w| !w.is_empty()) {
+        if !empty && line.chars().count() + 1 + word.chars().count() > WIDTH {
+            out.push_str(&line);
+            out.push('\n');
+            line = pad.clone();
+            empty = true;
+        }
+        if !empty {
+            line.push(' ');
+        }
+        line.push_str(word);
+        empty = false;
+    }
+    out.push_str(&line);
+    out
+}
+
+/// `head` as it is, then the words of `rest` after it, wrapped into lines of at most [`WIDTH`]
+/// columns that continue under the first word of `rest`.
+pub fn hang(head: &str, rest: &str) -> String {
+    let indent = head.chars().count() + 1;
+    let mut out = head.to_string();
+    let mut len = indent - 1;
+    for word in rest.split_whitespace() {
+        let n = word.chars().count();
+        if len > indent && len + 1 + n > WIDTH {
+            out.push('\n');
+            out.push_str(&" ".repeat(indent - 1));
+            len = indent - 1;
+        }
+        out.push(' ');
+        out.push_str(word);
+        len += 1 + n;
+    }
+    out
+}
+
+/// Every line of `text` wrapped with [`wrap`] (continuations indented 2 more); the final
+/// newline kept.
+pub fn fit(text: &str) -> String {
+    let mut out: String = text
+        .lines()
+        .map(|l| {
+            if l.chars().count() > WIDTH {
+                wrap(l, 2)
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    if text.ends_with('\n') {
+        out.push('\n');
+    }
+    out
+}
+
+/// Prints `warnings` on stderr, at most `limit` of them and then how many more and where they
+/// are all listed (`listed_in`, e.g. `calibration.json`).
+pub fn print_warning_list(warnings: &[Warning], limit: usize, listed_in: &str) {
+    for w in warnings.iter().take(limit) {
+        eprintln!("warning: {w}");
+    }
+    if warnings.len() > limit {
+        eprintln!(
+            "warning: ... and {} more (all are listed in {listed_in})",
+            warnings.len() - limit
+        );
+    }
+}
+
+/// The last line of every command: how many warnings it printed (stdout flushed first, so that
+/// on a terminal this line comes last).
+pub fn finish(warnings: usize) {
+    let _ = std::io::stdout().flush();
+    eprintln!("{warnings} warning(s)");
+}
+
 /// The predicted uncertainty of one basis: per plane the 95 % radius at the centre and the
 /// largest at a corner, the main parameters' 1-sigma and the variance factors.
 fn uncertainty(s: &mut String, basis: UncertaintyBasis, report: &JointReport, pixels: &[PixelUncertainty]) {
     let _ = writeln!(
         s,
-        "\npredicted uncertainty {} (95% radius of a pixel mapped to the base)",
+        "\npredicted uncertainty {}\n  95% radius of a pixel mapped to the base:",
         basis.label()
     );
     let Some(cov) = report.covariance.as_ref() else {
@@ -38,31 +134,28 @@ fn uncertainty(s: &mut String, basis: UncertaintyBasis, report: &JointReport, pi
             );
         let _ = writeln!(
             s,
-            "  {plane} plane ({}): centre {centre:.3} mm, corners up to {corner:.3} mm ({at})",
+            "    {plane} plane ({}): centre {centre:.3} mm, corners up to {corner:.3} mm ({at})",
             of.first().map_or("-", |u| u.extent)
         );
     }
-    let sig: Vec<String> = main_sigmas(cov)
-        .iter()
-        .map(|m| {
-            let d = if m.unit == "mm/px" { 6 } else { 3 };
-            format!("{} {:.d$} {}", m.parameter, m.sigma, m.unit)
-        })
-        .collect();
-    let _ = writeln!(s, "  1-sigma: {}", sig.join(", "));
+    let _ = writeln!(s, "  1-sigma of the main parameters:");
+    for m in main_sigmas(cov) {
+        let d = if m.unit == "mm/px" { 6 } else { 3 };
+        let _ = writeln!(s, "    {:<36} {:>9.d$} {}", m.parameter, m.sigma, m.unit);
+    }
     let f: Vec<String> = variance_factors(cov)
         .iter()
         .map(|(k, v)| format!("{k} {v:.3}"))
         .collect();
     let _ = writeln!(
         s,
-        "  variance factors (estimated / assumed variance): {}",
-        f.join(", ")
+        "  variance factors (estimated / assumed variance):\n{}",
+        wrap(&format!("    {}", f.join(", ")), 0)
     );
 }
 
-/// The per-stage, per-state and (for simulated sessions) against-truth tables.
-pub fn render(out: &RunOutput) -> String {
+/// The per-stage table (every stage's frames, used, outliers, RMS and largest residual).
+pub fn stage_table(out: &RunOutput) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -80,39 +173,50 @@ pub fn render(out: &RunOutput) -> String {
             st.max_mm
         );
     }
-    if !out.run.cross_validation.is_empty() {
+    s
+}
+
+/// The leave-one-out cross-validation table: per stage the left-out count, their RMS and
+/// largest prediction error (with its frame), the fit RMS, then each parameter's spread.
+fn cross_validation(s: &mut String, out: &RunOutput) {
+    if out.run.cross_validation.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\nleave-one-out cross-validation (each used frame left out and predicted)\n{:<26} {:>8} {:>11} {:>11} {:<7} {:>10}",
+        "stage", "left-out", "loo_rms_mm", "loo_max_mm", "(frame)", "fit_rms_mm"
+    );
+    for cv in &out.run.cross_validation {
+        let worst = cv.worst_frame.map_or_else(|| "-".to_string(), |f| f.to_string());
         let _ = writeln!(
             s,
-            "\nleave-one-out cross-validation  left-out  loo_rms_mm  loo_max_mm (frame)  fit_rms_mm  parameter spread over the refits"
+            "{:<26} {:>8} {:>11.3} {:>11.3} {:<7} {:>10.3}",
+            cv.stage,
+            cv.left_out,
+            cv.rms_mm,
+            cv.max_mm,
+            format!("({worst})"),
+            cv.fit_rms_mm,
         );
-        for cv in &out.run.cross_validation {
-            let spreads: Vec<String> = cv
-                .spreads
-                .iter()
-                .map(|p| {
-                    format!(
-                        "{} SE {:.3} {u}, max shift {:.3} {u}",
-                        p.parameter,
-                        p.jackknife_se,
-                        p.max,
-                        u = p.unit
-                    )
-                })
-                .collect();
-            let worst = cv.worst_frame.map_or_else(|| "-".to_string(), |f| f.to_string());
+        for p in &cv.spreads {
             let _ = writeln!(
                 s,
-                "{:<26} {:>13} {:>11.3} {:>11.3} {:<6} {:>11.3}  {}",
-                cv.stage,
-                cv.left_out,
-                cv.rms_mm,
-                cv.max_mm,
-                format!("({worst})"),
-                cv.fit_rms_mm,
-                spreads.join("; ")
+                "  {}: SE {:.3} {u}, largest shift {:.3} {u}",
+                p.parameter,
+                p.jackknife_se,
+                p.max,
+                u = p.unit
             );
         }
     }
+}
+
+/// The per-stage, cross-validation, per-state and (for simulated sessions) against-truth
+/// tables, every line within [`WIDTH`] columns.
+pub fn render(out: &RunOutput) -> String {
+    let mut s = stage_table(out);
+    cross_validation(&mut s, out);
     let _ = writeln!(
         s,
         "\nsystem error (validation)       n   MAE_mm  RMSE_mm    SD_mm   max_mm"
@@ -141,11 +245,17 @@ pub fn render(out: &RunOutput) -> String {
         let seq = truscal_geometry::metrics::error_stats(&seq);
         let _ = writeln!(
             s,
-            "\njoint refinement ({}): system error MAE {:.3} mm sequential -> {:.3} mm joint ({})",
-            j.report.solver.termination,
-            seq.mae_mm,
-            all.mae_mm,
-            if j.adopted { "adopted" } else { "not adopted" }
+            "\n{}",
+            wrap(
+                &format!(
+                    "joint refinement: system error MAE {:.3} mm sequential -> {:.3} mm joint ({}; solver: {})",
+                    seq.mae_mm,
+                    all.mae_mm,
+                    if j.adopted { "adopted" } else { "not adopted" },
+                    j.report.solver.termination,
+                ),
+                2
+            )
         );
         for (b, a) in j.report.before.iter().zip(&j.report.after) {
             let _ = writeln!(
@@ -157,30 +267,29 @@ pub fn render(out: &RunOutput) -> String {
         for w in &j.report.observability.weak {
             let _ = writeln!(
                 s,
-                "  weakly determined: {} (relative singular value {:.1e})",
-                w.description, w.singular_value_rel
+                "  weakly determined (relative singular value {:.1e}):\n    {}",
+                w.singular_value_rel, w.description
             );
         }
     }
     if let Some(e) = &out.run.elevation {
         let how = if e.estimated { "estimated" } else { "given" };
         let [before, after] = e.fixed_set_rms_mm;
-        let _ = if e.applied {
-            writeln!(
-                s,
-                "\nT-plane elevation beam: sigma {:.2} mm ({how}); applied: {} detections shifted back by median {:.2} px, max {:.2} px; probe-init/T RMS on its {} inliers {before:.3} -> {after:.3} mm (F = {:.0})",
+        let text = if e.applied {
+            format!(
+                "T-plane elevation beam: sigma {:.2} mm ({how}); applied: {} detections shifted back by median {:.2} px, max {:.2} px; probe-init/T RMS on its {} inliers {before:.3} -> {after:.3} mm (F = {:.0})",
                 e.sigma_mm, e.points, e.median_shift_px, e.max_shift_px, e.fixed_set_frames, e.f_statistic
             )
         } else {
-            writeln!(
-                s,
-                "\nT-plane elevation beam: sigma {:.2} mm ({how}); not applied ({}): it would shift {} detections by median {:.2} px, probe-init/T RMS {before:.3} -> {after:.3} mm",
+            format!(
+                "T-plane elevation beam: sigma {:.2} mm ({how}); not applied ({}): it would shift {} detections by median {:.2} px, probe-init/T RMS {before:.3} -> {after:.3} mm",
                 e.sigma_mm,
                 e.reason.as_deref().unwrap_or("-"),
                 e.points,
                 e.median_shift_px
             )
         };
+        let _ = writeln!(s, "\n{}", wrap(&text, 2));
     }
     if let Some(u) = &out.run.sequential_uncertainty {
         uncertainty(&mut s, UncertaintyBasis::Sequential, &u.report, &u.uncertainty);
@@ -190,67 +299,92 @@ pub fn render(out: &RunOutput) -> String {
     }
     if let Some(t) = &out.truth {
         let _ = writeln!(s, "\nagainst the simulator's truth");
-        let _ = writeln!(s, "  needle tip P_t(0)           {:>8.3} mm", t.tip_mm);
-        let _ = writeln!(
-            s,
-            "  needle direction v_n        {:>8.3} deg",
-            t.needle_direction_deg
-        );
-        let _ = writeln!(s, "  needle position at 55 mm    {:>8.3} mm", t.needle_at_55_mm);
+        // label, value, unit and the rest (continuation lines under the rest)
+        let mut row = |label: &str, value: f64, rest: &str| {
+            let _ = writeln!(s, "{}", hang(&format!("  {label:<26} {value:>7.3}"), rest));
+        };
+        row("needle tip P_t(0)", t.tip_mm, "mm");
+        row("needle direction v_n", t.needle_direction_deg, "deg");
+        row("needle position at 55 mm", t.needle_at_55_mm, "mm");
         for (plane, p) in &t.planes {
-            let _ = writeln!(
-                s,
-                "  {plane} image-to-flange (FOV)     {:>8.3} mm mean, {:.3} mm max, {:.3} deg, spacing {:.2}%",
+            row(
+                &format!("{plane} image-to-flange FOV"),
                 p.fov_mean_mm,
-                p.fov_max_mm,
+                &format!("mm mean, {:.3} mm max", p.fov_max_mm),
+            );
+            row(
+                &format!("{plane} image-to-flange rotation"),
                 p.rotation_deg,
-                100.0 * p.spacing_rel
+                &format!("deg; spacing {:.2}% off", 100.0 * p.spacing_rel),
             );
         }
-        let _ = writeln!(
-            s,
-            "  probe direction v_p         {:>8.3} deg ({:.3} deg within the S plane)",
-            t.probe_direction_deg, t.probe_direction_in_s_plane_deg
+        row(
+            "probe direction v_p",
+            t.probe_direction_deg,
+            &format!(
+                "deg ({:.3} deg within the S plane)",
+                t.probe_direction_in_s_plane_deg
+            ),
         );
-        let _ = writeln!(
-            s,
-            "  rotation axis n             {:>8.3} deg (true axis is {:.3} deg off the T-plane normal)",
-            t.rotation_axis_deg, t.true_axis_tilt_from_t_normal_deg
+        row("rotation axis n", t.rotation_axis_deg, "deg");
+        row(
+            "  true axis to T normal",
+            t.true_axis_tilt_from_t_normal_deg,
+            "deg (a tilt the procedures cannot observe)",
         );
-        let _ = writeln!(
-            s,
-            "  rotation centre c0          {:>8.3} mm (off the true axis)",
-            t.rotation_center_mm
+        row(
+            "rotation centre c0",
+            t.rotation_center_mm,
+            "mm (off the true axis)",
         );
+    }
+    fit(&s)
+}
+
+/// The pixel spacings estimated in probe-init (none given by `session.toml`), one line each:
+/// `S spacing estimated: 0.1003 x 0.0998 mm/px`.
+pub fn estimated_spacing(out: &RunOutput) -> Vec<String> {
+    out.run
+        .estimated_spacing()
+        .into_iter()
+        .map(|(plane, sp)| {
+            format!(
+                "{plane} spacing estimated: {:.4} x {:.4} mm/px",
+                sp.sx_mm, sp.sy_mm
+            )
+        })
+        .collect()
+}
+
+/// One line of what the detection found: frames, found (of them by the gap searches),
+/// unreadable.
+pub fn detect_line(st: &DetectStats) -> String {
+    let recovered = st.recovered + st.recovered_kinematic;
+    let mut s = format!("needle found in {} of {} frames", st.found, st.frames);
+    if recovered > 0 {
+        let _ = write!(s, " ({recovered} by the gap searches)");
+    }
+    if st.unreadable > 0 {
+        let _ = write!(s, "; {} unreadable", st.unreadable);
     }
     s
 }
 
-/// Prints the warnings (at most `limit`, then a count) and the summary line counting them.
-pub fn print_warnings(out: &RunOutput, limit: usize) {
-    for w in out.warnings.iter().take(limit) {
-        eprintln!("warning: {w}");
-    }
-    if out.warnings.len() > limit {
-        eprintln!(
-            "warning: ... and {} more (all are counted in calibration.json)",
-            out.warnings.len() - limit
-        );
-    }
-    eprintln!("{} warning(s)", out.warnings.len());
-}
-
-/// Detection figures: frames, found, frames/s, the time shares (decode, S and T detection) and,
-/// per plane, the detector time per frame against a plain copy of the same frame.
+/// Detection figures (`--stats`): frames, found, frames/s, the time shares (decode, S and T
+/// detection) and, per plane, the detector time per frame against a plain copy of the same
+/// frame and the shares of the detector's stages.
 pub fn detect_stats(st: &DetectStats) -> String {
     let busy = (st.decode_s + st.detect_s).max(1e-12);
-    let mut out = format!(
-        "detected in {} frames ({} found, {} of them near their sweep neighbours' prediction and {} near the kinematics' (probe-init); {} unreadable) in {:.2} s: {:.1} frames/s; time: decode {:.0}%, detect S {:.0}%, detect T {:.0}%",
-        st.frames,
-        st.found,
-        st.recovered,
-        st.recovered_kinematic,
-        st.unreadable,
+    let mut out = wrap(
+        &format!(
+            "detection: {} frames, needle found in {} ({} near their sweep neighbours' prediction, {} near the kinematics' in probe-init), {} unreadable",
+            st.frames, st.found, st.recovered, st.recovered_kinematic, st.unreadable,
+        ),
+        2,
+    );
+    let _ = write!(
+        out,
+        "\n  {:.2} s, {:.1} frames/s\n  time: decode {:.0}%, detect S {:.0}%, detect T {:.0}%",
         st.wall_s,
         st.frames_per_s(),
         100.0 * st.decode_s / busy,
@@ -278,4 +412,22 @@ pub fn detect_stats(st: &DetectStats) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_fits_the_width_and_keeps_long_words_whole() {
+        let text = format!("  {}", ["word"; 40].join(" "));
+        let w = wrap(&text, 2);
+        assert!(w.lines().count() > 1, "{w}");
+        assert!(w.lines().all(|l| l.chars().count() <= WIDTH), "{w}");
+        assert!(w.lines().skip(1).all(|l| l.starts_with("    word")), "{w}");
+        assert_eq!(w.split_whitespace().count(), 40);
+        let path = format!("see /{}", "p".repeat(100));
+        assert_eq!(wrap(&path, 2).lines().nth(1).map(str::trim), Some(&path[4..]));
+        assert_eq!(fit("short\n"), "short\n");
+    }
 }

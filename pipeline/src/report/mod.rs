@@ -3,7 +3,10 @@
 //! bytes).
 //!
 //! Contents, each table and figure with a stable `id`:
-//! - header: session folder, stage and frame counts, warnings (`id="warnings"`, collapsible);
+//! - header: session folder, stage and frame counts, warnings (`id="warnings"`, collapsible;
+//!   its count `id="warning-count"`);
+//! - for a refused calibration (`id="refused"`): why, every stage's RMS
+//!   (`table-refused-stages`) and the failed stage's residuals (`table-refused-residuals`);
 //! - calibrated parameters (`table-parameters`: `P_t(0)`, `v_n` in `R`; `v_p`, `n`, `c0` in
 //!   `L`) and `L_T_S(0,0)`, `L_T_T(0,0)` as 4x4 matrices with their spacing
 //!   (`table-image-to-flange`, `table-image-to-flange-S`, `-T`);
@@ -95,6 +98,9 @@ code, .mono { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-
 .meta b { color: var(--ink); font-weight: 600; }
 .badge { display: inline-block; padding: 1px 8px; border-radius: 10px; background: var(--band); }
 .badge.warn { background: #fdecea; color: var(--bad); }
+#refused { border: 2px solid var(--bad); border-radius: 4px; padding: 4px 14px; margin: 16px 0; }
+#refused h2 { color: var(--bad); border: none; margin-top: 8px; }
+.refused { font-weight: 600; color: var(--bad); }
 table { border-collapse: collapse; margin: 8px 0 16px; width: 100%; }
 caption { text-align: left; font-weight: 600; padding: 4px 0 6px; }
 th, td { padding: 4px 8px; border-bottom: 1px solid #e3e3e3; text-align: right; vertical-align: top; }
@@ -146,7 +152,8 @@ fn header(out: &mut String, o: &RunOutput) {
     let frames: usize = s.stages.iter().map(|st| st.rows.len()).sum();
     let _ = write!(
         out,
-        "<header>\n<h1>truscal calibration report</h1>\n<p class=\"meta\"><b>Session:</b> <code>{}</code></p>\n",
+        "<header>\n<h1>truscal calibration report{}</h1>\n<p class=\"meta\"><b>Session:</b> <code>{}</code></p>\n",
+        if o.refused.is_some() { ": refused" } else { "" },
         esc(&s.root.display().to_string())
     );
     let _ = writeln!(
@@ -166,27 +173,94 @@ fn header(out: &mut String, o: &RunOutput) {
         mm(sys.sd_mm),
         sys.n
     );
+    // the count once: a line without warnings, else the list's summary
     let n = o.warnings.len();
-    let class = if n > 0 { "badge warn" } else { "badge" };
-    let _ = writeln!(
-        out,
-        "<p class=\"meta\"><b>Warnings:</b> <span class=\"{class}\" id=\"warning-count\">{n}</span></p>"
-    );
-    let _ = writeln!(
-        out,
-        "<details id=\"warnings\"><summary>{n} warning{}</summary>",
-        if n == 1 { "" } else { "s" }
-    );
     if n == 0 {
-        out.push_str("<p class=\"note\">No warnings.</p>\n");
+        out.push_str(
+            "<p class=\"meta\" id=\"warnings\"><b>Warnings:</b> <span class=\"badge\" id=\"warning-count\">none</span></p>\n",
+        );
     } else {
-        out.push_str("<ol>\n");
+        let _ = writeln!(
+            out,
+            "<details id=\"warnings\"><summary><span class=\"badge warn\" id=\"warning-count\">{n}</span> warning{}</summary>\n<ol>",
+            if n == 1 { "" } else { "s" }
+        );
         for w in &o.warnings {
             let _ = writeln!(out, "<li>{}</li>", esc(&w.to_string()));
         }
-        out.push_str("</ol>\n");
+        out.push_str("</ol>\n</details>\n");
     }
-    out.push_str("</details>\n</header>\n");
+    out.push_str("</header>\n");
+    if let Some(r) = &o.refused {
+        refusal(out, o, r);
+    }
+}
+
+/// The refusal (`id="refused"`): why, that no calibration.json was written, every stage's RMS
+/// with the one over its limit marked, and that stage's residual per observation.
+fn refusal(out: &mut String, o: &RunOutput, r: &crate::run::Refusal) {
+    let _ = writeln!(
+        out,
+        "<section id=\"refused\">\n<h2>Calibration refused</h2>\n<p class=\"refused\">{}</p>\n\
+         <p>No <code>calibration.json</code> was written: stage <b>{}</b> has an RMS residual of {} mm \
+         against its limit of {} mm, which points to poor or wrong data (poses, tracks, or a \
+         detector that missed the needle). The figures below are those of the refused \
+         calibration; rerun with <code>--accept-poor</code> to write it anyway.</p>",
+        esc(&r.reason),
+        esc(&r.stage),
+        mm(r.rms_mm),
+        mm(r.limit_mm)
+    );
+    let _ = writeln!(
+        out,
+        "<table id=\"table-refused-stages\">\n<caption>RMS residual of every stage</caption>\n\
+         <thead><tr><th>Stage</th><th>Frames</th><th>Used</th><th>RMS (mm)</th><th>Max (mm)</th>\
+         <th>Limit (mm)</th><th></th></tr></thead>\n<tbody>"
+    );
+    for st in &o.run.stages {
+        let limit = r
+            .limits_mm
+            .iter()
+            .find(|(n, _)| *n == st.name)
+            .map_or(f64::NAN, |(_, l)| *l);
+        let mark = if st.rms_mm.is_nan() || st.rms_mm > limit {
+            "<span class=\"refused\">over the limit</span>"
+        } else {
+            ""
+        };
+        let _ = writeln!(
+            out,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{mark}</td></tr>",
+            esc(&st.name),
+            st.frames,
+            st.used,
+            mm(st.rms_mm),
+            mm(st.max_mm),
+            mm(limit)
+        );
+    }
+    out.push_str("</tbody>\n</table>\n");
+    if let Some(st) = o.run.stages.iter().find(|s| s.name == r.stage) {
+        let _ = writeln!(
+            out,
+            "<table id=\"table-refused-residuals\">\n<caption>Residuals of stage {} (worst first)</caption>\n\
+             <thead><tr><th>Frame</th><th>Residual (mm)</th><th>Kept</th></tr></thead>\n<tbody>",
+            esc(&st.name)
+        );
+        let mut obs: Vec<_> = st.observations.iter().collect();
+        obs.sort_by(|a, b| b.residual_mm.total_cmp(&a.residual_mm));
+        for ob in obs {
+            let _ = writeln!(
+                out,
+                "<tr><td>{}</td><td>{}</td><td>{}</td></tr>",
+                ob.frame,
+                mm(ob.residual_mm),
+                if ob.inlier { "yes" } else { "outlier" }
+            );
+        }
+        out.push_str("</tbody>\n</table>\n");
+    }
+    out.push_str("</section>\n");
 }
 
 fn figure(out: &mut String, id: &str, svg: Result<String, String>, caption: &str) {
@@ -346,7 +420,12 @@ pub fn render_report(out: &RunOutput, opts: &ReportOptions) -> Result<String, Pi
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| out.session.root.display().to_string());
-    let _ = writeln!(h, "<title>truscal calibration report: {}</title>", esc(&name));
+    let refused = if out.refused.is_some() { " (refused)" } else { "" };
+    let _ = writeln!(
+        h,
+        "<title>truscal calibration report{refused}: {}</title>",
+        esc(&name)
+    );
     let _ = writeln!(h, "<style>{STYLE}</style>\n</head>\n<body>\n<main>");
     header(&mut h, out);
     h.push_str("<h2>Calibrated parameters</h2>\n");
