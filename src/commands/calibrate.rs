@@ -137,6 +137,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         },
     };
     let single = sessions.len() == 1;
+    // with several sessions an error says which; one session was named by the user
+    let prefix = |s: &Path| {
+        if single {
+            String::new()
+        } else {
+            format!("{}: ", s.display())
+        }
+    };
     let mut failed = 0;
     let mut warnings = 0;
     let mut rows = vec!["session,status,n,mae_mm,rmse_mm,sd_mm,max_mm,warnings,output".to_string()];
@@ -186,8 +194,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                 warnings += r.output.warnings.len();
                 let _ = std::io::stdout().flush();
                 eprintln!(
-                    "truscal: error: {}: calibration refused:\n{}\n  no calibration.json written; the stages and their residuals: {}",
-                    session.display(),
+                    "truscal: error: {}calibration refused:\n{}\n  no calibration.json written; the stages and their residuals: {}",
+                    prefix(session),
                     summary::wrap(&format!("  {}", r.reason), 2),
                     r.report.display()
                 );
@@ -201,13 +209,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             Err(e) => {
                 failed += 1;
                 let _ = std::io::stdout().flush();
-                // a message that names a file of the session needs no session prefix
-                let text = e.to_string();
-                if text.starts_with(&session.display().to_string()) {
-                    eprintln!("truscal: error: {text}");
-                } else {
-                    eprintln!("truscal: error: {}: {text}", session.display());
-                }
+                eprintln!("truscal: error: {}{e}", prefix(session));
                 rows.push(format!(
                     "{},failed,,,,,,,{}",
                     csv_field(&session.display().to_string()),

@@ -116,6 +116,19 @@ impl Args {
     }
 }
 
+/// What an input of `detect` or `evaluate` is, in a word for messages.
+pub fn input_kind(p: &Path) -> &'static str {
+    if is_sequence(p) {
+        "sequence"
+    } else if p.join("session.toml").is_file() {
+        "session"
+    } else if stage_of_session(p).is_some() {
+        "stage folder"
+    } else {
+        "folder"
+    }
+}
+
 fn is_sequence(p: &Path) -> bool {
     p.is_file() && p.extension().is_some_and(|e| e.eq_ignore_ascii_case("mha"))
 }
@@ -280,7 +293,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             input.display()
         );
     }
-    check_outside_inputs(&args.out, &[("input", input.as_path())])?;
+    check_outside_inputs(&args.out, &[(input_kind(input), input.as_path())])?;
     let out = OutputDir::prepare(&args.out, args.force)?;
     let bar = Bar::new("detecting", args.quiet);
     let (tracks, stats, mut warnings, assumed, jobs) = if is_sequence(input) {

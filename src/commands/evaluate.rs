@@ -188,7 +188,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         "{}: no labelled frames found (no stage has a labels.csv)",
         args.dir.display()
     );
-    check_outside_inputs(&args.out, &[("input", args.dir.as_path())])?;
+    check_outside_inputs(
+        &args.out,
+        &[(super::detect::input_kind(&args.dir), args.dir.as_path())],
+    )?;
     let out = OutputDir::prepare(&args.out, args.force)?;
     let opts = set.detect_options();
     let bar = Bar::new("detecting", args.quiet);
