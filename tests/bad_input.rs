@@ -1,8 +1,12 @@
 //! Bad input through the CLI: each corruption of a simulated session gives exit code != 0,
 //! a message naming the file (and line or key), and no calibration.json.
 
+mod reliability_common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+use reliability_common::corrupt_pivot;
 
 use truscal_sim::SimOptions;
 
@@ -155,25 +159,8 @@ fn too_few_pivot_poses_is_a_clear_error() {
 fn poor_pivot_is_refused_unless_accepted() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let s = session(tmp.path());
-    let p = s.join("pivot/poses.csv");
-    let text = std::fs::read_to_string(&p).expect("read");
-    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
-    let ix = header.iter().position(|h| *h == "right_x").expect("right_x");
-    let lines: Vec<String> = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| {
-            if i == 0 {
-                return l.to_string();
-            }
-            let mut f: Vec<String> = l.split(',').map(String::from).collect();
-            let x: f64 = f[ix].parse().expect("number");
-            // +-3 mm alternating: an RMS of ~3 mm, no single outlier to reject.
-            f[ix] = format!("{:.4}", x + if i % 2 == 0 { 3.0 } else { -3.0 });
-            f.join(",")
-        })
-        .collect();
-    std::fs::write(&p, lines.join("\n") + "\n").expect("write");
+    // +-3 mm alternating: an RMS of ~3 mm, no single outlier to reject.
+    corrupt_pivot(&s);
     let (ok, stderr, wrote) = calibrate(&s, &tmp.path().join("out"));
     assert!(!ok && !wrote, "poor pivot accepted: {stderr}");
     assert!(

@@ -5,12 +5,12 @@
 //! what it is (6); an output folder in or around the input is refused (8).
 
 mod first_hour_common;
+mod reliability_common;
 
 use std::path::Path;
 
-use first_hour_common::{
-    copy_dir, files, frames, json, labelled_session, median, rendered_session, set_line, truscal,
-};
+use first_hour_common::{files, frames, json, labelled_session, median, rendered_session, run_on, set_line};
+use reliability_common::copy_dir;
 
 fn session() -> &'static Path {
     rendered_session("first-hour-input-session")
@@ -34,12 +34,7 @@ fn error(run: &first_hour_common::Run) -> &str {
 fn a_stage_folder_is_read_with_its_sessions_session_toml() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let stage = session().join("probe-init");
-    let run = truscal([
-        "evaluate".as_ref(),
-        stage.as_os_str(),
-        "--out".as_ref(),
-        tmp.path().join("ev").as_os_str(),
-    ]);
+    let run = run_on("evaluate", &stage, &[], &tmp.path().join("ev"));
     assert_eq!(run.code, Some(0), "{run:?}");
     assert!(!run.stderr.contains("no session.toml applies"), "{}", run.stderr);
     let staged = frames(&tmp.path().join("ev"));
@@ -58,12 +53,7 @@ fn a_stage_folder_is_read_with_its_sessions_session_toml() {
         "mm figures"
     );
 
-    let whole = truscal([
-        "evaluate".as_ref(),
-        session().as_os_str(),
-        "--out".as_ref(),
-        tmp.path().join("all").as_os_str(),
-    ]);
+    let whole = run_on("evaluate", session(), &[], &tmp.path().join("all"));
     assert_eq!(whole.code, Some(0), "{whole:?}");
     let mut of_stage: Vec<_> = frames(&tmp.path().join("all"))
         .into_iter()
@@ -74,13 +64,7 @@ fn a_stage_folder_is_read_with_its_sessions_session_toml() {
     staged.sort_by(|a, b| a.image.cmp(&b.image));
     assert_eq!(staged, of_stage, "the stage folder's errors are the session's");
 
-    let run = truscal([
-        "detect".as_ref(),
-        stage.as_os_str(),
-        "-q".as_ref(),
-        "--out".as_ref(),
-        tmp.path().join("det").as_os_str(),
-    ]);
+    let run = run_on("detect", &stage, &["-q"], &tmp.path().join("det"));
     assert_eq!(run.code, Some(0), "{run:?}");
     let tracks = std::fs::read_to_string(tmp.path().join("det/tracks.csv")).expect("tracks.csv");
     let labels = std::fs::read_to_string(stage.join("labels.csv")).expect("labels.csv");
@@ -103,12 +87,7 @@ fn a_stage_folder_is_read_with_its_sessions_session_toml() {
     copy_dir(&stage, &loose);
     std::fs::remove_file(loose.join("poses.csv")).expect("rm");
     let out = tmp.path().join("ev-loose");
-    let run = truscal([
-        "evaluate".as_ref(),
-        loose.as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let run = run_on("evaluate", &loose, &[], &out);
     assert_eq!(run.code, Some(0), "{run:?}");
     let said = format!(
         "{}: no session.toml applies: assumed no echo-to-axis shift (0 px: needle diameter and \
@@ -139,13 +118,7 @@ fn a_stage_folder_is_read_with_its_sessions_session_toml() {
     );
     // detect writes it beside tracks.csv
     let det = tmp.path().join("det-loose");
-    let run = truscal([
-        "detect".as_ref(),
-        loose.as_os_str(),
-        "-q".as_ref(),
-        "--out".as_ref(),
-        det.as_os_str(),
-    ]);
+    let run = run_on("detect", &loose, &["-q"], &det);
     assert_eq!(run.code, Some(0), "{run:?}");
     assert_eq!(files(&det), ["assumptions.json", "tracks.csv"]);
     assert_eq!(run.warning_count(), Some(1));
@@ -171,23 +144,13 @@ fn a_typo_in_a_key_is_refused_and_an_estimated_spacing_is_said() {
     );
     let out = tmp.path().join("out");
     for cmd in ["calibrate", "detect", "evaluate"] {
-        let mut args = vec![cmd.as_ref(), s.as_os_str(), "--out".as_ref(), out.as_os_str()];
-        if cmd == "calibrate" {
-            args.push("--labels".as_ref());
-        }
-        let run = truscal(args);
+        let extra: &[&str] = if cmd == "calibrate" { &["--labels"] } else { &[] };
+        let run = run_on(cmd, &s, extra, &out);
         assert_eq!(error(&run), message, "{cmd}");
         assert!(!out.exists(), "{cmd} left an output folder");
     }
 
-    let run = truscal([
-        "calibrate".as_ref(),
-        s.as_os_str(),
-        "--labels".as_ref(),
-        "--allow-unknown-keys".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let run = run_on("calibrate", &s, &["--labels", "--allow-unknown-keys"], &out);
     assert_eq!(run.code, Some(0), "{run:?}");
     let warned = format!(
         "{}:7: unknown key `spacng_mm` in [planes.T] ignored (did you mean `spacing_mm`?)",
@@ -220,13 +183,7 @@ fn a_typo_in_a_key_is_refused_and_an_estimated_spacing_is_said() {
 
     set_line(&toml, 7, |l| l.replace("spacng_mm", "spacing_mm"));
     let fixed = tmp.path().join("fixed");
-    let run = truscal([
-        "calibrate".as_ref(),
-        s.as_os_str(),
-        "--labels".as_ref(),
-        "--out".as_ref(),
-        fixed.as_os_str(),
-    ]);
+    let run = run_on("calibrate", &s, &["--labels"], &fixed);
     assert_eq!(run.code, Some(0), "{run:?}");
     assert!(!run.stdout.contains("spacing estimated"), "{}", run.stdout);
     let j = json(&fixed);
@@ -278,33 +235,17 @@ fn messages_name_the_file_and_say_what_is_wrong() {
         ),
     ];
     for (input, want) in &cases {
-        let run = truscal([
-            "calibrate".as_ref(),
-            input.as_os_str(),
-            "--labels".as_ref(),
-            "--out".as_ref(),
-            out.as_os_str(),
-        ]);
+        let run = run_on("calibrate", input, &["--labels"], &out);
         assert_eq!(error(&run), want);
         assert!(!out.exists(), "{want}: output folder left");
     }
     // detect names what it reads instead
-    let run = truscal([
-        "detect".as_ref(),
-        missing.as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let run = run_on("detect", &missing, &[], &out);
     assert_eq!(
         error(&run),
         format!("{}: no such file or folder", missing.display())
     );
-    let run = truscal([
-        "detect".as_ref(),
-        png.as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let run = run_on("detect", &png, &[], &out);
     assert_eq!(
         error(&run),
         format!(
@@ -313,12 +254,7 @@ fn messages_name_the_file_and_say_what_is_wrong() {
             png.display()
         )
     );
-    let run = truscal([
-        "evaluate".as_ref(),
-        empty.as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let run = run_on("evaluate", &empty, &[], &out);
     assert_eq!(
         error(&run),
         format!(
@@ -328,14 +264,13 @@ fn messages_name_the_file_and_say_what_is_wrong() {
         )
     );
     // a file that cannot be read: the reason once, in words
-    let run = truscal([
-        "calibrate".as_ref(),
-        s.as_os_str(),
-        "--tracks".as_ref(),
-        missing.join("tracks.csv").as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let tracks = missing.join("tracks.csv");
+    let run = run_on(
+        "calibrate",
+        &s,
+        &["--tracks", tracks.to_str().expect("UTF-8")],
+        &out,
+    );
     assert_eq!(
         error(&run),
         format!(
@@ -347,13 +282,7 @@ fn messages_name_the_file_and_say_what_is_wrong() {
     // a renamed image column: the file, the line, the column and what the header has instead
     let poses = s.join("probe-init/poses.csv");
     set_line(&poses, 1, |l| l.replace("s_image", "s_img"));
-    let run = truscal([
-        "calibrate".as_ref(),
-        s.as_os_str(),
-        "--labels".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let run = run_on("calibrate", &s, &["--labels"], &out);
     assert_eq!(
         error(&run),
         format!(
@@ -402,24 +331,11 @@ fn an_output_in_or_around_the_input_is_refused() {
         ),
     ];
     for (out, want) in &cases {
-        let run = truscal([
-            "calibrate".as_ref(),
-            s.as_os_str(),
-            "--labels".as_ref(),
-            "--force".as_ref(),
-            "--out".as_ref(),
-            out.as_os_str(),
-        ]);
+        let run = run_on("calibrate", &s, &["--labels", "--force"], out);
         assert_eq!(error(&run), want);
     }
     for cmd in ["detect", "evaluate"] {
-        let run = truscal([
-            cmd.as_ref(),
-            s.as_os_str(),
-            "--force".as_ref(),
-            "--out".as_ref(),
-            inside.as_os_str(),
-        ]);
+        let run = run_on(cmd, &s, &["--force"], &inside);
         assert_eq!(
             error(&run),
             format!(

@@ -5,12 +5,12 @@
 //! warnings and records the version, inputs and options (9).
 
 mod first_hour_common;
+mod reliability_common;
 
 use std::path::Path;
 
-use first_hour_common::{
-    copy_dir, corrupt_pivot, files, json, labelled_session, rendered_session, set_line, truscal, Run,
-};
+use first_hour_common::{files, json, labelled_session, rendered_session, run_on, set_line, truscal, Run};
+use reliability_common::{copy_dir, corrupt_pivot};
 
 fn session() -> &'static Path {
     rendered_session("first-hour-output-session")
@@ -40,14 +40,7 @@ fn quiet_hides_tables_never_warnings() {
     let toml = s.join("session.toml");
     set_line(&toml, 10, |l| l.replace("[needle]", "[probe]"));
     let out = tmp.path().join("cal");
-    let run = truscal([
-        "calibrate".as_ref(),
-        s.as_os_str(),
-        "--labels".as_ref(),
-        "-q".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let run = run_on("calibrate", &s, &["--labels", "-q"], &out);
     assert_eq!(run.code, Some(0), "{run:?}");
     let warned = format!(
         "{}:10: unknown key `probe` at the top level ignored (not part of session/1)",
@@ -66,14 +59,7 @@ fn quiet_hides_tables_never_warnings() {
         json(&out)["warnings"][0]["message"],
         warned.split(":10: ").nth(1).expect("message")
     );
-    let loud = truscal([
-        "calibrate".as_ref(),
-        s.as_os_str(),
-        "--labels".as_ref(),
-        "--force".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let loud = run_on("calibrate", &s, &["--labels", "--force"], &out);
     assert!(
         loud.stdout.contains("stage                       frames  used"),
         "{}",
@@ -84,12 +70,7 @@ fn quiet_hides_tables_never_warnings() {
     // the same in detect, evaluate and simulate
     for cmd in ["detect", "evaluate"] {
         let out = tmp.path().join(cmd);
-        let run = truscal(
-            [cmd, "fixtures/sim", "-q", "--out"]
-                .iter()
-                .map(std::ffi::OsStr::new)
-                .chain([out.as_os_str()]),
-        );
+        let run = run_on(cmd, Path::new("fixtures/sim"), &["-q"], &out);
         assert_eq!(run.code, Some(0), "{run:?}");
         assert!(
             !run.stdout.contains("plane  "),
@@ -164,23 +145,11 @@ fn a_refused_calibration_leaves_its_report() {
     let s = tmp.path().join("s");
     copy_dir(session(), &s);
     let out = tmp.path().join("out");
-    let run = truscal([
-        "calibrate".as_ref(),
-        s.as_os_str(),
-        "-q".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let run = run_on("calibrate", &s, &["-q"], &out);
     assert_eq!(run.code, Some(0), "{run:?}");
     assert!(out.join("calibration.json").is_file());
     corrupt_pivot(&s);
-    let run = truscal([
-        "calibrate".as_ref(),
-        s.as_os_str(),
-        "--force".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let run = run_on("calibrate", &s, &["--force"], &out);
     assert_eq!(run.code, Some(2), "{run:?}");
     let rms = run
         .stdout
@@ -238,12 +207,7 @@ fn a_refused_calibration_leaves_its_report() {
 fn the_terminal_is_narrow_and_calibration_json_says_what_it_rests_on() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let out = tmp.path().join("out");
-    let plain = truscal([
-        "calibrate".as_ref(),
-        session().as_os_str(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let plain = run_on("calibrate", session(), &[], &out);
     assert_eq!(plain.code, Some(0), "{plain:?}");
     assert!(plain.stdout.contains("needle found in "), "{}", plain.stdout);
     assert!(
@@ -252,14 +216,7 @@ fn the_terminal_is_narrow_and_calibration_json_says_what_it_rests_on() {
         plain.stdout
     );
     assert!(!plain.stdout.contains("rotation axis: SE"), "{}", plain.stdout);
-    let stats = truscal([
-        "calibrate".as_ref(),
-        session().as_os_str(),
-        "--stats".as_ref(),
-        "--force".as_ref(),
-        "--out".as_ref(),
-        out.as_os_str(),
-    ]);
+    let stats = run_on("calibrate", session(), &["--stats", "--force"], &out);
     assert!(
         stats.stdout.contains(" frames/s\n") && stats.stdout.contains("  S detection: "),
         "{}",
@@ -328,14 +285,7 @@ fn the_terminal_is_narrow_and_calibration_json_says_what_it_rests_on() {
         .collect();
     std::fs::write(&pivot, widened.join("\n") + "\n").expect("write");
     let out2 = tmp2.path().join("out");
-    let run: Run = truscal([
-        "calibrate".as_ref(),
-        s.as_os_str(),
-        "--labels".as_ref(),
-        "-q".as_ref(),
-        "--out".as_ref(),
-        out2.as_os_str(),
-    ]);
+    let run: Run = run_on("calibrate", &s, &["--labels", "-q"], &out2);
     assert_eq!(run.code, Some(0), "{run:?}");
     let printed = run.warnings();
     assert_eq!(printed.len(), 21, "{}", run.stderr);

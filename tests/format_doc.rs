@@ -5,11 +5,13 @@
 //! the documented ones.
 
 mod first_hour_common;
+mod reliability_common;
 
 use std::path::Path;
 use std::process::Command;
 
-use first_hour_common::{corrupt_pivot, labelled_session};
+use first_hour_common::labelled_session;
+use reliability_common::corrupt_pivot;
 
 use serde_json::Value;
 use truscal_geometry::Plane;

@@ -10,9 +10,9 @@ use truscal_pipeline::calibrate::{CalibrateOptions, SanityLimits};
 use truscal_pipeline::elevation::ElevationBeam;
 
 use truscal_pipeline::run::{run_calibration, RunError, RunOptions, RunOutput, TrackSource};
-use truscal_pipeline::session::ReadOptions;
 
 use super::progress::Bar;
+use super::shared::SharedArgs;
 use super::summary;
 
 /// Options of `truscal calibrate`.
@@ -55,20 +55,8 @@ pub struct Args {
     /// with --labels, nor to a --tracks file without scores (labels).
     #[arg(long, value_name = "MM", value_parser = parse_sigma)]
     pub elevation_sigma_mm: Option<f64>,
-    /// Replace an existing non-empty output folder (every file of an earlier run in it goes).
-    #[arg(long)]
-    pub force: bool,
-    /// Take an unknown session.toml key that looks like a typo of a known one (`spacng_mm`)
-    /// as any unknown key: ignored with a warning instead of an error.
-    #[arg(long)]
-    pub allow_unknown_keys: bool,
-    /// Also print the detection's figures: frames/s, the time shares of decode and of S and T
-    /// detection, each detector's time per frame and stage shares.
-    #[arg(long)]
-    pub stats: bool,
-    /// No progress and no tables: only the warnings, the result and the warning count.
-    #[arg(long, short)]
-    pub quiet: bool,
+    #[command(flatten)]
+    pub shared: SharedArgs,
 }
 
 /// The session folders named by `paths`: each path that holds a session.toml, else its
@@ -131,10 +119,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             },
             ..CalibrateOptions::default()
         },
-        force: args.force,
-        read: ReadOptions {
-            allow_unknown_keys: args.allow_unknown_keys,
-        },
+        force: args.shared.force,
+        read: args.shared.read(),
     };
     let single = sessions.len() == 1;
     // with several sessions an error says which; one session was named by the user
@@ -154,8 +140,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         } else {
             args.out.join(session_name(session))
         };
-        let bar = Bar::new("detecting", args.quiet);
-        if !args.quiet {
+        let bar = Bar::new("detecting", args.shared.quiet);
+        if !args.shared.quiet {
             println!("== {}", session.display());
         }
         match run_calibration(session, &out_dir, &opts, &bar) {
@@ -224,7 +210,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("{}: cannot create folder", args.out.display()))?;
         let path = args.out.join("summary.csv");
         truscal_pipeline::atomic::write_atomic(&path, table.as_bytes())?;
-        if !args.quiet {
+        if !args.shared.quiet {
             println!("\n{}", table.replace(',', "\t"));
         }
         println!(
@@ -245,13 +231,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
 /// The run's figures, unless quiet: the detection line (or `--stats` figures) and the tables.
 fn print_run(out: &RunOutput, args: &Args) {
     if let Some(st) = &out.detect_stats {
-        if args.stats {
+        if args.shared.stats {
             println!("{}", summary::detect_stats(st));
-        } else if !args.quiet {
+        } else if !args.shared.quiet {
             println!("{}", summary::detect_line(st));
         }
     }
-    if !args.quiet {
+    if !args.shared.quiet {
         print!("{}", summary::render(out));
     }
 }

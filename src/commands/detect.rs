@@ -13,11 +13,12 @@ use truscal_pipeline::error::Warning;
 use truscal_pipeline::evaluate::labelled_folder_with;
 use truscal_pipeline::mha::SequenceReader;
 use truscal_pipeline::overlay::overlay;
-use truscal_pipeline::session::{load_frame, load_session_with, stage_of_session, ReadOptions, Session};
+use truscal_pipeline::session::{load_frame, load_session_with, stage_of_session, Session};
 use truscal_pipeline::tracks::Tracks;
 
 use super::assumed::Assumed;
 use super::progress::Bar;
+use super::shared::SharedArgs;
 use super::summary;
 
 /// Options of `truscal detect`.
@@ -49,21 +50,8 @@ pub struct Args {
     /// kinematics predict.
     #[arg(long)]
     pub independent_frames: bool,
-    /// Print frames/s, the time shares of decode and of S and T detection, each plane's
-    /// detection time per frame against a plain copy of the frame (the memory-bandwidth floor),
-    /// and the shares of each detector's stages.
-    #[arg(long)]
-    pub stats: bool,
-    /// Replace an existing non-empty output folder (every file of an earlier run in it goes).
-    #[arg(long)]
-    pub force: bool,
-    /// Take an unknown session.toml key that looks like a typo of a known one (`spacng_mm`)
-    /// as any unknown key: ignored with a warning instead of an error.
-    #[arg(long)]
-    pub allow_unknown_keys: bool,
-    /// No progress and no tables: only the warnings, the result and the warning count.
-    #[arg(long, short)]
-    pub quiet: bool,
+    #[command(flatten)]
+    pub shared: SharedArgs,
 }
 
 fn parse_pair(s: &str) -> Result<(f64, f64), String> {
@@ -94,12 +82,6 @@ fn parse_offset(s: &str) -> Result<f64, String> {
 }
 
 impl Args {
-    fn read(&self) -> ReadOptions {
-        ReadOptions {
-            allow_unknown_keys: self.allow_unknown_keys,
-        }
-    }
-
     fn apply(&self, mut o: DetectOptions) -> DetectOptions {
         o.plane = self.plane;
         o.t.max_spots = self.max_spots.max(1);
@@ -151,7 +133,7 @@ struct FolderInput {
 fn folder_jobs(args: &Args) -> anyhow::Result<FolderInput> {
     let input = &args.input;
     if let Some((root, stage)) = stage_of_session(input) {
-        let s = load_session_with(&root, &args.read())?;
+        let s = load_session_with(&root, &args.shared.read())?;
         let opts = args.apply(DetectOptions::for_session(&s.config));
         let jobs = session_jobs(&s, opts.plane)
             .into_iter()
@@ -168,7 +150,7 @@ fn folder_jobs(args: &Args) -> anyhow::Result<FolderInput> {
     // A labelled folder (labels.csv at its root, which a session never has) may carry a
     // session.toml for spacing, apex and needle diameter.
     if input.join("labels.csv").is_file() {
-        let set = labelled_folder_with(input, &args.read())?;
+        let set = labelled_folder_with(input, &args.shared.read())?;
         let opts = args.apply(set.detect_options());
         let assumed = (!input.join("session.toml").is_file()).then(|| {
             Assumed::without_session_toml(input, &opts, args.axis_offset_px.is_some(), args.apex.is_some())
@@ -194,7 +176,7 @@ fn folder_jobs(args: &Args) -> anyhow::Result<FolderInput> {
             input.display()
         );
     }
-    let s = load_session_with(input, &args.read())?;
+    let s = load_session_with(input, &args.shared.read())?;
     let opts = args.apply(DetectOptions::for_session(&s.config));
     Ok(FolderInput {
         jobs: session_jobs(&s, opts.plane),
@@ -294,8 +276,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         );
     }
     check_outside_inputs(&args.out, &[(input_kind(input), input.as_path())])?;
-    let out = OutputDir::prepare(&args.out, args.force)?;
-    let bar = Bar::new("detecting", args.quiet);
+    let out = OutputDir::prepare(&args.out, args.shared.force)?;
+    let bar = Bar::new("detecting", args.shared.quiet);
     let (tracks, stats, mut warnings, assumed, jobs) = if is_sequence(input) {
         let plane = args
             .plane
@@ -337,7 +319,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     for w in &warnings {
         eprintln!("warning: {w}");
     }
-    if args.stats {
+    if args.shared.stats {
         println!("{}", summary::detect_stats(&stats));
     }
     println!(

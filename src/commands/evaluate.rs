@@ -13,10 +13,11 @@ use truscal_pipeline::evaluate::{
 };
 use truscal_pipeline::overlay::overlay;
 use truscal_pipeline::report::evaluation_figure;
-use truscal_pipeline::session::{load_frame, load_session_with, stage_of_session, ReadOptions, Session};
+use truscal_pipeline::session::{load_frame, load_session_with, stage_of_session, Session};
 
 use super::assumed::Assumed;
 use super::progress::Bar;
+use super::shared::SharedArgs;
 use super::summary;
 
 /// Options of `truscal evaluate`.
@@ -33,20 +34,8 @@ pub struct Args {
     /// Overlays written per plane, worst first.
     #[arg(long, default_value_t = 8)]
     pub worst: usize,
-    /// Replace an existing non-empty output folder (every file of an earlier run in it goes).
-    #[arg(long)]
-    pub force: bool,
-    /// Take an unknown session.toml key that looks like a typo of a known one (`spacng_mm`)
-    /// as any unknown key: ignored with a warning instead of an error.
-    #[arg(long)]
-    pub allow_unknown_keys: bool,
-    /// Also print the detection's figures: frames/s, the time shares of decode and of S and T
-    /// detection, each detector's time per frame and stage shares.
-    #[arg(long)]
-    pub stats: bool,
-    /// No progress and no tables: only the warnings, the result and the warning count.
-    #[arg(long, short)]
-    pub quiet: bool,
+    #[command(flatten)]
+    pub shared: SharedArgs,
 }
 
 fn mm(e: &PlaneEvaluation, px: f64) -> String {
@@ -143,9 +132,7 @@ pub fn stage_table(evals: &[PlaneEvaluation]) -> Option<String> {
 /// folder of one: then only that stage's frames), and the defaults assumed where no
 /// session.toml applies (a labelled folder without one).
 fn labelled_set(args: &Args) -> anyhow::Result<(Option<Session>, LabelledSet, Option<Assumed>)> {
-    let read = ReadOptions {
-        allow_unknown_keys: args.allow_unknown_keys,
-    };
+    let read = args.shared.read();
     let dir = &args.dir;
     if let Some((root, stage)) = stage_of_session(dir) {
         let s = load_session_with(&root, &read)?;
@@ -192,9 +179,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         &args.out,
         &[(super::detect::input_kind(&args.dir), args.dir.as_path())],
     )?;
-    let out = OutputDir::prepare(&args.out, args.force)?;
+    let out = OutputDir::prepare(&args.out, args.shared.force)?;
     let opts = set.detect_options();
-    let bar = Bar::new("detecting", args.quiet);
+    let bar = Bar::new("detecting", args.shared.quiet);
     let (tracks, detect_warnings, stats) = match &session {
         Some(s) => detect_session_jobs(s, &set.jobs, &opts, &bar),
         None => detect_jobs(&set.jobs, &opts, &bar),
@@ -212,10 +199,10 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     for w in &warnings {
         eprintln!("warning: {w}");
     }
-    if args.stats {
+    if args.shared.stats {
         println!("{}", summary::detect_stats(&stats));
     }
-    if !args.quiet {
+    if !args.shared.quiet {
         print!("{}", table(&evals));
         if let Some(t) = stage_table(&evals) {
             print!("{t}");

@@ -7,5 +7,6 @@ pub mod detect;
 pub mod evaluate;
 pub mod plan;
 pub mod progress;
+pub mod shared;
 pub mod simulate;
 pub mod summary;

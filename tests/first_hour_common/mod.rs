@@ -46,20 +46,6 @@ pub fn rendered_session(name: &str) -> &'static Path {
     })
 }
 
-/// Copies the folder `src` into `dst` (created), recursively.
-pub fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).expect("mkdir");
-    for entry in std::fs::read_dir(src).expect("list") {
-        let entry = entry.expect("entry");
-        let to = dst.join(entry.file_name());
-        if entry.file_type().expect("type").is_dir() {
-            copy_dir(&entry.path(), &to);
-        } else {
-            std::fs::copy(entry.path(), &to).expect("copy");
-        }
-    }
-}
-
 /// What a run of the CLI printed.
 #[derive(Debug)]
 pub struct Run {
@@ -106,6 +92,15 @@ where
     }
 }
 
+/// `truscal CMD INPUT [EXTRA...] --out OUT`.
+pub fn run_on(cmd: &str, input: &Path, extra: &[&str], out: &Path) -> Run {
+    let mut args: Vec<&std::ffi::OsStr> = vec![cmd.as_ref(), input.as_os_str()];
+    args.extend(extra.iter().map(std::ffi::OsStr::new));
+    args.push("--out".as_ref());
+    args.push(out.as_os_str());
+    truscal(args)
+}
+
 /// `calibration.json` of `out`, parsed.
 pub fn json(out: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(out.join("calibration.json")).expect("calibration.json");
@@ -133,16 +128,8 @@ pub fn files(dir: &Path) -> Vec<String> {
 
 /// The median of `v` (NaN when empty).
 pub fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
     v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
+    truscal_pipeline::evaluate::quantile(&v, 0.5)
 }
 
 /// One row of an evaluation's `frames.csv`.
@@ -182,29 +169,6 @@ pub fn set_line(path: &Path, n: usize, f: impl Fn(&str) -> String) {
         .lines()
         .enumerate()
         .map(|(i, l)| if i + 1 == n { f(l) } else { l.to_string() })
-        .collect();
-    std::fs::write(path, lines.join("\n") + "\n").expect("write");
-}
-
-/// Shifts every pivot pose by +-3 mm alternately: an RMS of about 3 mm, over the 1 mm limit,
-/// with no single outlier to reject.
-pub fn corrupt_pivot(session: &Path) {
-    let path = session.join("pivot/poses.csv");
-    let text = std::fs::read_to_string(&path).expect("read");
-    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
-    let ix = header.iter().position(|h| *h == "right_x").expect("right_x");
-    let lines: Vec<String> = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| {
-            if i == 0 {
-                return l.to_string();
-            }
-            let mut f: Vec<String> = l.split(',').map(String::from).collect();
-            let x: f64 = f[ix].parse().expect("number");
-            f[ix] = format!("{:.4}", x + if i % 2 == 0 { 3.0 } else { -3.0 });
-            f.join(",")
-        })
         .collect();
     std::fs::write(path, lines.join("\n") + "\n").expect("write");
 }

@@ -1,4 +1,5 @@
-//! Helpers shared by the reliability tests (`bad_frames`, `interrupt`, `repeatability`):
+//! Helpers shared by the reliability tests (`bad_frames`, `interrupt`, `repeatability`,
+//! `bad_input`, and the first-hour tests):
 //! rendered simulated sessions, folder copies, running `truscal calibrate`, reading its outputs.
 #![allow(dead_code)]
 
@@ -121,4 +122,27 @@ pub fn stage_images(session: &Path, stage: &str, plane: &str) -> Vec<(i64, usize
             (!img.is_empty()).then(|| (f[cf].parse().expect("frame"), i + 2, img.to_string()))
         })
         .collect()
+}
+
+/// Shifts every pivot pose of `session` by +-3 mm alternately: an RMS of about 3 mm, over the
+/// 1 mm limit, with no single outlier to reject (30 poses).
+pub fn corrupt_pivot(session: &Path) {
+    let path = session.join("pivot/poses.csv");
+    let text = std::fs::read_to_string(&path).expect("read");
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
+    let ix = header.iter().position(|h| *h == "right_x").expect("right_x");
+    let lines: Vec<String> = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == 0 {
+                return l.to_string();
+            }
+            let mut f: Vec<String> = l.split(',').map(String::from).collect();
+            let x: f64 = f[ix].parse().expect("number");
+            f[ix] = format!("{:.4}", x + if i % 2 == 0 { 3.0 } else { -3.0 });
+            f.join(",")
+        })
+        .collect();
+    std::fs::write(path, lines.join("\n") + "\n").expect("write");
 }
