@@ -288,12 +288,24 @@ fn sixteen_bit_frame_is_read_like_the_8_bit_one() {
     for t in &targets {
         assert!(!stderr.contains(&t.image), "{t:?}: {stderr}");
     }
-    for f in ["tracks.csv", "calibration.json"] {
-        assert!(
-            std::fs::read(out.join(f)).expect("read") == std::fs::read(b.out.join(f)).expect("read"),
-            "{f} differs from the 8-bit baseline"
-        );
-    }
+    assert!(
+        std::fs::read(out.join("tracks.csv")).expect("read")
+            == std::fs::read(b.out.join("tracks.csv")).expect("read"),
+        "tracks.csv differs from the 8-bit baseline"
+    );
+    // the same calibration.json but for the session's path (its inputs, the warnings' files)
+    let without_inputs = |dir: &Path| {
+        let mut j = read_json(dir);
+        j.as_object_mut().expect("object").remove("inputs");
+        for w in j["warnings"].as_array_mut().expect("warnings") {
+            w.as_object_mut().expect("warning").remove("file");
+        }
+        j
+    };
+    assert!(
+        without_inputs(&out) == without_inputs(&b.out),
+        "calibration.json differs from the 8-bit baseline"
+    );
 }
 
 /// The plane's size is its most common frame size, ties going to the first readable frame;

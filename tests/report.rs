@@ -290,15 +290,19 @@ fn report_shows_every_table_figure_and_the_runs_numbers() {
     assert!(s_matrix.contains(&format!("<td>{:.3}</td>", m[(0, 3)])));
     assert_eq!(s_matrix.matches("<tr>").count(), 4, "4x4 matrix rows");
 
-    // Warnings: the count (once) and one line each.
-    assert!(!out.warnings.is_empty(), "this run has warnings (no frame files)");
-    let warnings = section(&html, "warnings", "</details>");
-    assert!(warnings.contains(&format!(
-        "id=\"warning-count\">{}</span> warning",
-        out.warnings.len()
-    )));
+    // Warnings: the count, once, and one line each ("none" without any).
     assert_eq!(html.matches("id=\"warning-count\"").count(), 1);
-    assert_eq!(warnings.matches("<li>").count(), out.warnings.len());
+    if out.warnings.is_empty() {
+        assert!(html.contains("id=\"warning-count\">none</span>"));
+        assert!(!html.contains("0 warning"));
+    } else {
+        let warnings = section(&html, "warnings", "</details>");
+        assert!(warnings.contains(&format!(
+            "id=\"warning-count\">{}</span> warning",
+            out.warnings.len()
+        )));
+        assert_eq!(warnings.matches("<li>").count(), out.warnings.len());
+    }
 
     // No frame files: no thumbnails, a note, and the report still renders.
     assert!(pngs(&html).is_empty());

@@ -57,7 +57,8 @@ impl Default for RunOptions {
 }
 
 impl RunOptions {
-    /// The options as recorded in `calibration.json` (`options`).
+    /// The options as recorded in `calibration.json` (`options`): those that shape the result
+    /// (not `force`, so that a forced rerun writes the same bytes).
     pub fn to_json(&self) -> serde_json::Value {
         let tracks = match &self.tracks {
             TrackSource::File(p) => serde_json::json!({ "file": p }),
@@ -66,7 +67,6 @@ impl RunOptions {
         };
         serde_json::json!({
             "tracks": tracks,
-            "force": self.force,
             "allow_unknown_keys": self.read.allow_unknown_keys,
             "calibrate": self.calibrate,
         })
