@@ -37,6 +37,8 @@ use crate::error::Warning;
 use crate::refine::{
     joint_observations, plane_extents, run_joint, sequential_uncertainty, JointOutcome, SequentialUncertainty,
 };
+pub use crate::sanity::SanityLimits;
+use crate::sanity::{over_limit, refusal};
 use crate::session::{PoseRow, Session, Stage, StageKind};
 use crate::tracks::Tracks;
 use crate::validation::run_validation;
@@ -91,43 +93,6 @@ impl Default for CalibrateOptions {
             joint: None,
             cross_validate: true,
             elevation: ElevationBeam::Estimate,
-        }
-    }
-}
-
-/// Largest acceptable RMS residual per procedure, mm: a calibration whose stage exceeds its
-/// limit is refused (unless accepted explicitly), since its data is likely wrong.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct SanityLimits {
-    /// Pivot RMS residual (default 1 mm).
-    pub pivot_rms_mm: f64,
-    /// Image-to-flange registration RMS residual per plane (default 2 mm).
-    pub registration_rms_mm: f64,
-    /// Needle and probe translation line-fit RMS residual (default 1 mm).
-    pub line_rms_mm: f64,
-    /// Probe rotation circle-fit RMS residual (default 1 mm).
-    pub circle_rms_mm: f64,
-}
-
-impl Default for SanityLimits {
-    fn default() -> Self {
-        Self {
-            pivot_rms_mm: 1.0,
-            registration_rms_mm: 2.0,
-            line_rms_mm: 1.0,
-            circle_rms_mm: 1.0,
-        }
-    }
-}
-
-impl SanityLimits {
-    /// The limit of the stage named `name` (as in [`StageResult::name`]).
-    pub fn for_stage(&self, name: &str) -> f64 {
-        match name {
-            "pivot" => self.pivot_rms_mm,
-            n if n.starts_with("probe-init") => self.registration_rms_mm,
-            "probe-rotation" => self.circle_rms_mm,
-            _ => self.line_rms_mm,
         }
     }
 }
@@ -780,47 +745,8 @@ pub(crate) fn calibrate_tracks(
             rotation_center_mm: c0,
         },
     };
-    let mut poor = None;
-    for st in &stages {
-        let limit_mm = opts.limits.for_stage(&st.name);
-        if st.rms_mm.is_nan() || st.rms_mm > limit_mm {
-            let err = CalibrateError::Poor {
-                stage: st.name.clone(),
-                rms_mm: st.rms_mm,
-                limit_mm,
-                refused: None,
-            };
-            if !opts.accept_poor {
-                poor = Some((st.name.clone(), st.rms_mm, limit_mm));
-                break;
-            }
-            warnings.push(Warning::new(
-                session.root.join(&st.name),
-                None,
-                format!("{err} (accepted)"),
-            ));
-        }
-    }
-    if let Some((stage, rms_mm, limit_mm)) = poor {
-        let validation = run_validation(session, tracks, &calibration, &mut warnings);
-        let refused = CalibrationRun {
-            calibration: calibration.clone(),
-            stages,
-            validation: validation.clone(),
-            sequential: calibration,
-            sequential_validation: validation,
-            joint: None,
-            sequential_uncertainty: None,
-            cross_validation: Vec::new(),
-            elevation: None,
-            warnings,
-        };
-        return Err(CalibrateError::Poor {
-            stage,
-            rms_mm,
-            limit_mm,
-            refused: Some(Box::new(refused)),
-        });
+    if let Some(poor) = over_limit(session, &stages, opts, &mut warnings) {
+        return Err(refusal(session, tracks, calibration, stages, warnings, poor));
     }
     let cross_validation = if opts.cross_validate {
         cross_validate(session, &stages, opts, &mut warnings)

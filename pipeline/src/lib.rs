@@ -19,6 +19,7 @@ pub mod overlay;
 pub mod refine;
 pub mod report;
 pub mod run;
+mod sanity;
 pub mod session;
 mod suggest;
 pub mod sweep;
