@@ -138,7 +138,7 @@ fn bad_frame_case(name: &str, corrupt: fn(&Target, &Path), expect: Expect) {
     assert_eq!(n, lines.len() + more, "{name}: {stderr}");
     let json = read_json(&out);
     assert_eq!(json["format"], "calibration/1", "{name}");
-    assert_eq!(json["warnings"].as_u64(), Some(n as u64), "{name}");
+    assert_eq!(json["warnings"].as_array().map(Vec::len), Some(n), "{name}");
     assert!(
         n >= b.warnings + targets.len(),
         "{name}: {n} warnings, clean run {}: {stderr}",
@@ -288,12 +288,24 @@ fn sixteen_bit_frame_is_read_like_the_8_bit_one() {
     for t in &targets {
         assert!(!stderr.contains(&t.image), "{t:?}: {stderr}");
     }
-    for f in ["tracks.csv", "calibration.json"] {
-        assert!(
-            std::fs::read(out.join(f)).expect("read") == std::fs::read(b.out.join(f)).expect("read"),
-            "{f} differs from the 8-bit baseline"
-        );
-    }
+    assert!(
+        std::fs::read(out.join("tracks.csv")).expect("read")
+            == std::fs::read(b.out.join("tracks.csv")).expect("read"),
+        "tracks.csv differs from the 8-bit baseline"
+    );
+    // the same calibration.json but for the session's path (its inputs, the warnings' files)
+    let without_inputs = |dir: &Path| {
+        let mut j = read_json(dir);
+        j.as_object_mut().expect("object").remove("inputs");
+        for w in j["warnings"].as_array_mut().expect("warnings") {
+            w.as_object_mut().expect("warning").remove("file");
+        }
+        j
+    };
+    assert!(
+        without_inputs(&out) == without_inputs(&b.out),
+        "calibration.json differs from the 8-bit baseline"
+    );
 }
 
 /// The plane's size is its most common frame size, ties going to the first readable frame;

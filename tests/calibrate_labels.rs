@@ -28,9 +28,7 @@ fn simulate(seed: u64, dir: &std::path::Path) -> SimOptions {
 fn label_opts() -> RunOptions {
     RunOptions {
         tracks: TrackSource::Labels,
-        calibrate: CalibrateOptions::default(),
-        force: false,
-        independent_frames: false,
+        ..RunOptions::default()
     }
 }
 

@@ -9,7 +9,7 @@ mod truth_common;
 
 use truscal_geometry::Plane;
 use truscal_pipeline::detection::NoProgress;
-use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
+use truscal_pipeline::run::{run_calibration, RunOptions};
 use truscal_sim::SimOptions;
 
 #[test]
@@ -22,12 +22,7 @@ fn detector_calibration_meets_tolerances_on_unseen_seeds() {
             ..SimOptions::default()
         };
         truscal_sim::simulate_session(&sim, &session).expect("simulate");
-        let opts = RunOptions {
-            tracks: TrackSource::Detect,
-            calibrate: Default::default(),
-            force: false,
-            independent_frames: false,
-        };
+        let opts = RunOptions::default();
         let out = run_calibration(&session, &tmp.path().join("out"), &opts, &NoProgress).expect("calibrate");
         let stats = out.detect_stats.as_ref().expect("detection ran");
         assert!(

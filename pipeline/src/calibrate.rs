@@ -37,6 +37,8 @@ use crate::error::Warning;
 use crate::refine::{
     joint_observations, plane_extents, run_joint, sequential_uncertainty, JointOutcome, SequentialUncertainty,
 };
+pub use crate::sanity::SanityLimits;
+use crate::sanity::{over_limit, refusal};
 use crate::session::{PoseRow, Session, Stage, StageKind};
 use crate::tracks::Tracks;
 use crate::validation::run_validation;
@@ -48,7 +50,7 @@ pub use crate::validation::{ValidationPoint, ValidationResult, MAX_TIP_ELEVATION
 pub const MOTOR_ZERO_TOLERANCE: f64 = 0.1;
 
 /// Options of the calibration run; each solver's own options inside.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize)]
 pub struct CalibrateOptions {
     /// Pivot calibration (procedure 1).
     pub pivot: PivotOptions,
@@ -95,43 +97,6 @@ impl Default for CalibrateOptions {
     }
 }
 
-/// Largest acceptable RMS residual per procedure, mm: a calibration whose stage exceeds its
-/// limit is refused (unless accepted explicitly), since its data is likely wrong.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SanityLimits {
-    /// Pivot RMS residual (default 1 mm).
-    pub pivot_rms_mm: f64,
-    /// Image-to-flange registration RMS residual per plane (default 2 mm).
-    pub registration_rms_mm: f64,
-    /// Needle and probe translation line-fit RMS residual (default 1 mm).
-    pub line_rms_mm: f64,
-    /// Probe rotation circle-fit RMS residual (default 1 mm).
-    pub circle_rms_mm: f64,
-}
-
-impl Default for SanityLimits {
-    fn default() -> Self {
-        Self {
-            pivot_rms_mm: 1.0,
-            registration_rms_mm: 2.0,
-            line_rms_mm: 1.0,
-            circle_rms_mm: 1.0,
-        }
-    }
-}
-
-impl SanityLimits {
-    /// The limit of the stage named `name` (as in [`StageResult::name`]).
-    pub fn for_stage(&self, name: &str) -> f64 {
-        match name {
-            "pivot" => self.pivot_rms_mm,
-            n if n.starts_with("probe-init") => self.registration_rms_mm,
-            "probe-rotation" => self.circle_rms_mm,
-            _ => self.line_rms_mm,
-        }
-    }
-}
-
 /// Why a calibration could not be produced.
 #[derive(Debug, Error)]
 pub enum CalibrateError {
@@ -151,7 +116,7 @@ pub enum CalibrateError {
         /// The solver's error.
         source: GeometryError,
     },
-    /// A stage's residuals exceed the sanity limit.
+    /// A stage's residuals exceed the sanity limit: the calibration is refused.
     #[error("stage {stage}: RMS residual {rms_mm:.3} mm exceeds the limit of {limit_mm:.3} mm (poor or wrong data; accept with --accept-poor)")]
     Poor {
         /// The stage.
@@ -160,6 +125,22 @@ pub enum CalibrateError {
         rms_mm: f64,
         /// The limit, mm.
         limit_mm: f64,
+        /// The refused run as far as it went, for a report of why: every stage's result, the
+        /// calibration they give and its validation (no cross-validation, uncertainty or
+        /// joint refinement).
+        refused: Option<Box<CalibrationRun>>,
+    },
+    /// A stage without a single frame of the plane it images.
+    #[error("{}:1: stage {stage}: no {plane}-plane frames recorded{hint}", file.display())]
+    NoFrames {
+        /// The stage's `poses.csv`.
+        file: std::path::PathBuf,
+        /// The stage (`probe-init/S`).
+        stage: String,
+        /// The plane.
+        plane: Plane,
+        /// Why, as far as the header tells: ` (no column s_image; ...)`, or empty.
+        hint: String,
     },
     /// A stage had no usable observations.
     #[error("stage {stage}: {why}")]
@@ -262,6 +243,23 @@ pub struct CalibrationRun {
 }
 
 impl CalibrationRun {
+    /// The planes whose pixel spacing was estimated in probe-init (not given by
+    /// `session.toml`, or `estimate_spacing`), with the spacing found, mm/px.
+    pub fn estimated_spacing(&self) -> Vec<(Plane, truscal_geometry::PixelSpacing)> {
+        self.stages
+            .iter()
+            .filter(|st| st.detail.get("spacing_estimated").and_then(Value::as_bool) == Some(true))
+            .filter_map(|st| {
+                let plane = match st.name.rsplit('/').next() {
+                    Some("S") => Plane::S,
+                    Some("T") => Plane::T,
+                    _ => return None,
+                };
+                Some((plane, self.calibration.planes.get(&plane)?.spacing))
+            })
+            .collect()
+    }
+
     /// The system error over all validation states together.
     pub fn overall_validation(&self) -> ErrorStats {
         overall(&self.validation)
@@ -495,9 +493,11 @@ pub(crate) fn run_probe_init(
     let zero = [Motor::Needle, Motor::ProbeTranslation, Motor::ProbeRotation];
     let (frames, obs) = observations(stage, tracks, plane, &zero, warnings);
     if frames == 0 {
-        return Err(CalibrateError::NoData {
+        return Err(CalibrateError::NoFrames {
+            file: stage.poses_file(),
+            hint: image_column_hint(stage, plane),
             stage: name,
-            why: format!("no {plane}-plane frames recorded"),
+            plane,
         });
     }
     let pixels: Vec<(f64, f64)> = obs.iter().map(|o| o.uv).collect();
@@ -531,6 +531,32 @@ pub(crate) fn run_probe_init(
         },
         result,
     ))
+}
+
+/// Why a stage has no frame of `plane`, from its `poses.csv` header: the image column is
+/// missing (and which unknown column may be it) or empty in every row.
+fn image_column_hint(stage: &Stage, plane: Plane) -> String {
+    let column = match plane {
+        Plane::S => "s_image",
+        Plane::T => "t_image",
+    };
+    let text = std::fs::read_to_string(stage.poses_file()).unwrap_or_default();
+    let header: Vec<&str> = text
+        .lines()
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(str::trim)
+        .collect();
+    if header.contains(&column) {
+        return format!(" (column {column} is empty in every row)");
+    }
+    let near = header
+        .iter()
+        .find(|h| !crate::session::is_known_column(h) && crate::suggest::closest(h, &[column]).is_some())
+        .map(|h| format!("; the header has {h}: rename it to {column}?"))
+        .unwrap_or_default();
+    format!(" (no column {column}{near})")
 }
 
 /// Procedure 3: the needle direction `v_n` in `R`.
@@ -730,23 +756,8 @@ pub(crate) fn calibrate_tracks(
             rotation_center_mm: c0,
         },
     };
-    for st in &stages {
-        let limit_mm = opts.limits.for_stage(&st.name);
-        if st.rms_mm.is_nan() || st.rms_mm > limit_mm {
-            let err = CalibrateError::Poor {
-                stage: st.name.clone(),
-                rms_mm: st.rms_mm,
-                limit_mm,
-            };
-            if !opts.accept_poor {
-                return Err(err);
-            }
-            warnings.push(Warning::new(
-                session.root.join(&st.name),
-                None,
-                format!("{err} (accepted)"),
-            ));
-        }
+    if let Some(poor) = over_limit(session, &stages, opts, &mut warnings) {
+        return Err(refusal(session, tracks, calibration, stages, warnings, poor));
     }
     let cross_validation = if opts.cross_validate {
         cross_validate(session, &stages, opts, &mut warnings)

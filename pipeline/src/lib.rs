@@ -1,4 +1,4 @@
-//! Session I/O (folders per `shared/spec/session-format.md`, PLUS `.mha` sequences),
+//! Session I/O (folders per `docs/format.md`, PLUS `.mha` sequences),
 //! stage orchestration (detection, the five calibration procedures, validation) and reports.
 #![deny(clippy::unwrap_used)]
 // `!(x > 0.0)` is used on purpose: it also rejects NaN.
@@ -21,7 +21,9 @@ pub mod overlay;
 pub mod refine;
 pub mod report;
 pub mod run;
+mod sanity;
 pub mod session;
+mod suggest;
 pub mod tracks;
 pub mod truth;
 mod validation;

@@ -4,12 +4,15 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
+use std::io::Write as _;
 use truscal_geometry::joint::JointOptions;
 use truscal_pipeline::calibrate::{CalibrateOptions, SanityLimits};
 use truscal_pipeline::elevation::ElevationBeam;
-use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
+
+use truscal_pipeline::run::{run_calibration, RunError, RunOptions, RunOutput, TrackSource};
 
 use super::progress::Bar;
+use super::shared::SharedArgs;
 use super::summary;
 
 /// Options of `truscal calibrate`.
@@ -52,29 +55,29 @@ pub struct Args {
     /// with --labels, nor to a --tracks file without scores (labels).
     #[arg(long, value_name = "MM", value_parser = parse_sigma)]
     pub elevation_sigma_mm: Option<f64>,
-    /// When detecting: detect every frame on its own (no search of a sweep's gaps near the
-    /// neighbours' prediction, nor of probe-init gaps near the robot kinematics' prediction).
+    /// When detecting: judge every frame on its own (no association of the frames' candidates
+    /// over their stages with the robot's kinematics).
     #[arg(long, conflicts_with_all = ["tracks", "labels"])]
     pub independent_frames: bool,
-    /// Write into an existing non-empty output folder.
-    #[arg(long)]
-    pub force: bool,
-    /// Print only errors and the final line.
-    #[arg(long, short)]
-    pub quiet: bool,
     /// Print each step of a run on stderr as it begins, one line each, for scripts that follow
     /// a run: `step: load`, `step: detect` (then `step: frame K/N` per frame detected),
     /// `step: calibrate`, `step: write FILE` (tracks.csv, calibration.json, report.html).
     #[arg(long)]
     pub log_steps: bool,
+    #[command(flatten)]
+    pub shared: SharedArgs,
 }
 
 /// The session folders named by `paths`: each path that holds a session.toml, else its
-/// sub-folders that do (sorted).
+/// sub-folders that do (sorted); a path that is neither is kept, for the session reader to say
+/// what it is instead.
 pub fn expand_sessions(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for p in paths {
-        if p.join("session.toml").is_file() || !p.is_dir() {
+        if p.join("session.toml").is_file()
+            || !p.is_dir()
+            || truscal_pipeline::session::stage_of_session(p).is_some()
+        {
             out.push(p.clone());
             continue;
         }
@@ -125,11 +128,21 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             },
             ..CalibrateOptions::default()
         },
-        force: args.force,
+        force: args.shared.force,
+        read: args.shared.read(),
         independent_frames: args.independent_frames,
     };
     let single = sessions.len() == 1;
+    // with several sessions an error says which; one session was named by the user
+    let prefix = |s: &Path| {
+        if single {
+            String::new()
+        } else {
+            format!("{}: ", s.display())
+        }
+    };
     let mut failed = 0;
+    let mut warnings = 0;
     let mut rows = vec!["session,status,n,mae_mm,rmse_mm,sd_mm,max_mm,warnings,output".to_string()];
     for session in &sessions {
         let out_dir = if single {
@@ -137,17 +150,15 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         } else {
             args.out.join(session_name(session))
         };
-        let bar = Bar::new("detecting", args.quiet).with_steps(args.log_steps);
+        let bar = Bar::new("detecting", args.shared.quiet).with_steps(args.log_steps);
+        if !args.shared.quiet {
+            println!("== {}", session.display());
+        }
         match run_calibration(session, &out_dir, &opts, &bar) {
             Ok(out) => {
-                if !args.quiet {
-                    println!("== {}", session.display());
-                    if let Some(st) = &out.detect_stats {
-                        println!("{}", summary::detect_stats(st));
-                    }
-                    print!("{}", summary::render(&out));
-                    summary::print_warnings(&out, 20);
-                }
+                print_run(&out, args);
+                summary::print_warning_list(&out.warnings, 20, "calibration.json");
+                warnings += out.warnings.len();
                 let sys = out.run.overall_validation();
                 rows.push(format!(
                     "{},ok,{},{:.4},{:.4},{:.4},{:.4},{},{}",
@@ -161,17 +172,40 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                     csv_field(&out_dir.display().to_string())
                 ));
                 println!(
-                    "{}: calibrated; system error MAE {:.3} mm, RMSE {:.3} mm (n = {}); wrote {}",
+                    "{}: calibrated; system error MAE {:.3} mm, RMSE {:.3} mm (n = {})",
                     session.display(),
                     sys.mae_mm,
                     sys.rmse_mm,
                     sys.n,
-                    out_dir.join("calibration.json").display()
                 );
+                for line in summary::estimated_spacing(&out) {
+                    println!("  {line}");
+                }
+                println!("  wrote {}", out_dir.join("calibration.json").display());
+            }
+            Err(RunError::Refused(r)) => {
+                failed += 1;
+                print_run(&r.output, args);
+                summary::print_warning_list(&r.output.warnings, 20, "report.html");
+                warnings += r.output.warnings.len();
+                let _ = std::io::stdout().flush();
+                eprintln!(
+                    "truscal: error: {}calibration refused:\n{}\n  no calibration.json written; the stages and their residuals: {}",
+                    prefix(session),
+                    summary::wrap(&format!("  {}", r.reason), 2),
+                    r.report.display()
+                );
+                rows.push(format!(
+                    "{},refused,,,,,,{},{}",
+                    csv_field(&session.display().to_string()),
+                    r.output.warnings.len(),
+                    csv_field(&r.reason)
+                ));
             }
             Err(e) => {
                 failed += 1;
-                eprintln!("truscal: error: {}: {e}", session.display());
+                let _ = std::io::stdout().flush();
+                eprintln!("truscal: error: {}{e}", prefix(session));
                 rows.push(format!(
                     "{},failed,,,,,,,{}",
                     csv_field(&session.display().to_string()),
@@ -186,7 +220,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("{}: cannot create folder", args.out.display()))?;
         let path = args.out.join("summary.csv");
         truscal_pipeline::atomic::write_atomic(&path, table.as_bytes())?;
-        println!("\n{}", table.replace(',', "\t"));
+        if !args.shared.quiet {
+            println!("\n{}", table.replace(',', "\t"));
+        }
         println!(
             "{} of {} sessions calibrated; summary in {}",
             sessions.len() - failed,
@@ -194,11 +230,26 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             path.display()
         );
     }
+    summary::finish(warnings);
     Ok(if failed == 0 {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(2)
     })
+}
+
+/// The run's figures, unless quiet: the detection line (or `--stats` figures) and the tables.
+fn print_run(out: &RunOutput, args: &Args) {
+    if let Some(st) = &out.detect_stats {
+        if args.shared.stats {
+            println!("{}", summary::detect_stats(st));
+        } else if !args.shared.quiet {
+            println!("{}", summary::detect_line(st));
+        }
+    }
+    if !args.shared.quiet {
+        print!("{}", summary::render(out));
+    }
 }
 
 /// A CSV field, quoted when it holds a comma, quote or newline.

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod association;
+pub mod assumed;
 pub mod bench_robustness;
 pub mod calibrate;
 pub mod demo;
@@ -8,5 +9,6 @@ pub mod detect;
 pub mod evaluate;
 pub mod plan;
 pub mod progress;
+pub mod shared;
 pub mod simulate;
 pub mod summary;

@@ -129,12 +129,14 @@ fn bench_one(
         calibrate: CalibrateOptions::default(),
         force: true,
         independent_frames: args.independent_frames,
+        ..RunOptions::default()
     };
     let mut all_warnings = session.warnings.clone();
     all_warnings.extend(detect_warnings);
     // (a failed calibration writes nothing: its tracks are kept for analysis all the same)
     let kept_tracks = tracks.clone();
-    match calibrate_detected(session, tracks, all_warnings, stats, &cal_dir, &opts) {
+    let root = session.root.clone();
+    match calibrate_detected(session, &root, (tracks, all_warnings, stats), &cal_dir, &opts) {
         Ok(out) => {
             warnings = out.warnings.iter().map(ToString::to_string).collect();
             result.measure_calibration(&out.run, &report);
