@@ -112,8 +112,8 @@ fn stats_print_throughput_shares_and_the_copy_floor() {
     // the throughput is the frames counted over the time taken, both as printed (the time
     // to 10 ms), and the frames are the fixture's 40 labelled images
     let (frames, secs, fps) = (
-        number_before(" frames ("),
-        number_before(" s: "),
+        number_before(" frames, needle found"),
+        number_before(" s, "),
         number_before(" frames/s"),
     );
     assert_eq!(frames, 40.0, "{text}");
