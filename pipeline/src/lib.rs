@@ -15,6 +15,7 @@ pub mod evaluate;
 pub mod frame_io;
 pub mod kinematic_gaps;
 pub mod mha;
+mod mha_orientation;
 pub mod overlay;
 pub mod refine;
 pub mod report;

@@ -8,8 +8,9 @@
 //!
 //! Frames are returned in PLUS's `MF` orientation (x toward the marked side of the transducer, y away
 //! from the transducer), as PLUS does on reading: `UltrasoundImageOrientation = MN` is a vertical flip
-//! (`y_MF = (H - 1) - y_file`), `UF` a horizontal flip, `UN` both. PLUS's result files (segmentation
-//! baselines) use MF pixel coordinates.
+//! (`y_MF = (H - 1) - y_file`), `UF` a horizontal flip, `UN` both; the RF orientations `FM`, `FU`,
+//! `NM`, `NU` are transposed (width and height swapped); see [`Orientation`]. PLUS's result files
+//! (segmentation baselines) use MF pixel coordinates.
 //!
 //! Only 8-bit single-channel pixels (`MET_UCHAR`) are read. Garbage or truncated input returns an
 //! [`MhaError`] naming the file (and the header line where one is at fault); it never panics.
@@ -74,70 +75,18 @@ pub enum MhaError {
     },
 }
 
-/// `UltrasoundImageOrientation` of the stored frames (first letter: x toward the Marked or Unmarked
-/// side; second letter: y toward the Far or Near side from the transducer).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Orientation {
-    /// x toward the marked side, y away from the transducer (PLUS's reference orientation).
-    MF,
-    /// x toward the marked side, y toward the transducer (vertical flip to MF).
-    MN,
-    /// x toward the unmarked side, y away from the transducer (horizontal flip to MF).
-    UF,
-    /// x toward the unmarked side, y toward the transducer (both flips to MF).
-    UN,
-}
-
-impl Orientation {
-    /// PLUS writes two letters for 2-D frames and three for volumes and sequences, the third
-    /// (`A`scending or `D`escending) saying which way the slice axis runs. The frames of a
-    /// sequence are single slices, so the third letter does not reorder their pixels.
-    fn parse(s: &str) -> Option<Orientation> {
-        let s = s.trim().to_ascii_uppercase();
-        let plane = match s.len() {
-            2 => s.as_str(),
-            3 if s.ends_with('A') || s.ends_with('D') => &s[..2],
-            _ => return None,
-        };
-        match plane {
-            "MF" => Some(Orientation::MF),
-            "MN" => Some(Orientation::MN),
-            "UF" => Some(Orientation::UF),
-            "UN" => Some(Orientation::UN),
-            _ => None,
-        }
-    }
-
-    /// (flip x, flip y) that maps a stored frame to MF.
-    fn flips(self) -> (bool, bool) {
-        match self {
-            Orientation::MF => (false, false),
-            Orientation::MN => (false, true),
-            Orientation::UF => (true, false),
-            Orientation::UN => (true, true),
-        }
-    }
-
-    /// Maps a pixel (column, row; pixel centres at integers) of a stored `width x height` frame to MF.
-    /// The mapping is its own inverse.
-    pub fn to_mf_px(self, u: f64, v: f64, width: u32, height: u32) -> (f64, f64) {
-        let (fx, fy) = self.flips();
-        let u = if fx { f64::from(width) - 1.0 - u } else { u };
-        let v = if fy { f64::from(height) - 1.0 - v } else { v };
-        (u, v)
-    }
-}
+pub use crate::mha_orientation::Orientation;
 
 /// Parsed header of a sequence file (everything but the pixels).
 #[derive(Debug, Clone)]
 pub struct SequenceHeader {
     /// The file the header was read from.
     pub path: PathBuf,
-    /// Frame width in pixels.
+    /// Width of a frame as returned (MF orientation) in pixels.
     pub width: u32,
-    /// Frame height in pixels.
+    /// Height of a frame as returned (MF orientation) in pixels.
     pub height: u32,
-    /// Number of frames (`DimSize` third value; 1 for 2-D images).
+    /// Number of frames (`DimSize` third value; 1 for 2-D images and `AMF` one-slice volumes).
     pub frame_count: usize,
     /// Orientation of the stored pixels (frames are returned reoriented to MF).
     pub orientation: Orientation,
@@ -146,6 +95,9 @@ pub struct SequenceHeader {
     /// Per-frame fields: `fields[i]["ProbeToReferenceTransform"]` is the value of
     /// `Seq_Frame000i_ProbeToReferenceTransform`, trimmed.
     pub fields: Vec<BTreeMap<String, String>>,
+    /// Stored frame size (before reorientation), pixels.
+    stored_width: u32,
+    stored_height: u32,
     compressed: bool,
     compressed_size: Option<u64>,
     data_file: Option<PathBuf>,
@@ -257,7 +209,7 @@ impl SequenceReader {
 
     fn read_frame(&mut self) -> Result<GrayImage, MhaError> {
         let h = &self.header;
-        let n = h.width as usize * h.height as usize;
+        let n = h.stored_width as usize * h.stored_height as usize;
         // The buffer grows with the data actually read: a header claiming huge frames over a few
         // bytes of data must fail as truncated, not allocate gigabytes first.
         let mut pixels = Vec::with_capacity(n.min(READ_CHUNK_BYTES));
@@ -279,20 +231,7 @@ impl SequenceReader {
                 ),
             });
         }
-        let (fx, fy) = h.orientation.flips();
-        let w = h.width as usize;
-        if fy {
-            let hh = h.height as usize;
-            for r in 0..hh / 2 {
-                let (top, bottom) = pixels.split_at_mut((hh - 1 - r) * w);
-                top[r * w..(r + 1) * w].swap_with_slice(&mut bottom[..w]);
-            }
-        }
-        if fx {
-            for row in pixels.chunks_exact_mut(w) {
-                row.reverse();
-            }
-        }
+        let pixels = h.orientation.reorient(pixels, h.stored_width, h.stored_height);
         GrayImage::from_raw(h.width, h.height, pixels).ok_or_else(|| MhaError::Data {
             path: h.path.clone(),
             message: "frame buffer size mismatch".into(),
@@ -455,15 +394,19 @@ fn parse_header<R: BufRead>(buf: &mut R, path: &Path) -> Result<SequenceHeader, 
                 })?);
             }
             "UltrasoundImageOrientation" => {
-                orientation = Some(Orientation::parse(value).ok_or_else(|| {
-                    herr(
-                        line_no,
-                        format!(
-                            "UltrasoundImageOrientation `{}` (MF, MN, UF, UN, optionally followed by A or D)",
-                            truncate(value)
-                        ),
-                    )
-                })?);
+                orientation = Some((
+                    line_no,
+                    Orientation::parse(value).ok_or_else(|| {
+                        herr(
+                            line_no,
+                            format!(
+                                "UltrasoundImageOrientation `{}` (PLUS defines {})",
+                                truncate(value),
+                                crate::mha_orientation::ACCEPTED
+                            ),
+                        )
+                    })?,
+                ));
             }
             "ElementType" => element_type = Some((line_no, value.to_string())),
             "ElementNumberOfChannels" if value != "1" => {
@@ -506,8 +449,22 @@ fn parse_header<R: BufRead>(buf: &mut R, path: &Path) -> Result<SequenceHeader, 
         }
         _ => {}
     }
-    let (w, h) = (dims[0], dims[1]);
-    let count = dims.get(2).copied().unwrap_or(1);
+    let orientation = orientation.unwrap_or((0, Orientation::MF));
+    let (w, h, count) = match (orientation.1, dims.as_slice()) {
+        // x runs across the slices: one slice is an M x F frame, more are a volume.
+        (Orientation::AMF, &[1, m, f]) => (m, f, 1),
+        (Orientation::AMF, d) => {
+            return Err(herr(
+                orientation.0,
+                format!(
+                    "UltrasoundImageOrientation `AMF` puts the slice (elevation) axis along x, so a \
+                     frame of DimSize {d:?} is not a 2-D B-mode (marked x far) image; only a \
+                     one-slice volume `DimSize = 1 M F` reads as one frame"
+                ),
+            ))
+        }
+        (_, d) => (d[0], d[1], d.get(2).copied().unwrap_or(1)),
+    };
     let too_big = || herr(dim_line, format!("DimSize {w} x {h} x {count} is too large"));
     let width = u32::try_from(w).map_err(|_| too_big())?;
     let height = u32::try_from(h).map_err(|_| too_big())?;
@@ -544,12 +501,15 @@ fn parse_header<R: BufRead>(buf: &mut R, path: &Path) -> Result<SequenceHeader, 
             Some(path.parent().unwrap_or(Path::new(".")).join(name))
         }
     };
+    let (mf_width, mf_height) = orientation.1.mf_size(width, height);
     Ok(SequenceHeader {
         path: path.to_path_buf(),
-        width,
-        height,
+        width: mf_width,
+        height: mf_height,
+        stored_width: width,
+        stored_height: height,
         frame_count,
-        orientation: orientation.unwrap_or(Orientation::MF),
+        orientation: orientation.1,
         keys,
         fields,
         compressed,

@@ -285,3 +285,63 @@ fn random_garbage_never_panics() {
         let _ = read_sequence(&p);
     }
 }
+
+/// The RF orientations (x along the beam) come back transposed to MF: an `FU` file of 5 x 4
+/// frames gives 4 x 5 MF frames with MF (x, y) = stored (H - 1 - y, x).
+#[test]
+fn transposed_orientations_read_as_mf() {
+    let dir = tempfile::tempdir().unwrap();
+    for (o, flip_u, flip_v) in [
+        ("FM", false, false),
+        ("FU", true, false),
+        ("NM", false, true),
+        ("NU", true, true),
+    ] {
+        let mut bytes = header(o, None).into_bytes();
+        bytes.extend_from_slice(&pixels());
+        let p = write(dir.path(), &format!("{o}.mha"), &bytes);
+        let s = read_sequence(&p).unwrap();
+        assert_eq!((s.width, s.height, s.frames.len()), (H, W, N), "{o}");
+        for f in 0..N {
+            assert_eq!(s.frames[f].dimensions(), (H, W), "{o}");
+            for v in 0..W {
+                for u in 0..H {
+                    let y = if flip_u { H - 1 - u } else { u };
+                    let x = if flip_v { W - 1 - v } else { v };
+                    assert_eq!(
+                        s.frames[f].get_pixel(u, v)[0],
+                        file_px(f, x, y),
+                        "{o} {f} ({u}, {v})"
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// `AMF` (x across the slices): a one-slice volume `1 x M x F` is one M x F frame; frames of
+/// more slices, or 2-D `AMF` frames, are refused with a message saying why.
+#[test]
+fn amf_reads_one_slice_and_refuses_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let (m, f) = (W, H * N as u32);
+    let text = format!(
+        "ObjectType = Image\nNDims = 3\nCompressedData = False\nUltrasoundImageOrientation = AMF\n\
+         DimSize = 1 {m} {f}\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n"
+    );
+    let mut bytes = text.into_bytes();
+    bytes.extend_from_slice(&pixels());
+    let p = write(dir.path(), "amf.mha", &bytes);
+    let s = read_sequence(&p).unwrap();
+    assert_eq!((s.width, s.height, s.frames.len()), (m, f, 1));
+    assert_eq!(s.orientation, Orientation::AMF);
+    // voxel (0, j, k) of the volume is MF pixel (j, k)
+    assert_eq!(s.frames[0].get_pixel(3, 7)[0], pixels()[7 * m as usize + 3]);
+
+    let mut bytes = header("AMF", None).into_bytes();
+    bytes.extend_from_slice(&pixels());
+    let p = write(dir.path(), "amf-frames.mha", &bytes);
+    let e = read_sequence(&p).unwrap_err().to_string();
+    assert!(e.contains("amf-frames.mha:"), "{e}");
+    assert!(e.contains("AMF") && e.contains("not a 2-D B-mode"), "{e}");
+}
