@@ -30,6 +30,10 @@ enum Command {
     Evaluate(commands::evaluate::Args),
     /// Planning aid: poses and spread each stage needs for a target accuracy, from simulation.
     Plan(commands::plan::Args),
+    /// A recording (ROS 2 bag, PLUS sequence, video + pose log) to a session folder.
+    Import(commands::import::Args),
+    /// A calibration.json to where the user works: ROS 2 launch file, 3D Slicer, PLUS, JSON.
+    Export(commands::export::Args),
 }
 
 fn run() -> anyhow::Result<ExitCode> {
@@ -41,6 +45,8 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Detect(args) => commands::detect::run(&args),
         Command::Evaluate(args) => commands::evaluate::run(&args),
         Command::Plan(args) => commands::plan::run(&args),
+        Command::Import(args) => commands::import::run(&args),
+        Command::Export(args) => commands::export::run(&args),
     }
 }
 

@@ -406,7 +406,7 @@ fn synthetic() -> impl Strategy<Value = Synthetic> {
     (
         (dim.clone(), dim, prop_oneof![Just(0u64), 1u64..5, Just(1 << 40)]),
         any::<bool>(),
-        prop::sample::select(vec!["MF", "MN", "UF", "UN", "XX"]),
+        prop::sample::select(vec!["MF", "MN", "UF", "UN", "FM", "NU", "AMF", "XX"]),
         prop::collection::vec((0usize..12, value), 0..3),
         prop::option::of(0usize..12),
         prop_oneof![Just(1000u32), 0u32..1000, 1000u32..1500],
@@ -545,7 +545,7 @@ fn mha_reader_never_panics() {
                 && s.drop_line.is_none()
                 && s.edits.is_empty()
                 && s.data_permille >= 1000
-                && s.orientation != "XX"
+                && !matches!(s.orientation, "XX" | "AMF") // AMF: only one-slice volumes read
                 && s.w > 0
                 && s.h > 0
                 && s.w.saturating_mul(s.h).saturating_mul(s.n.max(1)) <= 1 << 16
