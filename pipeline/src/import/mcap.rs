@@ -181,25 +181,31 @@ fn check_channel(path: &Path, ch: &mcap::Channel<'_>, roles: &[Role]) -> Result<
         Some(s) => (s.name.as_str(), s.encoding.as_str(), s.data.as_ref()),
         None => ("", "", &[][..]),
     };
-    let expected: Vec<&str> = roles[0].types().to_vec();
-    let unknown = |why: String| ImportError::UnknownMessageType {
-        path: path.to_path_buf(),
-        topic: ch.topic.clone(),
-        found: name.to_string(),
-        encoding: ch.message_encoding.clone(),
-        role: roles.iter().map(Role::describe).collect::<Vec<_>>().join(", "),
-        expected: format!("{} with CDR encoding{why}", expected.join(" or ")),
-    };
-    let Some(ty) = expected.iter().find(|t| **t == name) else {
-        return Err(unknown(String::new()));
-    };
-    if ch.message_encoding != "cdr" {
-        return Err(unknown(String::new()));
+    let mut found = None;
+    for role in roles {
+        let unknown = |why: String| ImportError::UnknownMessageType {
+            path: path.to_path_buf(),
+            topic: ch.topic.clone(),
+            found: name.to_string(),
+            encoding: ch.message_encoding.clone(),
+            role: role.describe(),
+            expected: format!("{} with CDR encoding{why}", role.types().join(" or ")),
+        };
+        let Some(ty) = role.types().iter().find(|t| **t == name) else {
+            return Err(unknown(String::new()));
+        };
+        if ch.message_encoding != "cdr" {
+            return Err(unknown(String::new()));
+        }
+        if enc == "ros2msg" {
+            let text = String::from_utf8_lossy(data);
+            ros_msgs::check_schema(ty, &text).map_err(|e| unknown(format!(" ({e})")))?;
+        }
+        found = Some(*ty);
     }
-    if enc == "ros2msg" {
-        let text = String::from_utf8_lossy(data);
-        ros_msgs::check_schema(ty, &text).map_err(|e| unknown(format!(" ({e})")))?;
-    }
+    let Some(ty) = found else {
+        return Err(ImportError::content(path, format!("topic {}: no role", ch.topic)));
+    };
     Ok(ty)
 }
 

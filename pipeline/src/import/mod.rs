@@ -157,6 +157,6 @@ pub(crate) fn finish_import(
         clock: report.clock.clone(),
         notes: report.notes.clone(),
     };
-    writer.finish(report)?;
+    writer.finish(source_path, report)?;
     Ok(summary)
 }

@@ -91,7 +91,7 @@ pub struct StateReport {
 pub struct LeftOutReport {
     /// How many.
     pub count: usize,
-    /// How many per reason (the reason's text up to its first `:` or `(`).
+    /// How many per reason (the reason's text up to its first `:`).
     pub by_reason: BTreeMap<String, usize>,
     /// The frames, in time order (the first 2000).
     pub frames: Vec<LeftOut>,
@@ -129,7 +129,7 @@ impl LeftOutReport {
     pub fn of(sel: &Selected) -> Self {
         let mut by_reason = BTreeMap::new();
         for l in &sel.left_out {
-            let key = l.reason.split([':', '(']).next().unwrap_or("").trim().to_string();
+            let key = l.reason.split(':').next().unwrap_or("").trim().to_string();
             *by_reason.entry(key).or_insert(0) += 1;
         }
         Self {

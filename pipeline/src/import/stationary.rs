@@ -326,7 +326,7 @@ pub fn select_every_frame(rec: &Recording, opts: &StationaryOptions) -> Selected
             sel.left_out.push(LeftOut {
                 plane: f.plane,
                 time_s: f.t_s,
-                reason: "in no stage".into(),
+                reason: "no stage: the frame is in no stage span".into(),
             });
             continue;
         };
@@ -335,7 +335,7 @@ pub fn select_every_frame(rec: &Recording, opts: &StationaryOptions) -> Selected
             sel.left_out.push(LeftOut {
                 plane: f.plane,
                 time_s: f.t_s,
-                reason: format!("no valid left pose within {} s", opts.frame_tolerance_s),
+                reason: format!("no pose: no valid left pose within {} s", opts.frame_tolerance_s),
             });
             continue;
         }
@@ -378,7 +378,7 @@ fn assign_frames(sel: &mut Selected, frames: &[FrameStamp], opts: &StationaryOpt
             Some(s) if check_stage_name(&s.stage) == Ok(StageKind::Pivot) => sel.left_out.push(LeftOut {
                 plane: f.plane,
                 time_s: f.t_s,
-                reason: "pivot state (the pivot stage takes no images)".into(),
+                reason: "pivot: the pivot stage takes no images".into(),
             }),
             Some(_) => per_state[k][usize::from(f.plane == Plane::T)].push(FrameRef {
                 id: f.id,
@@ -393,13 +393,13 @@ fn assign_frames(sel: &mut Selected, frames: &[FrameStamp], opts: &StationaryOpt
                     .min_by(|a, b| miss(a).total_cmp(&miss(b)));
                 let reason = match near {
                     Some(s) => format!(
-                        "between states (robot moving): {:.3} s from the nearest state ({} at t = {:.3}-{:.3} s), tolerance {tol} s",
+                        "between states: the robot was moving, {:.3} s from the nearest state ({} at t = {:.3}-{:.3} s; tolerance {tol} s)",
                         miss(s),
                         s.stage,
                         s.start_s,
                         s.end_s
                     ),
-                    None => "no state".into(),
+                    None => "between states: no state".into(),
                 };
                 sel.left_out.push(LeftOut {
                     plane: f.plane,
@@ -436,7 +436,7 @@ fn assign_frames(sel: &mut Selected, frames: &[FrameStamp], opts: &StationaryOpt
                         plane,
                         time_s: f.time_s,
                         reason: format!(
-                            "another frame of the state at t = {:.3}-{:.3} s is nearer its middle (frames = \"middle\")",
+                            "not the middle frame: another frame of the state at t = {:.3}-{:.3} s is nearer its middle (frames = \"middle\")",
                             state.start_s, state.end_s
                         ),
                     });

@@ -213,12 +213,12 @@ impl SessionWriter {
 
     /// Writes `poses.csv` of every stage, `session.toml` and `import.json`; returns the session
     /// folder. Frames planned but never put are an error (the source ended early).
-    pub fn finish(self, mut report: ImportReport) -> Result<PathBuf, ImportError> {
+    pub fn finish(self, source: &Path, mut report: ImportReport) -> Result<PathBuf, ImportError> {
         if self.written < self.wanted.len() {
             return Err(ImportError::content(
-                self.out.dir(),
+                source,
                 format!(
-                    "{} of {} selected frames could not be read back from the recording",
+                    "{} of {} selected frames could not be read back from the recording (it changed, or broke, between the passes)",
                     self.wanted.len() - self.written,
                     self.wanted.len()
                 ),

@@ -1,0 +1,394 @@
+//! `truscal import mcap` against bags written by the official Python MCAP writer
+//! (`tests/mcap/make_bag.py`, PyPI `mcap` + `mcap-ros2-support` + `pillow`; `.ci/run` installs
+//! them): a simulated session goes into a bag (poses as PoseStamped and as TF, images as Image and
+//! CompressedImage, states held still with jitter, frames streaming between states), comes back
+//! as a session, and calibrates to the same parameters. Then each bad input a user meets, with
+//! its message, and a fuzz of truncated and bit-flipped bags.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use truscal_pipeline::detection::NoProgress;
+use truscal_pipeline::import::mcap::import_mcap;
+use truscal_pipeline::import::{ImportError, ImportOptions};
+use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
+use truscal_pipeline::session::{load_frame, load_session};
+use truscal_sim::{SimOptions, StageOptions, Sweep};
+
+const MAP: &str = r#"
+[right]
+tf_parent = "base_link"
+tf_child = "right_flange"
+
+[planes.S]
+spacing_mm = [0.1, 0.1]
+
+[planes.T]
+topic = "/trus/transverse/image/compressed"
+spacing_mm = [0.12, 0.12]
+apex_px = [320.0, -80.0]
+
+[session]
+needle_diameter_mm = 1.27
+"#;
+
+/// A small simulated session (fewer states than the default, same geometry).
+fn simulate(dir: &Path) -> PathBuf {
+    let session = dir.join("session");
+    let sweep = |start: f64, end: f64, step: f64| Sweep { start, end, step };
+    let opts = SimOptions {
+        seed: 11,
+        stages: StageOptions {
+            pivot_poses: 12,
+            probe_init_s: 10,
+            probe_init_t: 10,
+            needle_sweep_mm: sweep(0.0, 25.0, 5.0),
+            probe_sweep_mm: sweep(0.0, 25.0, 5.0),
+            rotation_sweep_deg: sweep(-15.0, 15.0, 3.0),
+            combined_states: 4,
+            ..StageOptions::default()
+        },
+        ..SimOptions::default()
+    };
+    truscal_sim::simulate_session(&opts, &session).expect("simulate");
+    session
+}
+
+/// Writes a bag of `session` with the Python writer (extra arguments passed on).
+fn make_bag(session: &Path, bag: &Path, extra: &[&str]) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcap/make_bag.py");
+    let out = Command::new("python3")
+        .arg(&script)
+        .arg(session)
+        .arg(bag)
+        .args(extra)
+        .output()
+        .expect("run python3 (needs: pip install mcap mcap-ros2-support pillow)");
+    assert!(
+        out.status.success(),
+        "make_bag.py failed (needs: pip install mcap mcap-ros2-support pillow): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn write_map(dir: &Path, extra: &str) -> PathBuf {
+    let p = dir.join(format!("map-{}.toml", extra.len()));
+    std::fs::write(&p, format!("{MAP}\n{extra}")).expect("write map");
+    p
+}
+
+fn import(
+    bag: &Path,
+    map: &Path,
+    out: &Path,
+) -> Result<truscal_pipeline::import::ImportSummary, ImportError> {
+    import_mcap(
+        bag,
+        &ImportOptions {
+            map: Some(map.to_path_buf()),
+            out: out.to_path_buf(),
+            force: true,
+        },
+    )
+}
+
+fn calibrate(session: &Path, out: &Path) -> serde_json::Value {
+    let opts = RunOptions {
+        tracks: TrackSource::Detect,
+        calibrate: truscal_pipeline::calibrate::CalibrateOptions {
+            accept_poor: true,
+            ..Default::default()
+        },
+        force: true,
+    };
+    run_calibration(session, out, &opts, &NoProgress).expect("calibrate");
+    let text = std::fs::read_to_string(out.join("calibration.json")).expect("calibration.json");
+    serde_json::from_str(&text).expect("json")
+}
+
+/// Every number under the parameter keys of two calibration.json documents, paired.
+fn parameters(a: &serde_json::Value, b: &serde_json::Value) -> Vec<(String, f64, f64)> {
+    fn walk(path: String, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<(String, f64, f64)>) {
+        match (a, b) {
+            (serde_json::Value::Number(x), serde_json::Value::Number(y)) => out.push((
+                path,
+                x.as_f64().unwrap_or(f64::NAN),
+                y.as_f64().unwrap_or(f64::NAN),
+            )),
+            (serde_json::Value::Array(x), serde_json::Value::Array(y)) => {
+                assert_eq!(x.len(), y.len(), "{path}");
+                for (i, (x, y)) in x.iter().zip(y).enumerate() {
+                    walk(format!("{path}[{i}]"), x, y, out);
+                }
+            }
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                for (k, v) in x {
+                    let w = y.get(k).unwrap_or_else(|| panic!("{path}.{k} missing"));
+                    walk(format!("{path}.{k}"), v, w, out);
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    for key in ["needle", "planes", "probe"] {
+        walk(key.to_string(), &a[key], &b[key], &mut out);
+    }
+    out
+}
+
+#[test]
+fn bag_round_trip_gives_the_same_session_and_calibration() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let session = simulate(tmp.path());
+    let bag = tmp.path().join("session.mcap");
+    make_bag(&session, &bag, &[]);
+    let map = write_map(tmp.path(), "");
+    let imported = tmp.path().join("imported");
+    let t0 = std::time::Instant::now();
+    let summary = import(&bag, &map, &imported).expect("import");
+    eprintln!(
+        "imported {} states, {} frames written, {} left out in {:.2} s; clock {:.4} s ({})",
+        summary.stage_counts.values().sum::<usize>(),
+        summary.frames_written,
+        summary.left_out,
+        t0.elapsed().as_secs_f64(),
+        summary.clock.applied_offset_s,
+        summary.clock.method
+    );
+    assert!(summary.truncated.is_none());
+    assert_eq!(
+        summary.clock.applied_offset_s, 0.0,
+        "2 ms / 20 ms latencies are no clock offset"
+    );
+    let est = summary.clock.estimated_offset_s.expect("estimate");
+    assert!((est - 0.018).abs() < 1e-3, "latency difference {est}");
+    // every frame left out was streamed while moving or is a spare frame of a hold
+    for reason in summary.left_out_by_reason.keys() {
+        assert!(
+            reason == "between states" || reason == "not the middle frame",
+            "{reason}"
+        );
+    }
+
+    let a = load_session(&session).expect("original");
+    let b = load_session(&imported).expect("imported");
+    assert_eq!(a.config, b.config, "session.toml");
+    assert_eq!(a.stages.len(), b.stages.len());
+    let (mut worst_mm, mut worst_rad, mut frames) = (0.0f64, 0.0f64, 0);
+    for (sa, sb) in a.stages.iter().zip(&b.stages) {
+        assert_eq!(sa.name, sb.name);
+        assert_eq!(sa.rows.len(), sb.rows.len(), "{}", sa.name);
+        for (ra, rb) in sa.rows.iter().zip(&sb.rows) {
+            assert_eq!(ra.frame, rb.frame, "{}", sa.name);
+            let ma = ra.motors.state();
+            let mb = rb.motors.state();
+            for (x, y) in [
+                (ma.needle_mm, mb.needle_mm),
+                (ma.probe_mm, mb.probe_mm),
+                (ma.probe_deg, mb.probe_deg),
+            ] {
+                assert!(
+                    (x - y).abs() <= 1e-9,
+                    "{} frame {}: motor {x} vs {y}",
+                    sa.name,
+                    ra.frame
+                );
+            }
+            for (pa, pb) in [
+                (ra.left.map(|p| p.0), rb.left.map(|p| p.0)),
+                (ra.right.map(|p| p.0), rb.right.map(|p| p.0)),
+            ] {
+                let (pa, pb) = (pa.expect("pose"), pb.expect("pose"));
+                worst_mm = worst_mm.max((pa.translation.vector - pb.translation.vector).norm());
+                worst_rad = worst_rad.max(pa.rotation.angle_to(&pb.rotation));
+            }
+            for plane in [truscal_geometry::Plane::S, truscal_geometry::Plane::T] {
+                match (ra.image(plane), rb.image(plane)) {
+                    (Some(ia), Some(ib)) => {
+                        let fa = load_frame(&sa.image_path(ia)).expect("frame");
+                        let fb = load_frame(&sb.image_path(ib)).expect("frame");
+                        assert_eq!(fa, fb, "{} frame {} {plane}: pixels differ", sa.name, ra.frame);
+                        frames += 1;
+                    }
+                    (None, None) => {}
+                    other => panic!("{} frame {} {plane}: {other:?}", sa.name, ra.frame),
+                }
+            }
+        }
+    }
+    eprintln!("poses within {worst_mm:.2e} mm and {worst_rad:.2e} rad; {frames} frames identical");
+    assert!(worst_mm <= 1e-6, "{worst_mm} mm");
+    assert!(worst_rad <= 1e-9, "{worst_rad} rad");
+    assert!(frames > 50);
+
+    let ca = calibrate(&session, &tmp.path().join("cal-a"));
+    let cb = calibrate(&imported, &tmp.path().join("cal-b"));
+    let p = parameters(&ca, &cb);
+    assert!(p.len() > 40);
+    let worst = p.iter().map(|(_, x, y)| (x - y).abs()).fold(0.0, f64::max);
+    eprintln!(
+        "calibration parameters ({} numbers) agree within {worst:.2e}",
+        p.len()
+    );
+    for (k, x, y) in &p {
+        assert!((x - y).abs() <= 1e-6, "{k}: {x} vs {y}");
+    }
+}
+
+/// The bad inputs of a real lab, each with its message; a clock offset between the image and
+/// pose computers estimated and corrected; a truncated bag kept up to where it breaks.
+#[test]
+fn bad_bags_name_topic_time_and_what_to_do() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let session = simulate(tmp.path());
+    let bag = tmp.path().join("small.mcap");
+    make_bag(&session, &bag, &["--states", "4"]);
+    let out = tmp.path().join("out");
+    let msg = |extra: &str, bag: &Path| {
+        let e = import(bag, &write_map(tmp.path(), extra), &out).expect_err("must fail");
+        e.to_string()
+    };
+    let has = |m: &str, parts: &[&str]| {
+        for p in parts {
+            assert!(m.contains(p), "{p:?} missing in: {m}");
+        }
+    };
+    // a topic that is not in the bag: the message lists the bag's topics and the map key
+    let m = msg("[motors]\ntopic = \"/nope/joints\"\n", &bag);
+    has(
+        &m,
+        &[
+            "small.mcap",
+            "/nope/joints",
+            "not in the bag",
+            "/trus/sagittal/image (sensor_msgs/msg/Image)",
+            "motors.topic",
+        ],
+    );
+    // a topic of the wrong type
+    let m = msg("[stages]\ntopic = \"/left_arm/flange_pose\"\n", &bag);
+    has(
+        &m,
+        &[
+            "/left_arm/flange_pose",
+            "geometry_msgs/msg/PoseStamped",
+            "std_msgs/msg/String",
+        ],
+    );
+    // poses that never settle at the stated spread
+    let m = msg("[stationary]\nmax_spread_mm = 0.001\n", &bag);
+    has(
+        &m,
+        &[
+            "stage pivot",
+            "never settle",
+            "0.001 mm",
+            "max_spread_mm",
+            "stays still for at most",
+        ],
+    );
+    // an unknown MAP.toml key names its line
+    let m = msg("[stationary]\nmax_spread = 0.1\n", &bag);
+    has(&m, &["map-", ".toml:", "max_spread"]);
+    // an encoding it cannot decode
+    let bad = tmp.path().join("yuv.mcap");
+    make_bag(&session, &bad, &["--states", "4", "--bad-encoding"]);
+    let m = msg("", &bad);
+    has(
+        &m,
+        &[
+            "yuv.mcap",
+            "/trus/sagittal/image",
+            "at t = 1760000",
+            "yuv422",
+            "mono8",
+        ],
+    );
+
+    // the image computer's clock 3 s behind: estimated from the stamps, applied, same states
+    let reference = import(&bag, &write_map(tmp.path(), ""), &out).expect("import");
+    let late = tmp.path().join("late.mcap");
+    make_bag(
+        &session,
+        &late,
+        &["--states", "4", "--image-clock-offset-s", "3.0"],
+    );
+    let s = import(&late, &write_map(tmp.path(), ""), &out).expect("import with offset");
+    let est = s.clock.estimated_offset_s.expect("estimate");
+    assert!((est - 3.018).abs() < 1e-3, "estimated {est} s");
+    assert_eq!(s.clock.applied_offset_s, est);
+    assert_eq!(s.stage_counts, reference.stage_counts);
+    // without the correction the frames miss the states: reported, not guessed
+    let off = import(
+        &late,
+        &write_map(tmp.path(), "[clock]\nimage_offset_s = 0.0\n"),
+        &out,
+    );
+    match off {
+        Ok(s) => {
+            assert!(s.stage_counts.values().sum::<usize>() < reference.stage_counts.values().sum::<usize>())
+        }
+        Err(e) => assert!(
+            e.to_string().contains("never settle") || e.to_string().contains("frame"),
+            "{e}"
+        ),
+    }
+
+    // a truncated bag: what was read is kept, import.json says where it stopped
+    let bytes = std::fs::read(&bag).expect("read");
+    let cut = tmp.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).expect("write");
+    let s = import(&cut, &write_map(tmp.path(), ""), &out).expect("truncated import keeps what was read");
+    let t = s.truncated.as_ref().expect("truncation reported");
+    assert!(t.at_byte > 0 && t.at_byte <= bytes.len() as u64 * 3 / 5);
+    assert!(t.last_time_s.is_some());
+    let all: usize = reference.stage_counts.values().sum();
+    let kept: usize = s.stage_counts.values().sum();
+    assert!(kept > 0 && kept < all, "kept {kept} of {all}");
+    let report = std::fs::read_to_string(out.join("import.json")).expect("import.json");
+    assert!(report.contains("\"truncated\": {"), "{report}");
+    load_session(&out).expect("the kept part is a session");
+}
+
+/// Truncated and bit-flipped bags: an error or a session, never a panic.
+#[test]
+fn fuzzed_bags_never_panic() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let session = simulate(tmp.path());
+    let bag = tmp.path().join("tiny.mcap");
+    make_bag(&session, &bag, &["--states", "2", "--crop", "40x32"]);
+    let map = write_map(tmp.path(), "");
+    let clean = std::fs::read(&bag).expect("read");
+    import(&bag, &map, &tmp.path().join("ok")).expect("the clean bag imports");
+    let mut rng = ChaCha8Rng::seed_from_u64(0x6d63_6170);
+    let (mut ok, mut failed) = (0, 0);
+    let fuzzed = tmp.path().join("fuzzed.mcap");
+    for i in 0..300 {
+        let mut b = clean.clone();
+        if i % 3 != 1 {
+            for _ in 0..rng.random_range(1..=8) {
+                let k = rng.random_range(0..b.len());
+                b[k] ^= 1 << rng.random_range(0..8);
+            }
+        }
+        if i % 3 != 0 {
+            b.truncate(rng.random_range(0..=b.len()));
+        }
+        std::fs::write(&fuzzed, &b).expect("write");
+        match import(&fuzzed, &map, &tmp.path().join("f")) {
+            Ok(_) => ok += 1,
+            Err(e) => {
+                assert!(
+                    e.to_string().contains("fuzzed.mcap") || e.to_string().contains("MAP"),
+                    "{e}"
+                );
+                failed += 1
+            }
+        }
+    }
+    eprintln!("fuzz: {ok} imported, {failed} refused with an error, no panic");
+    assert!(ok > 0 && failed > 0);
+}
