@@ -166,3 +166,8 @@ pub(crate) fn num(x: f64) -> String {
         s
     }
 }
+
+/// Text safe inside an XML comment (which may not hold `--`).
+pub(crate) fn xml_comment(s: &str) -> String {
+    s.replace("--", "- -")
+}

@@ -4,7 +4,7 @@
 //! away from the transducer; the session's frames are used as recorded) and `Probe` is the
 //! tracked body carrying the probe, here the left flange `L`. So `Image<P>ToProbe` is
 //! `L_T_img(0, 0) * diag(sx, sy, 1, 1)`: pixels to mm, 16 numbers row by row. `Error` is the RMS
-//! residual of the registration stage (`probe-init`, mm). The needle tip is `NeedleTipToNeedle`
+//! residual of the plane's registration (`probe-init/<P>`, mm). The needle tip is `NeedleTipToNeedle`
 //! (PLUS's `StylusTipToStylus`: `P_t(0)` in the right flange `R`, identity rotation) with the
 //! pivot RMS as its error.
 
@@ -24,11 +24,13 @@ fn transform(from: &str, to: &str, m: &[[f64; 4]; 4], error: Option<f64>) -> Str
 /// The fragment's text.
 pub fn coordinate_definitions(cal: &Loaded) -> String {
     let mut s = format!(
-        "<!-- truscal export --to plus from {}: ImageToProbe in pixels to mm (Probe = left flange L), errors in mm -->\n<CoordinateDefinitions>\n",
-        cal.path.display()
+        "<!-- truscal export to plus, from {}: ImageToProbe in pixels to mm (Probe = left flange L), errors in mm -->\n<CoordinateDefinitions>\n",
+        super::xml_comment(&cal.path.display().to_string())
     );
-    let reg = cal.stage_rms_mm("probe-init");
     for (plane, rows, [sx, sy]) in cal.planes() {
+        let reg = cal
+            .stage_rms_mm(&format!("probe-init/{plane}"))
+            .or_else(|| cal.stage_rms_mm("probe-init"));
         let mut m = *rows;
         for row in m.iter_mut().take(3) {
             row[0] *= sx;

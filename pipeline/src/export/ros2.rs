@@ -37,11 +37,14 @@ pub fn launch_xml(cal: &Loaded, map: &ImportMap) -> String {
     let left = map.flange_frame_id(true);
     let right = map.flange_frame_id(false);
     let mut s = String::from(
-        "<?xml version=\"1.0\"?>\n<!-- truscal export --to ros2: static transforms of a calibration (metres, quaternions qx qy qz qw).\n     \
+        "<?xml version=\"1.0\"?>\n<!-- truscal export to ros2: static transforms of a calibration (metres, quaternions qx qy qz qw).\n     \
          Image planes: origin at the centre of pixel (0, 0), x along u, y along v; pixel (u, v) is at (u*sx, v*sy, 0),\n     \
          spacing in the <frame>_spacing_m arguments. Valid at d_p = 0, theta = 0. -->\n<launch>\n",
     );
-    s += &format!("  <!-- from {} -->\n", cal.path.display());
+    s += &format!(
+        "  <!-- from {} -->\n",
+        super::xml_comment(&cal.path.display().to_string())
+    );
     for (plane, rows, [sx, sy]) in cal.planes() {
         let pm = map.plane(if plane == "S" {
             truscal_geometry::Plane::S
