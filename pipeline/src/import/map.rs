@@ -260,15 +260,13 @@ impl Default for StationaryOptions {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ClockOptions {
-    /// Seconds added to image times to put them on the pose clock; `None` (default): estimated
-    /// where the data allow (bags: from each topic's header stamps against the recorder's log
-    /// times; video: from image change against pose motion) and applied when at least
-    /// `min_offset_s`.
+    /// Seconds added to image times to put them on the pose clock (video: the log time of the
+    /// video's first frame); `None` (default): estimated where the data allow (bags: from each
+    /// topic's header stamps against the recorder's log times, applied when at least
+    /// `min_offset_s`; video: from the image change against the log's still windows).
     pub image_offset_s: Option<f64>,
-    /// Smallest estimated offset that is applied, s (smaller ones are latency). Default 0.1.
+    /// Bags: smallest estimated offset that is applied, s (smaller ones are latency). Default 0.1.
     pub min_offset_s: f64,
-    /// Video: largest offset searched, s. Default 30.
-    pub max_offset_s: f64,
 }
 
 impl Default for ClockOptions {
@@ -276,7 +274,6 @@ impl Default for ClockOptions {
         Self {
             image_offset_s: None,
             min_offset_s: 0.1,
-            max_offset_s: 30.0,
         }
     }
 }

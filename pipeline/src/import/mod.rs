@@ -10,10 +10,12 @@
 //! session ([`write::SessionWriter`]) and its [`report::ImportReport`]. `MAP.toml`
 //! ([`map::ImportMap`]) says where each input is; every key has a default.
 
+pub mod clock;
 pub mod error;
 pub mod map;
 pub mod mcap;
 pub mod plus;
+pub mod pose_log;
 pub mod recording;
 pub mod report;
 pub mod ros_msgs;

@@ -223,9 +223,9 @@ fn describe_longest(name: &str, longest: Span) -> String {
     )
 }
 
-/// Selects the states of `rec` (frames already on the pose clock). `Err` holds a message for
-/// [`super::ImportError::NeverSettles`] when a stage has no state at all.
-pub fn select_windows(rec: &Recording, opts: &StationaryOptions) -> Result<Selected, String> {
+/// The windows (s, pose clock) in which both flanges and the motors stay still for
+/// `min_still_s` or more, and the longest stillness of the left, right and motor signals.
+pub fn still_windows(rec: &Recording, opts: &StationaryOptions) -> (Vec<(f64, f64)>, [(f64, f64); 3]) {
     let (left, left_long) = pose_spans(&rec.left, opts);
     let (right, right_long) = pose_spans(&rec.right, opts);
     let mut windows = match (rec.left.is_empty(), rec.right.is_empty()) {
@@ -234,13 +234,22 @@ pub fn select_windows(rec: &Recording, opts: &StationaryOptions) -> Result<Selec
         (true, false) => right,
         (true, true) => Vec::new(),
     };
-    let mut motor_long = None;
+    let mut motor_long = (0.0, 0.0);
     if !rec.motors.is_empty() {
         let (m, long) = motor_spans(&rec.motors, opts);
         windows = intersect(&windows, &m);
-        motor_long = Some(long);
+        motor_long = long;
     }
     windows.retain(|w| w.1 - w.0 >= opts.min_still_s);
+    (windows, [left_long, right_long, motor_long])
+}
+
+/// Selects the states of `rec` (frames already on the pose clock). `Err` holds a message for
+/// [`super::ImportError::NeverSettles`] when a stage has no state at all.
+pub fn select_windows(rec: &Recording, opts: &StationaryOptions) -> Result<Selected, String> {
+    let (windows, longest) = still_windows(rec, opts);
+    let [left_long, right_long] = [longest[0], longest[1]];
+    let motor_long = (!rec.motors.is_empty()).then_some(longest[2]);
     let mut sel = Selected::default();
     for w in &windows {
         let mid = 0.5 * (w.0 + w.1);
