@@ -5,17 +5,16 @@
 //! as a session, and calibrates to the same parameters. Then each bad input a user meets, with
 //! its message, and a fuzz of truncated and bit-flipped bags.
 
+mod import_common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use truscal_pipeline::detection::NoProgress;
 use truscal_pipeline::import::mcap::import_mcap;
 use truscal_pipeline::import::{ImportError, ImportOptions};
-use truscal_pipeline::run::{run_calibration, RunOptions, TrackSource};
-use truscal_pipeline::session::{load_frame, load_session};
-use truscal_sim::{SimOptions, StageOptions, Sweep};
+use truscal_pipeline::session::load_session;
 
 const MAP: &str = r#"
 [right]
@@ -33,28 +32,6 @@ apex_px = [320.0, -80.0]
 [session]
 needle_diameter_mm = 1.27
 "#;
-
-/// A small simulated session (fewer states than the default, same geometry).
-fn simulate(dir: &Path) -> PathBuf {
-    let session = dir.join("session");
-    let sweep = |start: f64, end: f64, step: f64| Sweep { start, end, step };
-    let opts = SimOptions {
-        seed: 11,
-        stages: StageOptions {
-            pivot_poses: 12,
-            probe_init_s: 10,
-            probe_init_t: 10,
-            needle_sweep_mm: sweep(0.0, 25.0, 5.0),
-            probe_sweep_mm: sweep(0.0, 25.0, 5.0),
-            rotation_sweep_deg: sweep(-15.0, 15.0, 3.0),
-            combined_states: 4,
-            ..StageOptions::default()
-        },
-        ..SimOptions::default()
-    };
-    truscal_sim::simulate_session(&opts, &session).expect("simulate");
-    session
-}
 
 /// Writes a bag of `session` with the Python writer (extra arguments passed on).
 fn make_bag(session: &Path, bag: &Path, extra: &[&str]) {
@@ -94,55 +71,10 @@ fn import(
     )
 }
 
-fn calibrate(session: &Path, out: &Path) -> serde_json::Value {
-    let opts = RunOptions {
-        tracks: TrackSource::Detect,
-        calibrate: truscal_pipeline::calibrate::CalibrateOptions {
-            accept_poor: true,
-            ..Default::default()
-        },
-        force: true,
-    };
-    run_calibration(session, out, &opts, &NoProgress).expect("calibrate");
-    let text = std::fs::read_to_string(out.join("calibration.json")).expect("calibration.json");
-    serde_json::from_str(&text).expect("json")
-}
-
-/// Every number under the parameter keys of two calibration.json documents, paired.
-fn parameters(a: &serde_json::Value, b: &serde_json::Value) -> Vec<(String, f64, f64)> {
-    fn walk(path: String, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<(String, f64, f64)>) {
-        match (a, b) {
-            (serde_json::Value::Number(x), serde_json::Value::Number(y)) => out.push((
-                path,
-                x.as_f64().unwrap_or(f64::NAN),
-                y.as_f64().unwrap_or(f64::NAN),
-            )),
-            (serde_json::Value::Array(x), serde_json::Value::Array(y)) => {
-                assert_eq!(x.len(), y.len(), "{path}");
-                for (i, (x, y)) in x.iter().zip(y).enumerate() {
-                    walk(format!("{path}[{i}]"), x, y, out);
-                }
-            }
-            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
-                for (k, v) in x {
-                    let w = y.get(k).unwrap_or_else(|| panic!("{path}.{k} missing"));
-                    walk(format!("{path}.{k}"), v, w, out);
-                }
-            }
-            _ => {}
-        }
-    }
-    let mut out = Vec::new();
-    for key in ["needle", "planes", "probe"] {
-        walk(key.to_string(), &a[key], &b[key], &mut out);
-    }
-    out
-}
-
 #[test]
 fn bag_round_trip_gives_the_same_session_and_calibration() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let session = simulate(tmp.path());
+    let session = import_common::simulate(tmp.path(), 10);
     let bag = tmp.path().join("session.mcap");
     make_bag(&session, &bag, &[]);
     let map = write_map(tmp.path(), "");
@@ -173,69 +105,9 @@ fn bag_round_trip_gives_the_same_session_and_calibration() {
         );
     }
 
-    let a = load_session(&session).expect("original");
-    let b = load_session(&imported).expect("imported");
-    assert_eq!(a.config, b.config, "session.toml");
-    assert_eq!(a.stages.len(), b.stages.len());
-    let (mut worst_mm, mut worst_rad, mut frames) = (0.0f64, 0.0f64, 0);
-    for (sa, sb) in a.stages.iter().zip(&b.stages) {
-        assert_eq!(sa.name, sb.name);
-        assert_eq!(sa.rows.len(), sb.rows.len(), "{}", sa.name);
-        for (ra, rb) in sa.rows.iter().zip(&sb.rows) {
-            assert_eq!(ra.frame, rb.frame, "{}", sa.name);
-            let ma = ra.motors.state();
-            let mb = rb.motors.state();
-            for (x, y) in [
-                (ma.needle_mm, mb.needle_mm),
-                (ma.probe_mm, mb.probe_mm),
-                (ma.probe_deg, mb.probe_deg),
-            ] {
-                assert!(
-                    (x - y).abs() <= 1e-9,
-                    "{} frame {}: motor {x} vs {y}",
-                    sa.name,
-                    ra.frame
-                );
-            }
-            for (pa, pb) in [
-                (ra.left.map(|p| p.0), rb.left.map(|p| p.0)),
-                (ra.right.map(|p| p.0), rb.right.map(|p| p.0)),
-            ] {
-                let (pa, pb) = (pa.expect("pose"), pb.expect("pose"));
-                worst_mm = worst_mm.max((pa.translation.vector - pb.translation.vector).norm());
-                worst_rad = worst_rad.max(pa.rotation.angle_to(&pb.rotation));
-            }
-            for plane in [truscal_geometry::Plane::S, truscal_geometry::Plane::T] {
-                match (ra.image(plane), rb.image(plane)) {
-                    (Some(ia), Some(ib)) => {
-                        let fa = load_frame(&sa.image_path(ia)).expect("frame");
-                        let fb = load_frame(&sb.image_path(ib)).expect("frame");
-                        assert_eq!(fa, fb, "{} frame {} {plane}: pixels differ", sa.name, ra.frame);
-                        frames += 1;
-                    }
-                    (None, None) => {}
-                    other => panic!("{} frame {} {plane}: {other:?}", sa.name, ra.frame),
-                }
-            }
-        }
-    }
-    eprintln!("poses within {worst_mm:.2e} mm and {worst_rad:.2e} rad; {frames} frames identical");
-    assert!(worst_mm <= 1e-6, "{worst_mm} mm");
-    assert!(worst_rad <= 1e-9, "{worst_rad} rad");
-    assert!(frames > 50);
+    import_common::same_sessions(&session, &imported);
 
-    let ca = calibrate(&session, &tmp.path().join("cal-a"));
-    let cb = calibrate(&imported, &tmp.path().join("cal-b"));
-    let p = parameters(&ca, &cb);
-    assert!(p.len() > 40);
-    let worst = p.iter().map(|(_, x, y)| (x - y).abs()).fold(0.0, f64::max);
-    eprintln!(
-        "calibration parameters ({} numbers) agree within {worst:.2e}",
-        p.len()
-    );
-    for (k, x, y) in &p {
-        assert!((x - y).abs() <= 1e-6, "{k}: {x} vs {y}");
-    }
+    import_common::same_calibration(&session, &imported, tmp.path());
 }
 
 /// The bad inputs of a real lab, each with its message; a clock offset between the image and
@@ -243,7 +115,7 @@ fn bag_round_trip_gives_the_same_session_and_calibration() {
 #[test]
 fn bad_bags_name_topic_time_and_what_to_do() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let session = simulate(tmp.path());
+    let session = import_common::simulate(tmp.path(), 10);
     let bag = tmp.path().join("small.mcap");
     make_bag(&session, &bag, &["--states", "4"]);
     let out = tmp.path().join("out");
@@ -357,7 +229,7 @@ fn bad_bags_name_topic_time_and_what_to_do() {
 #[test]
 fn fuzzed_bags_never_panic() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let session = simulate(tmp.path());
+    let session = import_common::simulate(tmp.path(), 10);
     let bag = tmp.path().join("tiny.mcap");
     make_bag(&session, &bag, &["--states", "2", "--crop", "40x32"]);
     let map = write_map(tmp.path(), "");

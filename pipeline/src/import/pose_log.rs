@@ -14,7 +14,9 @@ use std::path::Path;
 use super::error::ImportError;
 use super::recording::{check_stage_name, spans_from_marks, MotorSample, PoseSample, Recording};
 
-const LEFT: [&str; 7] = ["left_x", "left_y", "left_z", "left_qx", "left_qy", "left_qz", "left_qw"];
+const LEFT: [&str; 7] = [
+    "left_x", "left_y", "left_z", "left_qx", "left_qy", "left_qz", "left_qw",
+];
 const RIGHT: [&str; 7] = [
     "right_x", "right_y", "right_z", "right_qx", "right_qy", "right_qz", "right_qw",
 ];
