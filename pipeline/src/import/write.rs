@@ -1,6 +1,8 @@
 //! Writing the imported session: `session.toml`, one folder per stage with `poses.csv` and its
 //! frames (`S/0003.png`, cropped to the plane's `roi_px`), and `import.json`. Frames are written
-//! as the importer streams them, one at a time, so memory does not grow with the recording.
+//! as the importer streams them, one at a time, so memory does not grow with the recording; the
+//! `poses.csv` tables, `session.toml` and, last, `import.json` are written atomically after them,
+//! so a session with an `import.json` is complete.
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -204,8 +206,14 @@ impl SessionWriter {
             None => img,
         };
         let png = img.png()?;
+        // Frames are plain writes (no fsync each: that would bound the import at the disk's sync
+        // rate); the tables and import.json, written last and atomically, mark a complete session.
         for name in names {
-            self.out.write(name, &png).map_err(|e| e.to_string())?;
+            let path = self.out.path(name).map_err(|e| e.to_string())?;
+            if let Some(dir) = path.parent() {
+                std::fs::create_dir_all(dir).map_err(|e| format!("{}: cannot create folder: {e}", dir.display()))?;
+            }
+            std::fs::write(&path, &png).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
         }
         self.written += 1;
         Ok(())
