@@ -17,7 +17,13 @@ pub fn offset_by_motion(
     windows: &[(f64, f64)],
     (lo, hi): (f64, f64),
 ) -> Option<(f64, f64)> {
-    if times.len() < 3 || windows.is_empty() || change.len() != times.len() || !(hi >= lo) {
+    if times.len() < 3
+        || windows.is_empty()
+        || change.len() != times.len()
+        || hi.is_nan()
+        || lo.is_nan()
+        || hi < lo
+    {
         return None;
     }
     let mut dts: Vec<f64> = times

@@ -32,36 +32,24 @@ pub enum ImportError {
         message: String,
     },
     /// A topic the map names is not in the recording.
-    #[error("{}: topic {topic} ({role}) is not in the bag; it has: {available}. Name the right topic in MAP.toml ({key})",
-        path.display())]
+    #[error("{}: topic {topic} {detail}", path.display())]
     MissingTopic {
         /// The recording.
         path: PathBuf,
         /// The topic looked for.
         topic: String,
-        /// What it was for, e.g. `left flange pose`.
-        role: String,
-        /// The MAP.toml key that names it.
-        key: String,
-        /// The topics the recording has, with their types.
-        available: String,
+        /// What it was for, the topics the bag has, and the MAP.toml key to set.
+        detail: String,
     },
-    /// A topic whose message type (or encoding) the importer cannot read for its role.
-    #[error("{}: topic {topic}: message type {found:?} (encoding {encoding:?}) cannot be used as {role}; expected {expected}",
-        path.display())]
+    /// A topic whose message type (or encoding, or stored schema) does not fit its role.
+    #[error("{}: topic {topic}: {detail}", path.display())]
     UnknownMessageType {
         /// The recording.
         path: PathBuf,
         /// The topic.
         topic: String,
-        /// The schema name found.
-        found: String,
-        /// The message encoding found.
-        encoding: String,
-        /// What it was for.
-        role: String,
-        /// The types accepted.
-        expected: String,
+        /// The type and encoding found, the role, and the types accepted.
+        detail: String,
     },
     /// A message that does not decode (bad CDR, an image encoding that is not supported, ...).
     #[error("{}: topic {topic} at t = {time_s:.6} s: {message}", path.display())]

@@ -183,13 +183,17 @@ fn check_channel(path: &Path, ch: &mcap::Channel<'_>, roles: &[Role]) -> Result<
     };
     let mut found = None;
     for role in roles {
-        let unknown = |why: String| ImportError::UnknownMessageType {
+        let unknown = |why: String| {
+            ImportError::UnknownMessageType {
             path: path.to_path_buf(),
             topic: ch.topic.clone(),
-            found: name.to_string(),
-            encoding: ch.message_encoding.clone(),
-            role: role.describe(),
-            expected: format!("{} with CDR encoding{why}", role.types().join(" or ")),
+            detail: format!(
+                "message type {name:?} (encoding {:?}) cannot be used as {}; expected {} with CDR encoding{why}",
+                ch.message_encoding,
+                role.describe(),
+                role.types().join(" or ")
+            ),
+        }
         };
         let Some(ty) = role.types().iter().find(|t| **t == name) else {
             return Err(unknown(String::new()));
@@ -370,9 +374,11 @@ fn first_pass(
             return Err(ImportError::MissingTopic {
                 path: path.to_path_buf(),
                 topic: topic.clone(),
-                role: w.roles.iter().map(Role::describe).collect::<Vec<_>>().join(", "),
-                key: w.key.clone(),
-                available,
+                detail: format!(
+                    "({}) is not in the bag; it has: {available}. Name the right topic in MAP.toml ({})",
+                    w.roles.iter().map(Role::describe).collect::<Vec<_>>().join(", "),
+                    w.key
+                ),
             });
         }
     }

@@ -368,6 +368,7 @@ pub fn compressed_frame(img: &CompressedImage<'_>) -> Result<FrameImage, String>
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -93,8 +93,8 @@ pub struct Selected {
     pub notes: Vec<String>,
 }
 
-/// A closed time interval, s.
-type Span = (f64, f64);
+/// A closed time interval `(start, end)`, s.
+pub type Span = (f64, f64);
 
 /// Still intervals of a signal, and the longest stillness found (for messages).
 fn still_spans<T>(
@@ -225,7 +225,7 @@ fn describe_longest(name: &str, longest: Span) -> String {
 
 /// The windows (s, pose clock) in which both flanges and the motors stay still for
 /// `min_still_s` or more, and the longest stillness of the left, right and motor signals.
-pub fn still_windows(rec: &Recording, opts: &StationaryOptions) -> (Vec<(f64, f64)>, [(f64, f64); 3]) {
+pub fn still_windows(rec: &Recording, opts: &StationaryOptions) -> (Vec<Span>, [Span; 3]) {
     let (left, left_long) = pose_spans(&rec.left, opts);
     let (right, right_long) = pose_spans(&rec.right, opts);
     let mut windows = match (rec.left.is_empty(), rec.right.is_empty()) {

@@ -122,6 +122,7 @@ impl TfBuffer {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion, Vector3};

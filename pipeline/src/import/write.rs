@@ -211,7 +211,8 @@ impl SessionWriter {
         for name in names {
             let path = self.out.path(name).map_err(|e| e.to_string())?;
             if let Some(dir) = path.parent() {
-                std::fs::create_dir_all(dir).map_err(|e| format!("{}: cannot create folder: {e}", dir.display()))?;
+                std::fs::create_dir_all(dir)
+                    .map_err(|e| format!("{}: cannot create folder: {e}", dir.display()))?;
             }
             std::fs::write(&path, &png).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
         }
