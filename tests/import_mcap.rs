@@ -83,22 +83,22 @@ fn bag_round_trip_gives_the_same_session_and_calibration() {
     let summary = import(&bag, &map, &imported).expect("import");
     eprintln!(
         "imported {} states, {} frames written, {} left out in {:.2} s; clock {:.4} s ({})",
-        summary.stage_counts.values().sum::<usize>(),
+        summary.report.stage_counts.values().sum::<usize>(),
         summary.frames_written,
-        summary.left_out,
+        summary.report.left_out.count,
         t0.elapsed().as_secs_f64(),
-        summary.clock.applied_offset_s,
-        summary.clock.method
+        summary.report.clock.applied_offset_s,
+        summary.report.clock.method
     );
-    assert!(summary.truncated.is_none());
+    assert!(summary.report.source.truncated.is_none());
     assert_eq!(
-        summary.clock.applied_offset_s, 0.0,
+        summary.report.clock.applied_offset_s, 0.0,
         "2 ms / 20 ms latencies are no clock offset"
     );
-    let est = summary.clock.estimated_offset_s.expect("estimate");
+    let est = summary.report.clock.estimated_offset_s.expect("estimate");
     assert!((est - 0.018).abs() < 1e-3, "latency difference {est}");
     // every frame left out was streamed while moving or is a spare frame of a hold
-    for reason in summary.left_out_by_reason.keys() {
+    for reason in summary.report.left_out.by_reason.keys() {
         assert!(
             reason == "between states" || reason == "not the middle frame",
             "{reason}"
@@ -189,10 +189,10 @@ fn bad_bags_name_topic_time_and_what_to_do() {
         &["--states", "4", "--image-clock-offset-s", "3.0"],
     );
     let s = import(&late, &write_map(tmp.path(), ""), &out).expect("import with offset");
-    let est = s.clock.estimated_offset_s.expect("estimate");
+    let est = s.report.clock.estimated_offset_s.expect("estimate");
     assert!((est - 3.018).abs() < 1e-3, "estimated {est} s");
-    assert_eq!(s.clock.applied_offset_s, est);
-    assert_eq!(s.stage_counts, reference.stage_counts);
+    assert_eq!(s.report.clock.applied_offset_s, est);
+    assert_eq!(s.report.stage_counts, reference.report.stage_counts);
     // without the correction the frames miss the states: reported, not guessed
     let off = import(
         &late,
@@ -201,7 +201,10 @@ fn bad_bags_name_topic_time_and_what_to_do() {
     );
     match off {
         Ok(s) => {
-            assert!(s.stage_counts.values().sum::<usize>() < reference.stage_counts.values().sum::<usize>())
+            assert!(
+                s.report.stage_counts.values().sum::<usize>()
+                    < reference.report.stage_counts.values().sum::<usize>()
+            )
         }
         Err(e) => assert!(
             e.to_string().contains("never settle") || e.to_string().contains("frame"),
@@ -214,11 +217,11 @@ fn bad_bags_name_topic_time_and_what_to_do() {
     let cut = tmp.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).expect("write");
     let s = import(&cut, &write_map(tmp.path(), ""), &out).expect("truncated import keeps what was read");
-    let t = s.truncated.as_ref().expect("truncation reported");
+    let t = s.report.source.truncated.as_ref().expect("truncation reported");
     assert!(t.at_byte > 0 && t.at_byte <= bytes.len() as u64 * 3 / 5);
     assert!(t.last_time_s.is_some());
-    let all: usize = reference.stage_counts.values().sum();
-    let kept: usize = s.stage_counts.values().sum();
+    let all: usize = reference.report.stage_counts.values().sum();
+    let kept: usize = s.report.stage_counts.values().sum();
     assert!(kept > 0 && kept < all, "kept {kept} of {all}");
     let report = std::fs::read_to_string(out.join("import.json")).expect("import.json");
     assert!(report.contains("\"truncated\": {"), "{report}");

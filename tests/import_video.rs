@@ -197,11 +197,11 @@ fn video_round_trip_gives_the_same_session_and_calibration() {
         },
     )
     .expect("import");
-    let d = s.clock.applied_offset_s;
+    let d = s.report.clock.applied_offset_s;
     eprintln!(
         "video offset estimated {d:.3} s (true {VIDEO_START:.3} s), {} states, {} frames left out",
-        s.stage_counts.values().sum::<usize>(),
-        s.left_out
+        s.report.stage_counts.values().sum::<usize>(),
+        s.report.left_out.count
     );
     assert!(
         (d - VIDEO_START).abs() <= 0.5 / FPS,

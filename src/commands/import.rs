@@ -69,25 +69,27 @@ fn options(c: &Common) -> ImportOptions {
 }
 
 fn print_summary(s: &ImportSummary, elapsed_s: f64, frames_read: Option<usize>) {
-    for (stage, n) in &s.stage_counts {
+    for (stage, n) in &s.report.stage_counts {
         println!("  {stage}: {n} states");
     }
     println!(
         "clock: image offset {:.4} s applied ({})",
-        s.clock.applied_offset_s, s.clock.method
+        s.report.clock.applied_offset_s, s.report.clock.method
     );
-    if s.left_out > 0 {
+    if s.report.left_out.count > 0 {
         let why: Vec<String> = s
-            .left_out_by_reason
+            .report
+            .left_out
+            .by_reason
             .iter()
             .map(|(r, n)| format!("{n} {r}"))
             .collect();
-        println!("{} frames left out: {}", s.left_out, why.join("; "));
+        println!("{} frames left out: {}", s.report.left_out.count, why.join("; "));
     }
-    for n in &s.notes {
+    for n in &s.report.notes {
         println!("note: {n}");
     }
-    if let Some(t) = &s.truncated {
+    if let Some(t) = &s.report.source.truncated {
         eprintln!(
             "truscal: warning: the recording ends early at byte {}{}: {}; kept what was read before",
             t.at_byte,
@@ -124,7 +126,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
              (needs libopencv-dev, clang, libclang-dev)"
         ),
     };
-    let read = summary.frames_written + summary.left_out;
+    let read = summary.frames_written + summary.report.left_out.count;
     print_summary(&summary, t0.elapsed().as_secs_f64(), Some(read));
     Ok(ExitCode::SUCCESS)
 }

@@ -23,17 +23,6 @@ use crate::import::ImportError;
 /// Why an export failed.
 #[derive(Debug, Error)]
 pub enum ExportError {
-    /// A file could not be read or written.
-    #[error("{}: cannot {op}: {source}", path.display())]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What was attempted.
-        op: &'static str,
-        /// The operating system's error.
-        #[source]
-        source: std::io::Error,
-    },
     /// The calibration file is not a usable `calibration/1` document.
     #[error("{}{}: {message}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
     Calibration {
@@ -47,9 +36,9 @@ pub enum ExportError {
     /// The MAP.toml with the frame ids could not be read.
     #[error(transparent)]
     Map(#[from] ImportError),
-    /// Writing failed.
+    /// A file could not be read or written.
     #[error(transparent)]
-    Output(#[from] crate::error::PipelineError),
+    File(#[from] crate::error::PipelineError),
 }
 
 /// The formats `truscal export` writes.
@@ -83,6 +72,17 @@ impl Loaded {
             .map(|(k, p)| (k.as_str(), &p.image_to_flange, p.spacing_mm))
     }
 
+    /// `P_t(0)` as a translation (rows of a 4x4 matrix, mm; identity rotation).
+    pub fn tip_matrix(&self) -> [[f64; 4]; 4] {
+        let t = self.json.needle.tip_mm;
+        [
+            [1.0, 0.0, 0.0, t[0]],
+            [0.0, 1.0, 0.0, t[1]],
+            [0.0, 0.0, 1.0, t[2]],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    }
+
     /// RMS of a stage, mm, when the document has it.
     pub fn stage_rms_mm(&self, stage: &str) -> Option<f64> {
         self.json.stages.get(stage).map(|s| s.rms_mm)
@@ -91,11 +91,7 @@ impl Loaded {
 
 /// Reads and checks a `calibration.json`: format, rigid image-to-flange transforms.
 pub fn load(path: &Path) -> Result<Loaded, ExportError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ExportError::Io {
-        path: path.to_path_buf(),
-        op: "read",
-        source,
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|e| crate::error::PipelineError::io(path, "read", e))?;
     let json: CalibrationJson = serde_json::from_str(&text).map_err(|e| ExportError::Calibration {
         path: path.to_path_buf(),
         line: Some(e.line()),

@@ -38,13 +38,7 @@ pub fn coordinate_definitions(cal: &Loaded) -> String {
         }
         s += &transform(&format!("Image{plane}"), "Probe", &m, reg);
     }
-    let t = cal.json.needle.tip_mm;
-    let tip = [
-        [1.0, 0.0, 0.0, t[0]],
-        [0.0, 1.0, 0.0, t[1]],
-        [0.0, 0.0, 1.0, t[2]],
-        [0.0, 0.0, 0.0, 1.0],
-    ];
+    let tip = cal.tip_matrix();
     s += &transform("NeedleTip", "Needle", &tip, cal.stage_rms_mm("pivot"));
     s += "</CoordinateDefinitions>\n";
     s

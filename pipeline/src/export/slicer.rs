@@ -51,13 +51,7 @@ pub fn write(cal: &Loaded, out: &Path) -> Result<Vec<PathBuf>, ExportError> {
         );
         files.push(dir.write(&format!("ImageToFlange_{plane}.tfm"), text.as_bytes())?);
     }
-    let t = cal.json.needle.tip_mm;
-    let tip = [
-        [1.0, 0.0, 0.0, t[0]],
-        [0.0, 1.0, 0.0, t[1]],
-        [0.0, 0.0, 1.0, t[2]],
-        [0.0, 0.0, 0.0, 1.0],
-    ];
+    let tip = cal.tip_matrix();
     let text = tfm_text(
         &tip,
         "truscal: needle tip P_t(0) in the right flange R (to parent, RAS, mm)",

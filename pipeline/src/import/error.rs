@@ -10,17 +10,6 @@ use crate::error::PipelineError;
 /// Why a recording could not be imported.
 #[derive(Debug, Error)]
 pub enum ImportError {
-    /// A file could not be read or written.
-    #[error("{}: cannot {op}: {source}", path.display())]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What was attempted.
-        op: &'static str,
-        /// The operating system's error.
-        #[source]
-        source: std::io::Error,
-    },
     /// `MAP.toml` is not valid or has an unknown key or a bad value.
     #[error("{}{}: {message}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
     Map {
@@ -79,7 +68,7 @@ pub enum ImportError {
         /// What is wrong.
         message: String,
     },
-    /// Writing the session, or reading a CSV file of the map, failed.
+    /// A file could not be read or written, or a CSV file of the map is not valid.
     #[error(transparent)]
     Session(#[from] PipelineError),
     /// The PLUS sequence could not be read.
@@ -88,13 +77,9 @@ pub enum ImportError {
 }
 
 impl ImportError {
-    /// An [`ImportError::Io`].
+    /// A file that could not be read or written.
     pub(crate) fn io(path: &Path, op: &'static str, source: std::io::Error) -> Self {
-        ImportError::Io {
-            path: path.to_path_buf(),
-            op,
-            source,
-        }
+        ImportError::Session(PipelineError::io(path, op, source))
     }
 
     /// An [`ImportError::Content`].

@@ -31,7 +31,7 @@ use super::report::{ClockReport, SourceInfo, StreamUse, Truncation};
 use super::ros_msgs::{self, CompressedImage, Image, JointState, PoseStamped, StringMsg, TfMessage};
 use super::tf::TfBuffer;
 use super::write::{FrameImage, SessionWriter};
-use super::{finish_import, load_stage_csv, ImportOptions, ImportSummary};
+use super::{finish_import, load_stage_csv, ImportOptions, ImportSummary, Provenance};
 
 /// Largest record the reader accepts, bytes (guards allocations against corrupt lengths).
 const MAX_RECORD_BYTES: usize = 1 << 30;
@@ -575,21 +575,17 @@ pub fn import_mcap(bag: &Path, opts: &ImportOptions) -> Result<ImportSummary, Im
         ));
     }
     let source = SourceInfo {
-        kind: "mcap",
-        files: vec![bag.to_path_buf()],
-        bytes: std::fs::metadata(bag).map(|m| m.len()).unwrap_or(0),
         truncated: fp.truncated.clone(),
+        ..SourceInfo::of("mcap", &[bag])
     };
     let frame_ids = std::mem::take(&mut fp.frame_ids);
-    finish_import(
-        bag,
-        &map,
-        opts,
-        &fp.rec,
+    let provenance = Provenance {
         source,
-        fp.streams.clone(),
+        streams: fp.streams.clone(),
         clock,
         frame_ids,
-        |w| second_pass(bag, &map, w),
-    )
+    };
+    finish_import(bag, &map, opts, &fp.rec, provenance, |w| {
+        second_pass(bag, &map, w)
+    })
 }

@@ -33,7 +33,7 @@ use truscal_geometry::Plane;
 pub use error::ImportError;
 use map::{ImportMap, Selection, StationaryOptions};
 use recording::{check_stage_name, Recording, StageSpan};
-use report::{ClockReport, ImportReport, SourceInfo, StreamUse, Truncation};
+use report::{ClockReport, ImportReport, SourceInfo, StreamUse};
 use stationary::{select_every_frame, select_windows};
 use write::SessionWriter;
 
@@ -48,25 +48,29 @@ pub struct ImportOptions {
     pub force: bool,
 }
 
-/// What an import did, for the command's summary.
+/// What an import did: the session folder, the frames written and the report (`import.json`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImportSummary {
     /// The session folder written.
     pub session: PathBuf,
-    /// States per stage.
-    pub stage_counts: BTreeMap<String, usize>,
     /// Frames written.
     pub frames_written: usize,
-    /// Frames read but left out.
-    pub left_out: usize,
-    /// Left-out frames per reason.
-    pub left_out_by_reason: BTreeMap<String, usize>,
-    /// Where the recording ended early, if it did.
-    pub truncated: Option<Truncation>,
-    /// The clock offset found and applied.
+    /// The contents of `import.json`.
+    pub report: ImportReport,
+}
+
+/// Where a recording's data came from: the source, its streams, the clock offset and the
+/// images' frame ids, for `import.json`.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Provenance {
+    /// The recording.
+    pub source: SourceInfo,
+    /// The streams read.
+    pub streams: Vec<StreamUse>,
+    /// The clock offset.
     pub clock: ClockReport,
-    /// States dropped or written without images, and other remarks.
-    pub notes: Vec<String>,
+    /// Per plane, the images' frame id.
+    pub frame_ids: BTreeMap<Plane, String>,
 }
 
 /// Stage spans from `[stages] csv` (`start_s,end_s,stage`, `end_s` may be empty: to the next
@@ -119,16 +123,12 @@ pub(crate) fn load_stage_csv(map: &ImportMap, rec: &Recording) -> Result<Vec<Sta
 
 /// Selects the states of `rec`, writes the session (the importer's `put_frames` streams the
 /// kept frames into the writer) and `import.json`.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn finish_import(
     source_path: &Path,
     map: &ImportMap,
     opts: &ImportOptions,
     rec: &Recording,
-    source: SourceInfo,
-    streams: Vec<StreamUse>,
-    clock: ClockReport,
-    frame_ids: BTreeMap<Plane, String>,
+    provenance: Provenance,
     put_frames: impl FnOnce(&mut SessionWriter) -> Result<(), ImportError>,
 ) -> Result<ImportSummary, ImportError> {
     if rec.stages.is_empty() {
@@ -147,18 +147,20 @@ pub(crate) fn finish_import(
     };
     let mut writer = SessionWriter::new(&opts.out, opts.force, &sel, map)?;
     put_frames(&mut writer)?;
-    let mut report = ImportReport::new(source, opts.map.clone(), streams, clock, sel_opts, &sel);
-    report.image_frame_ids = frame_ids;
-    let summary = ImportSummary {
+    let mut report = ImportReport::new(
+        provenance.source,
+        opts.map.clone(),
+        provenance.streams,
+        provenance.clock,
+        sel_opts,
+        &sel,
+    );
+    report.image_frame_ids = provenance.frame_ids;
+    let frames_written = writer.planned();
+    let report = writer.finish(source_path, report)?;
+    Ok(ImportSummary {
         session: opts.out.clone(),
-        stage_counts: report.stage_counts.clone(),
-        frames_written: writer.planned(),
-        left_out: report.left_out.count,
-        left_out_by_reason: report.left_out.by_reason.clone(),
-        truncated: report.source.truncated.clone(),
-        clock: report.clock.clone(),
-        notes: report.notes.clone(),
-    };
-    writer.finish(source_path, report)?;
-    Ok(summary)
+        frames_written,
+        report,
+    })
 }

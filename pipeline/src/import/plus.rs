@@ -19,7 +19,7 @@ use super::map::{ImportMap, Selection};
 use super::recording::{FrameId, FrameStamp, MotorSample, PoseSample, Recording};
 use super::report::{ClockReport, SourceInfo, StreamUse};
 use super::write::FrameImage;
-use super::{finish_import, load_stage_csv, ImportOptions, ImportSummary};
+use super::{finish_import, load_stage_csv, ImportOptions, ImportSummary, Provenance};
 use crate::mha::{read_header, SequenceHeader, SequenceReader};
 
 fn pose(h: &SequenceHeader, i: usize, name: &str) -> Result<Option<nalgebra::Isometry3<f64>>, ImportError> {
@@ -140,37 +140,25 @@ pub fn import_plus(seq: &Path, opts: &ImportOptions) -> Result<ImportSummary, Im
             messages: h.frame_count,
         },
     ];
-    let source = SourceInfo {
-        kind: "plus",
-        files: vec![seq.to_path_buf()],
-        bytes: std::fs::metadata(seq).map(|m| m.len()).unwrap_or(0),
-        truncated: None,
-    };
-    let clock = ClockReport {
-        method: "PLUS frames carry their own tracked transforms (one clock)".into(),
-        estimated_offset_s: None,
-        applied_offset_s: 0.0,
-        per_stream_s: BTreeMap::new(),
-    };
-    finish_import(
-        seq,
-        &map,
-        opts,
-        &rec,
-        source,
+    let provenance = Provenance {
+        source: SourceInfo::of("plus", &[seq]),
         streams,
-        clock,
-        BTreeMap::new(),
-        |w| {
-            for (i, frame) in SequenceReader::open(seq)?.enumerate() {
-                let id = FrameId(i as u64);
-                let frame = frame?;
-                if w.wants(id) {
-                    w.put(id, &FrameImage::Gray8(frame))
-                        .map_err(|e| ImportError::content(seq, format!("frame {i}: {e}")))?;
-                }
+        clock: ClockReport::new(
+            "PLUS frames carry their own tracked transforms (one clock)",
+            None,
+            0.0,
+        ),
+        frame_ids: BTreeMap::new(),
+    };
+    finish_import(seq, &map, opts, &rec, provenance, |w| {
+        for (i, frame) in SequenceReader::open(seq)?.enumerate() {
+            let id = FrameId(i as u64);
+            let frame = frame?;
+            if w.wants(id) {
+                w.put(id, &FrameImage::Gray8(frame))
+                    .map_err(|e| ImportError::content(seq, format!("frame {i}: {e}")))?;
             }
-            Ok(())
-        },
-    )
+        }
+        Ok(())
+    })
 }

@@ -124,6 +124,33 @@ pub struct ImportReport {
     pub image_frame_ids: BTreeMap<Plane, String>,
 }
 
+impl SourceInfo {
+    /// A source of `kind` read from `files` (the first is the main file), read to its end.
+    pub fn of(kind: &'static str, files: &[&std::path::Path]) -> Self {
+        Self {
+            kind,
+            files: files.iter().map(|p| p.to_path_buf()).collect(),
+            bytes: files
+                .first()
+                .and_then(|p| std::fs::metadata(p).ok())
+                .map_or(0, |m| m.len()),
+            truncated: None,
+        }
+    }
+}
+
+impl ClockReport {
+    /// A clock found by `method`, with no per-stream inputs.
+    pub fn new(method: impl Into<String>, estimated_offset_s: Option<f64>, applied_offset_s: f64) -> Self {
+        Self {
+            method: method.into(),
+            estimated_offset_s,
+            applied_offset_s,
+            per_stream_s: BTreeMap::new(),
+        }
+    }
+}
+
 impl LeftOutReport {
     /// Counts and lists the left-out frames of a selection.
     pub fn of(sel: &Selected) -> Self {

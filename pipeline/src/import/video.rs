@@ -26,7 +26,7 @@ use super::recording::{FrameId, FrameStamp};
 use super::report::{ClockReport, SourceInfo, StreamUse};
 use super::stationary::still_windows;
 use super::write::FrameImage;
-use super::{finish_import, load_stage_csv, ImportOptions, ImportSummary};
+use super::{finish_import, load_stage_csv, ImportOptions, ImportSummary, Provenance};
 
 /// Grid step of the change signal, pixels.
 const CHANGE_STEP_PX: usize = 4;
@@ -221,47 +221,31 @@ pub fn import_video(video: &Path, poses: &Path, opts: &ImportOptions) -> Result<
             messages: rec.left.len(),
         },
     ];
-    let source = SourceInfo {
-        kind: "video",
-        files: vec![video.to_path_buf(), poses.to_path_buf()],
-        bytes: std::fs::metadata(video).map(|m| m.len()).unwrap_or(0),
-        truncated: None,
-    };
-    let clock = ClockReport {
-        method,
-        estimated_offset_s: estimate.map(|e| e.0),
-        applied_offset_s: applied,
-        per_stream_s: BTreeMap::new(),
-    };
-    finish_import(
-        video,
-        &map,
-        opts,
-        &rec,
-        source,
+    let provenance = Provenance {
+        source: SourceInfo::of("video", &[video, poses]),
         streams,
-        clock,
-        BTreeMap::new(),
-        |w| {
-            let mut cap = open(video)?;
-            let mut m = Mat::default();
-            let mut k = 0u64;
-            while cap.read(&mut m).map_err(|e| cv_err(video, e))? && !m.empty() {
-                let ids: Vec<FrameId> = planes
-                    .iter()
-                    .map(|p| FrameId(k * 2 + u64::from(*p == Plane::T)))
-                    .filter(|id| w.wants(*id))
-                    .collect();
-                if !ids.is_empty() {
-                    let g = FrameImage::Gray8(gray(video, &m)?);
-                    for id in ids {
-                        w.put(id, &g)
-                            .map_err(|e| ImportError::content(video, format!("frame {k}: {e}")))?;
-                    }
+        clock: ClockReport::new(method, estimate.map(|e| e.0), applied),
+        frame_ids: BTreeMap::new(),
+    };
+    finish_import(video, &map, opts, &rec, provenance, |w| {
+        let mut cap = open(video)?;
+        let mut m = Mat::default();
+        let mut k = 0u64;
+        while cap.read(&mut m).map_err(|e| cv_err(video, e))? && !m.empty() {
+            let ids: Vec<FrameId> = planes
+                .iter()
+                .map(|p| FrameId(k * 2 + u64::from(*p == Plane::T)))
+                .filter(|id| w.wants(*id))
+                .collect();
+            if !ids.is_empty() {
+                let g = FrameImage::Gray8(gray(video, &m)?);
+                for id in ids {
+                    w.put(id, &g)
+                        .map_err(|e| ImportError::content(video, format!("frame {k}: {e}")))?;
                 }
-                k += 1;
             }
-            Ok(())
-        },
-    )
+            k += 1;
+        }
+        Ok(())
+    })
 }

@@ -6,7 +6,7 @@
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use image::{GrayImage, ImageBuffer, Luma};
 use truscal_geometry::frames::isometry_to_ros;
@@ -220,9 +220,9 @@ impl SessionWriter {
         Ok(())
     }
 
-    /// Writes `poses.csv` of every stage, `session.toml` and `import.json`; returns the session
-    /// folder. Frames planned but never put are an error (the source ended early).
-    pub fn finish(self, source: &Path, mut report: ImportReport) -> Result<PathBuf, ImportError> {
+    /// Writes `poses.csv` of every stage, `session.toml` and `import.json` (the report with the
+    /// states as written, returned). Frames planned but never put are an error naming `source`.
+    pub fn finish(self, source: &Path, mut report: ImportReport) -> Result<ImportReport, ImportError> {
         if self.written < self.wanted.len() {
             return Err(ImportError::content(
                 source,
@@ -239,6 +239,6 @@ impl SessionWriter {
         self.out.write("session.toml", self.session_toml.as_bytes())?;
         report.states = self.states;
         self.out.write_json("import.json", &report)?;
-        Ok(self.out.dir().to_path_buf())
+        Ok(report)
     }
 }
