@@ -134,8 +134,8 @@ pub struct PlaneMap {
     pub spacing_mm: Option<[f64; 2]>,
     /// Convex array's fan apex `(u, v)` written to `session.toml` (pixels of the cropped plane).
     pub apex_px: Option<[f64; 2]>,
-    /// Frame id of the image plane for `truscal export --to ros2` (default: the images'
-    /// `header.frame_id`, else `trus_sagittal` / `trus_transverse`).
+    /// Frame id of the image plane for `truscal export --to ros2` (default `trus_sagittal` /
+    /// `trus_transverse`; an import records the images' `header.frame_id` in `import.json`).
     pub frame_id: Option<String>,
 }
 

@@ -312,9 +312,8 @@ fn first_pass(
                     let m: TfMessage = ros_msgs::decode(data).map_err(bad)?;
                     for tr in &m.transforms {
                         let t = tr.header.stamp.seconds().unwrap_or(log);
-                        // TF positions are metres; the unit option of the side that uses TF applies.
-                        let scale = map.position_scale_mm(map.left.tf_parent.is_some());
-                        let pose = tr.transform.isometry(scale).map_err(bad)?;
+                        // kept in the bag's unit; each side's chain is scaled to mm below
+                        let pose = tr.transform.isometry(1.0).map_err(bad)?;
                         tf.add(&tr.header.frame_id, &tr.child_frame_id, t, pose, *is_static);
                         if !is_static {
                             pose_lag.entry(ch.topic.clone()).or_default().push(log - t);
@@ -388,6 +387,14 @@ fn first_pass(
                 path: path.to_path_buf(),
                 message: format!("{side} flange: {e}; set {side}.tf_parent / {side}.tf_child in MAP.toml"),
             })?;
+            let scale = map.position_scale_mm(left);
+            let samples = samples
+                .into_iter()
+                .map(|mut p| {
+                    p.pose.translation.vector *= scale;
+                    p
+                })
+                .collect();
             if left {
                 rec.left = samples
             } else {
