@@ -33,6 +33,10 @@ enum Command {
     /// Robustness benchmark: simulate sessions of random appearance, detect and calibrate each,
     /// tabulate detection and calibration against the truth.
     BenchRobustness(commands::bench_robustness::Args),
+    /// A recording (ROS 2 bag, PLUS sequence, video + pose log) to a session folder.
+    Import(commands::import::Args),
+    /// A calibration.json to where the user works: ROS 2 launch file, 3D Slicer, PLUS, JSON.
+    Export(commands::export::Args),
 }
 
 fn run() -> anyhow::Result<ExitCode> {
@@ -45,6 +49,8 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Evaluate(args) => commands::evaluate::run(&args),
         Command::Plan(args) => commands::plan::run(&args),
         Command::BenchRobustness(args) => commands::bench_robustness::run(&args),
+        Command::Import(args) => commands::import::run(&args),
+        Command::Export(args) => commands::export::run(&args),
     }
 }
 
