@@ -48,8 +48,8 @@ use image::GrayImage;
 use rayon::prelude::*;
 
 pub use s_tip::{
-    detect_s_tip, s_tip_candidate, s_tip_candidates, s_tip_candidates_with_evidence, SScratch, STipCandidate,
-    STipEvidence, STipOptions,
+    detect_s_tip, s_tip_candidate, s_tip_candidates, s_tip_candidates_near, s_tip_candidates_with_evidence,
+    SScratch, STipCandidate, STipEvidence, STipOptions,
 };
 pub use t_spot::{
     detect_t_spots, spot_score, t_spot_candidates, t_spot_candidates_near, t_spot_candidates_with_evidence,

@@ -258,6 +258,26 @@ pub fn detect_s_tip(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratc
 
 /// Every candidate line's better reading (before the axis shift), in Hough order.
 fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch) -> Vec<Candidate> {
+    line_candidates_ending(frame, opts, scratch, None)
+}
+
+/// Where a second look expects the tip: the echo point (pixels) and how far from it, along a
+/// candidate line, the end is read (pixels).
+#[derive(Debug, Clone, Copy)]
+struct ExpectedEnd {
+    echo_px: (f64, f64),
+    radius_px: f64,
+}
+
+/// [`line_candidates`]; with `expected`, every reading of a line passing within its radius of
+/// the expected echo point has its end read there (the coarse end taken at the point's
+/// projection) instead of where the shaft's ridge stops.
+fn line_candidates_ending(
+    frame: &GrayImage,
+    opts: &STipOptions,
+    scratch: &mut SScratch,
+    expected: Option<ExpectedEnd>,
+) -> Vec<Candidate> {
     let (w, h) = (frame.width() as usize, frame.height() as usize);
     // A non-finite or absurd axis shift (more than any frame is wide) can only give
     // meaningless pixels: nothing is found.
@@ -357,7 +377,15 @@ fn line_candidates(frame: &GrayImage, opts: &STipOptions, scratch: &mut SScratch
             .enumerate()
             .filter_map(|(i, &pos)| {
                 let cols = if pos { &fwd } else { &rev };
-                read_line(cols, l, pos, opts, scratch).map(|r| (i, r))
+                let r = read_line(cols, l, pos, opts, scratch)?;
+                match expected {
+                    None => Some((i, r)),
+                    Some(e) => {
+                        let t = r.line.param(e.echo_px);
+                        let off = r.line.distance(e.echo_px);
+                        (off <= e.radius_px && t > r.t_first).then_some((i, Reading { t_end0: t, ..r }))
+                    }
+                }
             })
             .collect();
         readings.sort_by(|a, b| b.1.bound.total_cmp(&a.1.bound).then(a.0.cmp(&b.0)));
@@ -430,6 +458,42 @@ pub fn s_tip_candidates_with_evidence(
             evidence: c.evidence,
         })
         .collect()
+}
+
+/// A second look at a frame where a stage's model expects the tip's axis point at `center_px`
+/// (pixels): the candidate lines' ends read within `radius_px` of it (see
+/// [`s_tip_candidates_with_evidence`]; the echo's fall nearest the expected point, not the end
+/// of the brightest stretch: a tissue boundary running on from the tip, or a needle fading in
+/// steps, moves that end), the candidates whose axis point lies within `radius_px` of
+/// `center_px`, by decreasing score.
+pub fn s_tip_candidates_near(
+    frame: &GrayImage,
+    opts: &STipOptions,
+    scratch: &mut SScratch,
+    center_px: (f64, f64),
+    radius_px: f64,
+) -> Vec<STipCandidate> {
+    if !(radius_px > 0.0 && center_px.0.is_finite() && center_px.1.is_finite()) {
+        return Vec::new();
+    }
+    // the echo lies a radius above the axis point (toward the transducer); the reading's line
+    // passes within the radius of the echo point whatever its angle, with the offset added
+    let echo_px = (center_px.0, center_px.1 - opts.axis_offset_px);
+    let expected = ExpectedEnd {
+        echo_px,
+        radius_px: radius_px + opts.axis_offset_px.abs(),
+    };
+    let mut cands: Vec<STipCandidate> = line_candidates_ending(frame, opts, scratch, Some(expected))
+        .iter()
+        .map(|c| STipCandidate {
+            tip: axis_point(c, opts),
+            angle_deg: c.angle_deg,
+            evidence: c.evidence,
+        })
+        .filter(|c| (c.tip.u - center_px.0).hypot(c.tip.v - center_px.1) <= radius_px)
+        .collect();
+    cands.sort_by(|a, b| b.tip.score.total_cmp(&a.tip.score));
+    cands
 }
 
 /// The best-scoring candidate, or the topmost parallel line with a comparable score ending at

@@ -124,3 +124,46 @@ fn noise_only_is_not_found() {
     assert!(detect_s_tip(&f, &STipOptions::default(), &mut sc).is_none());
     assert!(detect_s_tip(&GrayImage::new(8, 8), &STipOptions::default(), &mut sc).is_none());
 }
+
+/// A tissue boundary running on from the tip along the needle's line (0.6 of its echo, no
+/// reverberation): the second look near the expected tip reads the echo's own fall there.
+#[test]
+fn second_look_reads_the_end_near_the_expected_tip() {
+    let mut sc = SScratch::default();
+    let opts = STipOptions {
+        axis_offset_px: 6.0,
+        display_range_db: 0.0,
+        ..Default::default()
+    };
+    for (i, &(tip, ang)) in [((200.3, 140.6), 4.0), ((170.0, 120.2), -6.0)].iter().enumerate() {
+        let f = render(tip, ang, 40.0, 20 + i as u64);
+        let (s, c) = ang.to_radians().sin_cos();
+        // the boundary: from the tip on to 150 px beyond it, on the echo's line
+        let f = GrayImage::from_fn(f.width(), f.height(), |x, y| {
+            let (du, dv) = (x as f64 - tip.0, y as f64 - tip.1);
+            let (along, across) = (du * c + dv * s, -du * s + dv * c);
+            let on = if (0.0..150.0).contains(&along) { 1.0 } else { 0.0 };
+            let add = 96.0 * on * (-across * across / (2.0 * 1.2 * 1.2)).exp();
+            image::Luma([(f64::from(f.get_pixel(x, y)[0]) + add).min(255.0) as u8])
+        });
+        let want = (tip.0 - 6.0 * s, tip.1 + 6.0 * c);
+        let whole = s_tip_candidate(&f, &opts, &mut sc).expect("a candidate");
+        let near = s_tip_candidates_near(&f, &opts, &mut sc, (want.0 + 4.0, want.1 - 1.0), 12.0);
+        let d = near.first().expect("found near the expected tip").tip;
+        eprintln!(
+            "case {i}: whole frame {:.1} px from the tip, second look {:.2} px",
+            (whole.u - want.0).hypot(whole.v - want.1),
+            (d.u - want.0).hypot(d.v - want.1)
+        );
+        assert!((d.u - want.0).hypot(d.v - want.1) < 1.5, "{d:?} vs {want:?}");
+        for c in &near {
+            assert!(
+                (c.tip.u - want.0 - 4.0).hypot(c.tip.v - want.1 + 1.0) <= 12.0,
+                "{c:?}"
+            );
+        }
+    }
+    // nothing expected where no line passes
+    let f = render((200.3, 140.6), 4.0, 40.0, 3);
+    assert!(s_tip_candidates_near(&f, &opts, &mut sc, (300.0, 40.0), 12.0).is_empty());
+}

@@ -302,24 +302,16 @@ mod tests {
         assert!(z(&other, 200.0) < 2.0, "{}", z(&other, 200.0));
         let bead = paint(&|t| if (8.0..=12.0).contains(&t) { 190.0 } else { 150.0 });
         assert_eq!(z(&bead, 200.0), 0.0);
-        // a strong crossing echo's comb (fixtures/sim T/clean_02.png, blurred, sampled along
-        // the beam from the spot's centre every pixel; the reverberations fade with depth and
-        // the spot's own tail fills the first trough): over the higher trough beside each bead
-        // it would be 2.1 and 1.8 noise levels of 10, under the needle comb's 2.2; over their
-        // mean 3.3 and 3.2
-        const CLEAN_02: [f32; 35] = [
-            190.7, 188.3, 180.3, 169.2, 157.6, 149.0, 146.5, 149.8, 156.2, 163.2, 167.7, 166.7, 160.7, 150.9,
-            139.2, 128.6, 122.5, 122.3, 126.7, 133.2, 138.8, 140.3, 137.0, 129.4, 118.6, 107.0, 98.0, 93.9,
-            94.3, 99.0, 105.4, 109.9, 110.3, 106.2, 97.9,
-        ];
-        let measured = paint(&|t| {
-            let i = t.floor().clamp(0.0, 33.0);
-            let f = (t - i).clamp(0.0, 1.0) as f32;
-            let i = i as usize;
-            CLEAN_02[i] * (1.0 - f) + CLEAN_02[i + 1] * f
+        // a comb that fades with depth over a tail that falls with depth: each bead is
+        // measured against the straight line between its troughs, so the modulation is the
+        // beads' own amplitude, A (fade(k s) + mean of fade((k -+ 1/2) s)), the least over
+        // k = 1, 2: here 30 (2/3 + (3/4 + 7/12) / 2) / 10 = 4.0 at k = 2 (5.0 at k = 1)
+        let sloped = paint(&|t| {
+            let fade = 1.0 - t / 60.0;
+            (180.0 - 1.5 * t + 30.0 * fade * (t * std::f64::consts::TAU / 10.0).cos()) as f32
         });
-        let zm = comb_modulation(&measured, (32.0, 20.0), (0.0, 1.0), 10.58, 190.7, 10.0);
-        assert!((zm - 3.2).abs() < 0.2, "{zm}");
+        let zs = z(&sloped, 200.0);
+        assert!((zs - 4.0).abs() < 1e-3, "{zs}");
         let fade = |t: f64| 0.7f64.powf(t / 10.0);
         // a smooth line fading the same way has no modulation
         assert_eq!(z(&paint(&|t| (160.0 * fade(t)) as f32), 200.0), 0.0);

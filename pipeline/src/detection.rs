@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 use rayon::prelude::*;
 use truscal_detect::stage_clock::MAX_STAGES;
 use truscal_detect::{
-    s_tip_candidates_with_evidence, t_spot_candidates_near, t_spot_candidates_with_evidence,
-    with_thread_scratch, SScratch, STipOptions, TScratch, TSpotOptions,
+    s_tip_candidates_near, s_tip_candidates_with_evidence, t_spot_candidates_near,
+    t_spot_candidates_with_evidence, with_thread_scratch, SScratch, STipOptions, TScratch, TSpotOptions,
 };
 use truscal_geometry::Plane;
 
@@ -353,25 +353,33 @@ fn detect_frame(
 /// search starts at 3).
 const NEAR_NOISE_LEVELS: f64 = 2.0;
 
-/// The candidates of `job`'s frame near `p` (pixels) within `gate` of the axis point (T: spots
-/// from lower local maxima, see [`truscal_detect::t_spot_candidates_near`]; S: none more than
-/// the whole frame's), the frame read again; none if it cannot be read.
+/// The candidates of `job`'s frame near `p` (pixels) within `gate` of the axis point, the frame
+/// read again (T: spots from lower local maxima, see [`truscal_detect::t_spot_candidates_near`];
+/// S: the candidate lines' ends read near `p`, see [`truscal_detect::s_tip_candidates_near`]);
+/// none if it cannot be read.
 fn search_near(job: &DetectJob, p: (f64, f64), gate: f64, opts: &DetectOptions) -> Vec<Candidate> {
-    if job.plane != Plane::T {
-        return Vec::new();
-    }
-    // the peak is the echo, a radius off the axis point
-    let radius = gate + opts.t.axis_offset_px.abs();
     with_frame(&job.path, |img| {
-        with_thread_scratch(|_, ts| {
-            t_spot_candidates_near(img, &opts.t, ts, p, radius, NEAR_NOISE_LEVELS)
+        with_thread_scratch(|ss, ts| match job.plane {
+            Plane::S => s_tip_candidates_near(img, &opts.s, ss, p, gate)
                 .iter()
                 .map(|c| Candidate {
-                    uv: (c.spot.u, c.spot.v),
-                    score: c.spot.score,
-                    contrast: c.evidence.z_contrast,
+                    uv: (c.tip.u, c.tip.v),
+                    score: c.tip.score,
+                    contrast: c.evidence.z_shaft,
                 })
-                .collect()
+                .collect(),
+            Plane::T => {
+                // the peak is the echo, a radius off the axis point
+                let radius = gate + opts.t.axis_offset_px.abs();
+                t_spot_candidates_near(img, &opts.t, ts, p, radius, NEAR_NOISE_LEVELS)
+                    .iter()
+                    .map(|c| Candidate {
+                        uv: (c.spot.u, c.spot.v),
+                        score: c.spot.score,
+                        contrast: c.evidence.z_contrast,
+                    })
+                    .collect()
+            }
         })
     })
     .unwrap_or_default()

@@ -24,7 +24,9 @@
 //! follow), giving the image-to-flange transforms; then the needle translation (the tip at
 //! `d_n = 0`), giving the needle's direction; then the probe's sweeps; then a calibration of
 //! what was chosen, whose predictions anchor the validation states' models and pick the point
-//! of states where several motors move (nearest candidate within the gate). Labelled folders
+//! of states where several motors move (nearest candidate within the gate). A probe sweep that
+//! nothing anchors takes its identity from the frames' evidence: trusted only if the detector
+//! takes at least half of its points by their own score. Labelled folders
 //! and sequences without poses keep each frame's own best candidate.
 //!
 //! A frame's own detection that the fitted model contradicts (no candidate within the gate) is
@@ -33,7 +35,8 @@
 //! over the local speckle ([`AssociationOptions::min_spot_contrast`],
 //! [`AssociationOptions::min_shaft_contrast`]) rather than by the frame-alone score, which asks
 //! for signs (a comet tail, entry from the border) a needle may lack; where no candidate is near,
-//! the frame is searched again around the prediction (T: from lower local maxima). A model is
+//! the frame is searched again around the prediction (T: from lower local maxima; S: the
+//! candidate lines' ends read near it). A model is
 //! only trusted when it explains enough frames ([`AssociationOptions::min_inliers`]); else the
 //! stage keeps its frames' own detections. Multi-spot T detection (wire phantoms) is left alone.
 
@@ -57,7 +60,7 @@ use kinematics::{At, Known};
 use models::{Angle, MotorCircle, MotorLine, TipInFlange, TipRegistration};
 use ransac::StageModel;
 pub use stage::Research;
-use stage::{decide, fit_stage, judged_alone, StageFrames};
+use stage::{decide, fit_stage, judged_alone, Identity, StageFrames};
 
 /// One candidate needle point of a frame: the axis point, pixels, the detector's score and the
 /// echo's contrast over its surroundings.
@@ -461,7 +464,14 @@ fn run_group(
                     })
                 };
                 let fitted = fit_stage::<TipRegistration>(sf, cands, input, &|_| true, opts);
-                decide(sf, fitted, "registration", opts, research, out)
+                decide(
+                    sf,
+                    fitted,
+                    ("registration", Identity::FromModel),
+                    opts,
+                    research,
+                    out,
+                )
             }
             None => judged_alone(sf, out, "no pivot tip (pivot stage missing or failed)"),
         },
@@ -469,7 +479,14 @@ fn run_group(
             let a = anchor(m);
             let accept = |l: &MotorLine| a.is_none_or(|(d, p)| l.predict(d).is_some_and(|q| near(q, p)));
             let fitted = fit_stage::<MotorLine>(sf, cands, |r| Some(m.value(r)), &accept, opts);
-            let mut r = decide(sf, fitted, "line", opts, research, out);
+            // tissue moves along the probe's translation as the needle does; not along the
+            // needle's own
+            let identity = if a.is_none() && m != Motor::Needle {
+                Identity::FromEvidence
+            } else {
+                Identity::FromModel
+            };
+            let mut r = decide(sf, fitted, ("line", identity), opts, research, out);
             if a.is_none() && r.model != "none" {
                 r.note = Some("not anchored: the kinematics known so far do not predict this stage".into());
             }
@@ -496,7 +513,12 @@ fn run_group(
             let (p, n) = (run(1.0), run(-1.0));
             let cost = |x: &stage::Fitted<MotorCircle>| x.found.as_ref().map_or(f64::INFINITY, |f| f.cost);
             let fitted = if cost(&p) <= cost(&n) { p } else { n };
-            let mut r = decide(sf, fitted, "circle", opts, research, out);
+            let identity = if a.is_none() {
+                Identity::FromEvidence
+            } else {
+                Identity::FromModel
+            };
+            let mut r = decide(sf, fitted, ("circle", identity), opts, research, out);
             if a.is_none() && r.model != "none" {
                 r.note = Some("not anchored: the kinematics known so far do not predict this stage".into());
             }

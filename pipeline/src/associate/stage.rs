@@ -242,12 +242,35 @@ fn apply(
     figures
 }
 
+/// Whether a stage's model carries the needle's identity, or only its motion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Identity {
+    /// The model is anchored where the kinematics put the needle, or only the needle moves
+    /// that way (the needle's own translation, a registration of the tip).
+    FromModel,
+    /// Every static reflector moves the same way (the probe moves, nothing anchors the
+    /// model): the needle's identity must come from the frames' own evidence.
+    FromEvidence,
+}
+
+/// How many of a model's picks (per observation: the candidate's index and distance) are
+/// candidates scoring the detector's own threshold `own_score`.
+fn own_detections<I>(picks: &[Option<(usize, f64)>], obs: &[Observation<I>], own_score: f64) -> usize {
+    picks
+        .iter()
+        .zip(obs)
+        .filter(|(p, o)| p.is_some_and(|(c, _)| o.candidates[c].score >= own_score))
+        .count()
+}
+
 /// Applies a fitted model's picks to the stage's frames, or keeps the frames' own detections
-/// where the model is not trusted (it explains too few frames); returns the stage's figures.
+/// where the model is not trusted (it explains too few frames, or, with
+/// [`Identity::FromEvidence`], fewer than half of the frames it explains hold a candidate the
+/// detector takes by its own threshold); returns the stage's figures.
 pub(crate) fn decide<M: StageModel>(
     sf: &StageFrames<'_>,
     fitted: Fitted<M>,
-    model: &'static str,
+    (model, identity): (&'static str, Identity),
     opts: &AssociationOptions,
     research: &Research<'_>,
     out: &mut Association,
@@ -264,6 +287,21 @@ pub(crate) fn decide<M: StageModel>(
             out,
             &format!("the best {model} explains {explained} frames, fewer than {need}: frames judged alone"),
         );
+    }
+    if identity == Identity::FromEvidence {
+        // a static reflector seen by a moving probe traces the same model: without an anchor,
+        // the track is the needle's only if the detector takes most of its points by itself
+        let own = own_detections(&found.picks, &obs, sf.own_score);
+        if 2 * own < explained {
+            return judged_alone(
+                sf,
+                out,
+                &format!(
+                    "not anchored, and the best {model} ({explained} frames) holds {own} \
+                     detections of the frames' own: static reflectors move so too; frames judged alone"
+                ),
+            );
+        }
     }
     let decisions: Decisions = at
         .iter()
@@ -308,4 +346,44 @@ pub(crate) fn by_kinematics(
         })
         .collect();
     apply(sf, decisions, ("kinematics", gate), opts, research, out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cand(score: f64) -> Candidate {
+        Candidate {
+            uv: (0.0, 0.0),
+            score,
+            contrast: 3.0,
+        }
+    }
+
+    /// A track counts the frames whose picked candidate the detector takes by itself, not
+    /// the frames that merely hold such a candidate.
+    #[test]
+    fn own_detections_count_the_picked_candidates() {
+        let obs = vec![
+            Observation {
+                input: 0.0,
+                candidates: vec![cand(0.9), cand(0.1)],
+            },
+            Observation {
+                input: 1.0,
+                candidates: vec![cand(0.9), cand(0.2)],
+            },
+            Observation {
+                input: 2.0,
+                candidates: vec![cand(0.6)],
+            },
+        ];
+        // a static reflector's track: the weak second candidates, and nothing in frame 3
+        let reflector = [Some((1, 0.5)), Some((1, 1.0)), None];
+        assert_eq!(own_detections(&reflector, &obs, 0.5), 0);
+        // the needle's: the frames' own detections
+        let needle = [Some((0, 0.5)), Some((0, 0.4)), Some((0, 2.0))];
+        assert_eq!(own_detections(&needle, &obs, 0.5), 3);
+        assert_eq!(own_detections(&needle, &obs, 0.7), 2);
+    }
 }
