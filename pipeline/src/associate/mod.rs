@@ -449,7 +449,7 @@ fn run_group(
         Some((0.0, known.predict(sf.plane, row, &at, opts.max_elevation_mm)?))
     };
     let near = |p: (f64, f64), q: (f64, f64)| (p.0 - q.0).hypot(p.1 - q.1) <= opts.anchor_px;
-    match fit {
+    let mut r = match fit {
         Fit::Registration => match known.tip_mm {
             Some(tip) => {
                 let input = |r: &PoseRow| {
@@ -525,5 +525,15 @@ fn run_group(
             r
         }
         Fit::Kinematics => stage::by_kinematics(sf, cands, known, opts, research, out),
+    };
+    // a sweep whose own model is not trusted, after the calibration of what was chosen (the
+    // validation states): that calibration still predicts every frame, which beats judging
+    // them alone
+    if r.model == "none" && known.probe.is_some() && fit != Fit::Kinematics {
+        let why = r.note.take().unwrap_or_default();
+        let mut k = stage::by_kinematics(sf, cands, known, opts, research, out);
+        k.note = Some(format!("{why}; by the calibration's prediction instead"));
+        return k;
     }
+    r
 }

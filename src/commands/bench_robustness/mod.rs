@@ -37,8 +37,8 @@ pub struct Args {
     /// new temporary folder for the tables (its path printed); sessions deleted after use.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Detect every frame on its own (no gap search near the sweep's or the robot kinematics'
-    /// prediction), to see what the association adds.
+    /// Detect every frame on its own (no association of the candidates over each stage with
+    /// the robot's kinematics), to see what the association adds.
     #[arg(long)]
     pub independent_frames: bool,
     /// Fraction (0-1) of frames given each hard case (no needle, decoys, low contrast, heavy
