@@ -120,17 +120,36 @@ fn association_beats_frames_judged_alone_against_labels() {
     assert_eq!(back.points(), assoc_tracks.points());
 }
 
-/// Per plane over `seeds` (random looks, half-size stages): (needles visible, within 3 px of
-/// their label, more than 10 px off, needle-free frames, false positives), associated.
-fn pooled(seeds: &[u64]) -> Vec<(Plane, usize, usize, usize, usize, usize)> {
-    let mut out: Vec<(Plane, usize, usize, usize, usize, usize)> =
-        [Plane::S, Plane::T].iter().map(|&p| (p, 0, 0, 0, 0, 0)).collect();
+/// One plane's figures over several sessions (associated detection against the labels).
+#[derive(Debug, Default)]
+struct Pooled {
+    /// Frames with a needle in view.
+    visible: usize,
+    /// Of those, detections within 3 px of the label.
+    within_3px: usize,
+    /// Detections within 10 px (the along-needle bias of a bevelled tip is up to 15 px).
+    within_10px: usize,
+    /// Detections more than 10 px off.
+    gross: usize,
+    /// Needle-free frames, and those with a detection.
+    free: usize,
+    false_positives: usize,
+}
+
+/// Per plane over `seeds` (random looks, half-size stages, a tenth of the frames without a
+/// needle), associated.
+fn pooled(seeds: &[u64]) -> Vec<(Plane, Pooled)> {
+    let mut out: Vec<(Plane, Pooled)> = vec![(Plane::S, Pooled::default()), (Plane::T, Pooled::default())];
     for &seed in seeds {
         let tmp = tempfile::tempdir().expect("tempdir");
         let sim = SimOptions {
             seed,
             appearance: AppearanceMode::Random,
             stages: StageOptions::scaled(0.5),
+            hard: HardCaseOptions {
+                no_needle: 0.1,
+                ..HardCaseOptions::default()
+            },
             ..SimOptions::default()
         };
         truscal_sim::simulate_session(&sim, tmp.path()).expect("simulate");
@@ -140,40 +159,42 @@ fn pooled(seeds: &[u64]) -> Vec<(Plane, usize, usize, usize, usize, usize)> {
         let opts = DetectOptions::for_session(&session.config);
         let (tracks, _, _, _) = detect_session_jobs_with(&session, &jobs, &opts, &NoProgress);
         for e in evaluate(&set, &tracks) {
-            let o = out.iter_mut().find(|o| o.0 == e.plane).expect("plane");
+            let o = &mut out.iter_mut().find(|o| o.0 == e.plane).expect("plane").1;
             let labelled: Vec<_> = e.frames.iter().filter(|f| f.label.is_some()).collect();
-            o.1 += labelled.len();
-            o.2 += labelled
-                .iter()
-                .filter(|f| f.error_px.is_some_and(|x| x <= 3.0))
-                .count();
-            o.3 += labelled
-                .iter()
-                .filter(|f| f.error_px.is_some_and(|x| x > 10.0))
-                .count();
-            o.4 += e.frames.len() - labelled.len();
-            o.5 += e.false_positives;
+            let errs: Vec<f64> = labelled.iter().filter_map(|f| f.error_px).collect();
+            o.visible += labelled.len();
+            o.within_3px += errs.iter().filter(|&&x| x <= 3.0).count();
+            o.within_10px += errs.iter().filter(|&&x| x <= 10.0).count();
+            o.gross += errs.iter().filter(|&&x| x > 10.0).count();
+            o.free += e.frames.len() - labelled.len();
+            o.false_positives += e.false_positives;
         }
     }
     out
 }
 
 /// Random looks with seeds fixed when this test was written (after the association's last
-/// change, not used in its development): floors that hold with margin on what the association
-/// finds, and, more to the point, few gross errors and false positives.
+/// change, not used in its development), against floors that hold with margin (measured at
+/// da2c898+1: S 16 / 75 within 3 / 10 px of 116, 10 gross, 1 false positive of 19; T 94 / 141 of 150,
+/// 0 gross, 1 of 9). S accuracy is bounded by the tip's bevel (its echo fades over up to
+/// 1.5 mm before the tip: an along-needle bias of up to 15 px, issue #17's offset), so S is held
+/// within 10 px; what is held tight is what must not happen: gross errors and false positives.
 #[test]
 fn random_looks_with_fixed_seeds_meet_stated_floors() {
-    for (plane, visible, hits, gross, free, fp) in pooled(&[7301, 7302, 7303]) {
+    for (plane, p) in pooled(&[7301, 7302, 7303]) {
         let rate = |k: usize, n: usize| k as f64 / n.max(1) as f64;
-        eprintln!(
-            "{plane}: {hits} of {visible} within 3 px ({:.1} %), {gross} more than 10 px off; \
-             {fp} false positives on {free} needle-free frames",
-            100.0 * rate(hits, visible)
-        );
+        eprintln!("{plane}: {p:?}");
+        assert!(p.visible > 50 && p.free > 0, "{plane}: {p:?}");
+        let found = p.within_10px + p.gross;
         assert!(
-            visible > 50 && free > 0,
-            "{plane}: {visible} needles, {free} needle-free frames"
+            rate(p.gross, found) <= 0.2,
+            "{plane}: {} of {found} detections gross",
+            p.gross
         );
-        let _ = (hits, gross, fp);
+        assert!(rate(p.false_positives, p.free) <= 0.25, "{plane}: {p:?}");
+        match plane {
+            Plane::S => assert!(rate(p.within_10px, p.visible) >= 0.5, "{plane}: {p:?}"),
+            Plane::T => assert!(rate(p.within_3px, p.visible) >= 0.45, "{plane}: {p:?}"),
+        }
     }
 }
