@@ -113,10 +113,13 @@ fn stats_print_throughput_shares_and_the_copy_floor() {
     // to 10 ms), and the frames are the fixture's 40 labelled images
     let (frames, secs, fps) = (
         number_before(" frames, needle found"),
-        number_before(" s, "),
+        number_before(" s ("),
         number_before(" frames/s"),
     );
     assert_eq!(frames, 40.0, "{text}");
+    // the association's time is part of the whole
+    let assoc = number_before(" s of it the association");
+    assert!(assoc <= secs, "{assoc} s of {secs} s in:\n{text}");
     let rate = frames / secs;
     assert!(
         (fps - rate).abs() <= rate * 0.005 / secs + 0.1,

@@ -141,6 +141,9 @@ pub struct DetectStats {
     pub contradicted: usize,
     /// Wall time of the whole run, seconds.
     pub wall_s: f64,
+    /// Wall time of the association over the stages (second looks at frames included),
+    /// seconds; part of `wall_s`.
+    pub associate_s: f64,
     /// Time spent reading and decoding frames, summed over workers, seconds.
     pub decode_s: f64,
     /// Time spent in the detectors, summed over workers, seconds (`s_plane` plus `t_plane`; the
@@ -462,7 +465,8 @@ pub fn detect_session_jobs_with(
         .count();
     warnings.extend(assoc.warnings.iter().cloned());
     let tracks = build_tracks(jobs, &outcomes, &assoc.picks, opts, &mut stats);
-    stats.wall_s += started.elapsed().as_secs_f64();
+    stats.associate_s = started.elapsed().as_secs_f64();
+    stats.wall_s += stats.associate_s;
     (tracks, warnings, stats, assoc)
 }
 
@@ -630,6 +634,7 @@ fn detect_candidates(
         reassigned: 0,
         contradicted: 0,
         wall_s: started.elapsed().as_secs_f64(),
+        associate_s: 0.0,
         decode_s: decode_ns.into_inner() as f64 * 1e-9,
         detect_s: s_plane.detect_s + t_plane.detect_s,
         s_plane,

@@ -394,8 +394,9 @@ pub fn detect_stats(st: &DetectStats) -> String {
     );
     let _ = write!(
         out,
-        "\n  {:.2} s, {:.1} frames/s\n  time: decode {:.0}%, detect S {:.0}%, detect T {:.0}%",
+        "\n  {:.2} s ({:.2} s of it the association), {:.1} frames/s\n  time: decode {:.0}%, detect S {:.0}%, detect T {:.0}%",
         st.wall_s,
+        st.associate_s,
         st.frames_per_s(),
         100.0 * st.decode_s / busy,
         100.0 * st.s_plane.detect_s / busy,

@@ -371,13 +371,18 @@ pub fn associate_session(
     let mut results: Vec<Option<StageAssociation>> = vec![None; groups.len()];
     let kinds = |k: StageKind| move |g: &(StageFrames<'_>, Fit)| g.0.stage.kind == k;
     // 1. probe-init: the registration, then the image-to-flange transforms
-    for (i, g) in groups
-        .iter()
-        .enumerate()
-        .filter(|(_, g)| kinds(StageKind::ProbeInit)(g))
-    {
-        results[i] = Some(run_group(&g.0, g.1, cands, &known, opts, research, &mut out));
-    }
+    let step = |pick: &dyn Fn(&(StageFrames<'_>, Fit)) -> bool, results: &[Option<StageAssociation>]| {
+        (0..groups.len())
+            .filter(|&i| results[i].is_none() && pick(&groups[i]))
+            .collect::<Vec<usize>>()
+    };
+    let ctx = StepContext {
+        cands,
+        opts,
+        research,
+    };
+    let at = step(&kinds(StageKind::ProbeInit), &results);
+    run_step(&at, &groups, &known, &ctx, &mut out, &mut results);
     if let Some(tip) = known.tip_mm {
         let tracks = picked_tracks(jobs, &out.picks);
         for plane in Plane::ALL {
@@ -387,13 +392,8 @@ pub fn associate_session(
         }
     }
     // 2. the needle translation, then the needle's direction
-    for (i, g) in groups
-        .iter()
-        .enumerate()
-        .filter(|(_, g)| kinds(StageKind::NeedleTranslation)(g))
-    {
-        results[i] = Some(run_group(&g.0, g.1, cands, &known, opts, research, &mut out));
-    }
+    let at = step(&kinds(StageKind::NeedleTranslation), &results);
+    run_step(&at, &groups, &known, &ctx, &mut out, &mut results);
     if let (Some(tip), Some(s)) = (known.tip_mm, known.planes.get(&Plane::S).copied()) {
         let tracks = picked_tracks(jobs, &out.picks);
         if let Ok((v_n, _)) = run_needle_translation(session, &tracks, &s, &tip, &cal, &mut Vec::new()) {
@@ -401,14 +401,14 @@ pub fn associate_session(
         }
     }
     // 3. the probe's sweeps
-    for (i, g) in groups.iter().enumerate() {
-        if matches!(
+    let sweep = |g: &(StageFrames<'_>, Fit)| {
+        matches!(
             g.0.stage.kind,
             StageKind::ProbeTranslation | StageKind::ProbeRotation
-        ) {
-            results[i] = Some(run_group(&g.0, g.1, cands, &known, opts, research, &mut out));
-        }
-    }
+        )
+    };
+    let at = step(&sweep, &results);
+    run_step(&at, &groups, &known, &ctx, &mut out, &mut results);
     // 4. a calibration of what was chosen: the validation states
     if let Ok(run) = calibrate_tracks(session, &picked_tracks(jobs, &out.picks), &cal) {
         let c = &run.calibration;
@@ -416,13 +416,52 @@ pub fn associate_session(
         known.planes = c.planes.clone();
         known.probe = Some(c.probe);
     }
-    for (i, g) in groups.iter().enumerate() {
-        if results[i].is_none() {
-            results[i] = Some(run_group(&g.0, g.1, cands, &known, opts, research, &mut out));
-        }
-    }
+    let at = step(&|_| true, &results);
+    run_step(&at, &groups, &known, &ctx, &mut out, &mut results);
     out.stages = results.into_iter().flatten().collect();
     out
+}
+
+/// What every stage of a step is associated with.
+struct StepContext<'a, 'r> {
+    cands: &'a [Option<Vec<Candidate>>],
+    opts: &'a AssociationOptions,
+    research: &'a Research<'r>,
+}
+
+/// Associates the groups `at` of one step, in parallel (within a step the known kinematics do
+/// not change, and each group picks only for its own frames), their picks, figures and
+/// warnings merged in group order: the same result as one after the other.
+fn run_step(
+    at: &[usize],
+    groups: &[(StageFrames<'_>, Fit)],
+    known: &Known,
+    ctx: &StepContext<'_, '_>,
+    out: &mut Association,
+    results: &mut [Option<StageAssociation>],
+) {
+    use rayon::prelude::*;
+    let runs: Vec<(usize, StageAssociation, Association)> = at
+        .par_iter()
+        .with_max_len(1)
+        .map(|&i| {
+            let mut own = Association {
+                picks: out.picks.clone(),
+                stages: Vec::new(),
+                warnings: Vec::new(),
+            };
+            let (sf, fit) = &groups[i];
+            let r = run_group(sf, *fit, ctx.cands, known, ctx.opts, ctx.research, &mut own);
+            (i, r, own)
+        })
+        .collect();
+    for (i, r, own) in runs {
+        for &(j, _) in &groups[i].0.jobs {
+            out.picks[j] = own.picks[j];
+        }
+        out.warnings.extend(own.warnings);
+        results[i] = Some(r);
+    }
 }
 
 /// Associates one stage's frames in one plane with its model (anchored where the kinematics

@@ -102,10 +102,17 @@ pub(crate) fn nearest<M: StageModel>(
 /// The MSAC cost of `model`: per frame with candidates, the squared distance of its nearest
 /// candidate, truncated at `gate^2`.
 fn cost<M: StageModel>(model: &M, obs: &[Observation<M::Input>], gate: f64) -> f64 {
+    cost_below(model, obs, gate, f64::INFINITY).unwrap_or(f64::INFINITY)
+}
+
+/// [`cost`] if it is below `bound`, else `None`, as soon as the partial sum reaches `bound`
+/// (the terms are not negative: the same sum, in the same order, where it is below).
+fn cost_below<M: StageModel>(model: &M, obs: &[Observation<M::Input>], gate: f64, bound: f64) -> Option<f64> {
     let g2 = gate * gate;
-    obs.iter()
-        .filter(|o| !o.candidates.is_empty())
-        .map(|o| match model.predict(o.input) {
+    // a sequential sum from -0 (as `Iterator::sum`)
+    let mut sum = -0.0;
+    for o in obs.iter().filter(|o| !o.candidates.is_empty()) {
+        sum += match model.predict(o.input) {
             Some(p) => o
                 .candidates
                 .iter()
@@ -115,8 +122,12 @@ fn cost<M: StageModel>(model: &M, obs: &[Observation<M::Input>], gate: f64) -> f
                 })
                 .fold(g2, f64::min),
             None => g2,
-        })
-        .sum()
+        };
+        if sum >= bound {
+            return None;
+        }
+    }
+    Some(sum)
 }
 
 /// The gate the data ask for: three robust standard deviations of the distances of the
@@ -193,8 +204,10 @@ pub(crate) fn search<M: StageModel>(
             .map(|&(i, j)| (obs[i].input, obs[i].candidates[j].uv))
             .collect();
         if let Some(model) = M::fit(&pairs).filter(|m| accept(m)) {
-            let c = cost(&model, obs, opts.gate_px);
-            if best.as_ref().is_none_or(|(b, _)| c < *b) {
+            let bound = best.as_ref().map_or(f64::INFINITY, |(b, _)| *b);
+            // only a model cheaper than the best so far counts: its cost is summed until it
+            // reaches the best's
+            if let Some(c) = cost_below(&model, obs, opts.gate_px, bound) {
                 *best = Some((c, model));
             }
         }
