@@ -28,6 +28,9 @@ enum Command {
     Detect(commands::detect::Args),
     /// Detection accuracy against labels: error in px and mm, found rate, false positives.
     Evaluate(commands::evaluate::Args),
+    /// Hand labels: a local page (127.0.0.1) to mark and correct the needle-axis point of
+    /// every frame, the detector's proposal pre-placed; saves labels.csv at every change.
+    Label(commands::label::Args),
     /// Planning aid: poses and spread each stage needs for a target accuracy, from simulation.
     Plan(commands::plan::Args),
     /// Robustness benchmark: simulate sessions of random appearance, detect and calibrate each,
@@ -47,6 +50,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Calibrate(args) => commands::calibrate::run(&args),
         Command::Detect(args) => commands::detect::run(&args),
         Command::Evaluate(args) => commands::evaluate::run(&args),
+        Command::Label(args) => commands::label::run(&args),
         Command::Plan(args) => commands::plan::run(&args),
         Command::BenchRobustness(args) => commands::bench_robustness::run(&args),
         Command::Import(args) => commands::import::run(&args),

@@ -92,9 +92,9 @@ fn process_ended(pid: u32) -> bool {
         && !Path::new(&format!("/proc/{pid}")).exists()
 }
 
-/// Removes the temporary files (see [`create_temp`]) left directly in `dir` by writers that
+/// Removes the temporary files of [`write_atomic`] left directly in `dir` by writers that
 /// were killed before they could rename them; files of running processes are kept.
-fn remove_stale_temps(dir: &Path) {
+pub fn remove_stale_temps(dir: &Path) {
     let Ok(entries) = fs::read_dir(dir) else { return };
     for entry in entries.flatten() {
         let name = entry.file_name();

@@ -18,6 +18,7 @@ pub mod evaluate;
 pub mod export;
 pub mod frame_io;
 pub mod import;
+pub mod label;
 pub mod mha;
 mod mha_orientation;
 pub mod overlay;

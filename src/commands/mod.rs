@@ -9,6 +9,7 @@ pub mod detect;
 pub mod evaluate;
 pub mod export;
 pub mod import;
+pub mod label;
 pub mod plan;
 pub mod progress;
 pub mod shared;
