@@ -46,7 +46,11 @@ fn marks_accepts_and_undoes_then_reloads_to_the_same_labels() {
     assert_eq!(frames[0]["rel"], "S/clean_00.png");
     assert_eq!(frames[1]["rel"], "S/clean_01.png");
     let proposal1 = frames[1]["proposal"]["uv"].clone();
-    assert!(proposal1.is_array(), "S/clean_01.png has a proposal: {}", frames[1]);
+    assert!(
+        proposal1.is_array(),
+        "S/clean_01.png has a proposal: {}",
+        frames[1]
+    );
 
     b.navigate(&server.url());
     b.settle();
@@ -59,9 +63,13 @@ fn marks_accepts_and_undoes_then_reloads_to_the_same_labels() {
     let scale = b.eval("truscal.view().scale").as_f64().expect("scale");
     let l = page_label(&mut b, 0);
     assert_eq!(l["kind"], "point", "{l}");
-    // a click lands within half a screen pixel (and the page rounds to 0.01 px)
+    // a click lands within half a screen pixel of the point aimed at (the mouse is at a whole
+    // CSS pixel; the page rounds to 0.01 px)
     let tol = 0.5 / scale + 0.006;
-    assert!((l["u"].as_f64().expect("u") - 400.25).abs() <= tol, "{l} (scale {scale})");
+    assert!(
+        (l["u"].as_f64().expect("u") - 400.25).abs() <= tol,
+        "{l} (scale {scale})"
+    );
     assert!((l["v"].as_f64().expect("v") - 300.5).abs() <= tol, "{l}");
 
     // zoom in with the wheel and correct the point: the mapping follows the zoom
@@ -73,7 +81,10 @@ fn marks_accepts_and_undoes_then_reloads_to_the_same_labels() {
     let ox = b.eval("truscal.view().ox").as_f64().expect("ox");
     b.drag((x, y), (x - 120.0, y - 40.0));
     let panned = b.eval("truscal.view().ox").as_f64().expect("ox");
-    assert!((panned - (ox - 120.0)).abs() < 1.0, "the drag pans: {ox} -> {panned}");
+    assert!(
+        (panned - (ox - 120.0)).abs() < 1.0,
+        "the drag pans: {ox} -> {panned}"
+    );
     b.settle();
     assert_eq!(page_label(&mut b, 0), l, "a drag is not a click");
     let (x, y) = b.screen_of(420.0, 320.0);
@@ -81,7 +92,10 @@ fn marks_accepts_and_undoes_then_reloads_to_the_same_labels() {
     b.settle();
     let l0 = page_label(&mut b, 0);
     let tol = 0.5 / zoomed + 0.006;
-    assert!((l0["u"].as_f64().expect("u") - 420.0).abs() <= tol, "{l0} (scale {zoomed})");
+    assert!(
+        (l0["u"].as_f64().expect("u") - 420.0).abs() <= tol,
+        "{l0} (scale {zoomed})"
+    );
     assert!((l0["v"].as_f64().expect("v") - 320.0).abs() <= tol, "{l0}");
 
     // skip on; accept frame 1's proposal with a key; frame 2: no needle
@@ -94,7 +108,20 @@ fn marks_accepts_and_undoes_then_reloads_to_the_same_labels() {
     b.key("x");
     b.settle();
     assert_eq!(b.eval("truscal.frame()"), 3);
-    // frame 3: a point, undone
+    // frame 3 (still zoomed and panned as frame 0 was: the key 0 fits it): a point, undone
+    b.key("0");
+    b.settle();
+    let fitted = b.eval("truscal.view()");
+    // the whole image in view again (the canvas may have changed height with the status line)
+    let fit_scale = fitted["scale"].as_f64().expect("scale");
+    assert!(
+        (fit_scale / scale - 1.0).abs() < 0.05,
+        "{fitted} (first fit: {scale})"
+    );
+    assert!(
+        fitted["ox"].as_f64() >= Some(0.0) && fitted["oy"].as_f64() >= Some(0.0),
+        "{fitted}"
+    );
     let (x, y) = b.screen_of(300.0, 200.0);
     b.click(x, y);
     b.settle();
@@ -104,17 +131,33 @@ fn marks_accepts_and_undoes_then_reloads_to_the_same_labels() {
     assert_eq!(page_label(&mut b, 3), Value::Null, "undo takes the point back");
 
     let expected = vec![
-        ["S/clean_00.png".to_string(), "S".into(), num(&l0["u"]), num(&l0["v"])],
-        ["S/clean_01.png".into(), "S".into(), num(&proposal1[0]), num(&proposal1[1])],
+        [
+            "S/clean_00.png".to_string(),
+            "S".into(),
+            num(&l0["u"]),
+            num(&l0["v"]),
+        ],
+        [
+            "S/clean_01.png".into(),
+            "S".into(),
+            num(&proposal1[0]),
+            num(&proposal1[1]),
+        ],
         ["S/clean_02.png".into(), "S".into(), String::new(), String::new()],
     ];
     assert_eq!(rows(&dir.join("labels.csv")), expected);
-    assert!(!dir.join("labels.csv.bak").exists(), "no file before the run: no backup");
+    assert!(
+        !dir.join("labels.csv.bak").exists(),
+        "no file before the run: no backup"
+    );
 
     // a reload shows the saved labels, at the frame it was on
     b.eval("window.before_reload = 1");
     b.call("Page.reload", serde_json::json!({}));
-    b.wait_for("!window.before_reload && window.truscal && truscal.ready", Duration::from_secs(20));
+    b.wait_for(
+        "!window.before_reload && window.truscal && truscal.ready",
+        Duration::from_secs(20),
+    );
     assert_eq!(b.eval("truscal.frame()"), 3);
     let labels = b.eval("truscal.labels()");
     let labels = labels.as_array().expect("labels");
@@ -123,7 +166,11 @@ fn marks_accepts_and_undoes_then_reloads_to_the_same_labels() {
     assert_eq!(labels[1]["v"], proposal1[1]);
     assert_eq!(labels[2]["kind"], "none");
     assert_eq!(labels.iter().filter(|l| !l.is_null()).count(), 3, "{labels:?}");
-    assert_eq!(rows(&dir.join("labels.csv")), expected, "a reload changes nothing");
+    assert_eq!(
+        rows(&dir.join("labels.csv")),
+        expected,
+        "a reload changes nothing"
+    );
 }
 
 /// Accepting every proposal of fixtures/sim with one key each, waiting for each frame to be

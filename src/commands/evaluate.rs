@@ -34,6 +34,11 @@ pub struct Args {
     /// Overlays written per plane, worst first.
     #[arg(long, default_value_t = 8)]
     pub worst: usize,
+    /// Compare two label passes instead of the detector with the labels: each labels.csv
+    /// against the file NAME beside it (a second pass, `truscal label --labels-out NAME`).
+    /// Prints the inter-observer error (px and mm) and writes passes.csv into --out.
+    #[arg(long, value_name = "NAME")]
+    pub compare_labels: Option<String>,
     #[command(flatten)]
     pub shared: SharedArgs,
 }
@@ -169,6 +174,9 @@ fn labelled_set(args: &Args) -> anyhow::Result<(Option<Session>, LabelledSet, Op
 
 /// Runs `truscal evaluate`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
+    if let Some(second) = &args.compare_labels {
+        return super::passes::run(args, second);
+    }
     let (session, set, assumed) = labelled_set(args)?;
     anyhow::ensure!(
         !set.jobs.is_empty(),

@@ -10,6 +10,7 @@ pub mod evaluate;
 pub mod export;
 pub mod import;
 pub mod label;
+pub mod passes;
 pub mod plan;
 pub mod progress;
 pub mod shared;

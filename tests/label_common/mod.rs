@@ -74,7 +74,11 @@ impl LabelServer {
                 panic!("truscal label printed no address; it printed:\n{stdout}")
             });
             if let Some(rest) = line.split("http://127.0.0.1:").nth(1) {
-                let port = rest.split('/').next().and_then(|p| p.parse().ok()).expect("a port");
+                let port = rest
+                    .split('/')
+                    .next()
+                    .and_then(|p| p.parse().ok())
+                    .expect("a port");
                 return Self { child, port, stdout };
             }
             stdout.push_str(&line);
@@ -114,57 +118,98 @@ impl Answer {
     }
 
     pub fn header(&self, name: &str) -> Option<&str> {
-        self.headers.iter().find(|(k, _)| k == name).map(|(_, v)| v.as_str())
+        self.headers
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.as_str())
     }
 }
 
 /// Sends `head` (request line and headers, without the final blank line) and `body` to
 /// 127.0.0.1:`port` as they are, with `Connection: close`, and reads the answer.
 pub fn raw(port: u16, head: &str, body: &[u8]) -> Answer {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(20))).expect("timeout");
+    try_raw(port, head, body).unwrap_or_else(|e| panic!("{head}: {e}"))
+}
+
+/// [`raw`], or why there was no answer (no server, a connection closed before the answer).
+pub fn try_raw(port: u16, head: &str, body: &[u8]) -> Result<Answer, String> {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).map_err(|e| format!("connect: {e}"))?;
+    s.set_read_timeout(Some(Duration::from_secs(20)))
+        .map_err(|e| e.to_string())?;
     let mut req = format!("{head}\r\nConnection: close\r\n");
     if !body.is_empty() {
         req.push_str(&format!("Content-Length: {}\r\n", body.len()));
     }
     req.push_str("\r\n");
-    s.write_all(req.as_bytes()).expect("send");
-    s.write_all(body).expect("send body");
+    s.write_all(req.as_bytes()).map_err(|e| format!("send: {e}"))?;
+    s.write_all(body).map_err(|e| format!("send: {e}"))?;
     let mut bytes = Vec::new();
-    s.read_to_end(&mut bytes).expect("read");
+    s.read_to_end(&mut bytes).map_err(|e| format!("read: {e}"))?;
     let split = bytes
         .windows(4)
         .position(|w| w == b"\r\n\r\n")
-        .expect("an HTTP answer");
+        .ok_or("no HTTP answer")?;
     let head = String::from_utf8_lossy(&bytes[..split]).into_owned();
     let mut lines = head.split("\r\n");
     let status = lines
         .next()
         .and_then(|l| l.split(' ').nth(1))
         .and_then(|c| c.parse().ok())
-        .expect("a status line");
-    let headers = lines
+        .ok_or("no status line")?;
+    let headers: Vec<(String, String)> = lines
         .filter_map(|l| l.split_once(':'))
         .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
         .collect();
-    Answer {
+    let mut body = bytes[split + 4..].to_vec();
+    let chunked = headers
+        .iter()
+        .any(|(k, v)| k == "transfer-encoding" && v.contains("chunked"));
+    if chunked {
+        body = dechunk(&body);
+    }
+    Ok(Answer {
         status,
         headers,
-        body: bytes[split + 4..].to_vec(),
+        body,
+    })
+}
+
+/// The body of a `Transfer-Encoding: chunked` answer (the server sends large bodies so).
+fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let eol = b.windows(2).position(|w| w == b"\r\n").expect("a chunk size");
+        let size = std::str::from_utf8(&b[..eol]).expect("a chunk size");
+        let size =
+            usize::from_str_radix(size.split(';').next().unwrap_or("").trim(), 16).expect("a chunk size");
+        if size == 0 {
+            return out;
+        }
+        out.extend_from_slice(&b[eol + 2..eol + 2 + size]);
+        b = &b[eol + 2 + size + 2..];
     }
 }
 
 /// `GET path` as the page would (Host 127.0.0.1:port).
 pub fn get(port: u16, path: &str) -> Answer {
-    raw(port, &format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}"), b"")
+    raw(
+        port,
+        &format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}"),
+        b"",
+    )
 }
 
 /// `POST path` of a JSON body with the page's own Origin.
 pub fn post(port: u16, path: &str, body: &Value) -> Answer {
+    try_post(port, path, body).unwrap_or_else(|e| panic!("POST {path}: {e}"))
+}
+
+/// [`post`], or why there was no answer.
+pub fn try_post(port: u16, path: &str, body: &Value) -> Result<Answer, String> {
     let head = format!(
         "POST {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nOrigin: http://127.0.0.1:{port}\r\nContent-Type: application/json"
     );
-    raw(port, &head, body.to_string().as_bytes())
+    try_raw(port, &head, body.to_string().as_bytes())
 }
 
 /// The server's state (`GET /api/state`).
@@ -278,7 +323,11 @@ impl Browser {
         };
         let target = b.send(None, "Target.createTarget", json!({"url": "about:blank"}));
         let id = target["targetId"].as_str().expect("a target").to_string();
-        let att = b.send(None, "Target.attachToTarget", json!({"targetId": id, "flatten": true}));
+        let att = b.send(
+            None,
+            "Target.attachToTarget",
+            json!({"targetId": id, "flatten": true}),
+        );
         b.session = att["sessionId"].as_str().expect("a session").to_string();
         b.call("Page.enable", json!({}));
         b.call("Runtime.enable", json!({}));
@@ -322,7 +371,11 @@ impl Browser {
             "Runtime.evaluate",
             json!({"expression": expr, "returnByValue": true, "awaitPromise": true}),
         );
-        assert!(r.get("exceptionDetails").is_none(), "{expr}: {}", r["exceptionDetails"]);
+        assert!(
+            r.get("exceptionDetails").is_none(),
+            "{expr}: {}",
+            r["exceptionDetails"]
+        );
         r["result"]["value"].clone()
     }
 
@@ -366,7 +419,12 @@ impl Browser {
         self.mouse("mousePressed", from.0, from.1, 1);
         for k in 1..=5 {
             let t = f64::from(k) / 5.0;
-            self.mouse("mouseMoved", from.0 + t * (to.0 - from.0), from.1 + t * (to.1 - from.1), 1);
+            self.mouse(
+                "mouseMoved",
+                from.0 + t * (to.0 - from.0),
+                from.1 + t * (to.1 - from.1),
+                1,
+            );
         }
         self.mouse("mouseReleased", to.0, to.1, 0);
     }
@@ -384,8 +442,13 @@ impl Browser {
         let c = key.chars().next().expect("a key");
         let (code, vk) = if c == ' ' {
             ("Space".to_string(), 32)
+        } else if c.is_ascii_digit() {
+            (format!("Digit{c}"), c as u32)
         } else {
-            (format!("Key{}", c.to_ascii_uppercase()), c.to_ascii_uppercase() as u32)
+            (
+                format!("Key{}", c.to_ascii_uppercase()),
+                c.to_ascii_uppercase() as u32,
+            )
         };
         let base = json!({"key": key, "code": code, "windowsVirtualKeyCode": vk});
         let mut down = base.clone();
@@ -397,10 +460,15 @@ impl Browser {
         self.call("Input.dispatchKeyEvent", up);
     }
 
-    /// The page point of image pixel (u, v) of the frame shown.
+    /// The page point nearest image pixel (u, v) of the frame shown, in whole CSS pixels as
+    /// a mouse gives them (Chromium drops the fraction of a dispatched mouse position): it
+    /// lies within half a CSS pixel of (u, v) on the screen, `0.5 / scale` image pixels.
     pub fn screen_of(&mut self, u: f64, v: f64) -> (f64, f64) {
         let p = self.eval(&format!("truscal.toScreen({u}, {v})"));
-        (p[0].as_f64().expect("x"), p[1].as_f64().expect("y"))
+        (
+            p[0].as_f64().expect("x").round(),
+            p[1].as_f64().expect("y").round(),
+        )
     }
 
     /// Waits until the page has drawn its frame and every change is answered.

@@ -210,7 +210,15 @@ pub fn passes_csv(planes: &[PassAgreement]) -> String {
         .from_writer(Vec::new());
     // Writing records to a Vec cannot fail.
     let _ = w.write_record([
-        "stage", "image", "plane", "outcome", "first_u", "first_v", "second_u", "second_v", "distance_px",
+        "stage",
+        "image",
+        "plane",
+        "outcome",
+        "first_u",
+        "first_v",
+        "second_u",
+        "second_v",
+        "distance_px",
         "distance_mm",
     ]);
     let num = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();

@@ -104,7 +104,10 @@ mod tests {
         assert_eq!(resolve_inside(&inner, "./S//a.png"), Ok(inner.join("S/a.png")));
         let refused = |rel: &str| resolve_inside(&inner, rel).expect_err(rel);
         assert!(matches!(refused("../secret.txt"), PathRefusal::ParentDir { .. }));
-        assert!(matches!(refused("S/../../secret.txt"), PathRefusal::ParentDir { .. }));
+        assert!(matches!(
+            refused("S/../../secret.txt"),
+            PathRefusal::ParentDir { .. }
+        ));
         assert!(matches!(refused("/etc/passwd"), PathRefusal::Absolute { .. }));
         assert!(matches!(refused("C:/x"), PathRefusal::Absolute { .. }));
         assert!(matches!(refused("S\\..\\x"), PathRefusal::Absolute { .. }));

@@ -208,7 +208,14 @@ struct Builder {
 
 impl Builder {
     /// The frame of `folder`'s image `key` in `plane` (added when new).
-    fn frame(&mut self, folder: &Folder, key: &str, plane: Plane, frame_id: Option<i64>, listed_at: (PathBuf, usize)) -> usize {
+    fn frame(
+        &mut self,
+        folder: &Folder,
+        key: &str,
+        plane: Plane,
+        frame_id: Option<i64>,
+        listed_at: (PathBuf, usize),
+    ) -> usize {
         let file = self.files.len() - 1;
         if let Some(&i) = self.index.get(&(file, key.to_string(), plane)) {
             return i;
@@ -238,7 +245,12 @@ impl Builder {
     }
 
     /// Adds `folder`'s labels file and frames.
-    fn folder(&mut self, folder: &Folder, opts: &LabelOptions, warnings: &mut Vec<Warning>) -> Result<(), PipelineError> {
+    fn folder(
+        &mut self,
+        folder: &Folder,
+        opts: &LabelOptions,
+        warnings: &mut Vec<Warning>,
+    ) -> Result<(), PipelineError> {
         let path = folder.dir.join(&opts.labels_file);
         // temporary files of an earlier `truscal label` killed mid-save
         remove_stale_temps(&folder.dir);
@@ -260,7 +272,10 @@ impl Builder {
         if opts.labels_file != LABELS_CSV {
             // the first pass's frames (not its labels): both passes label the same frames
             let first = folder.dir.join(LABELS_CSV);
-            for (key, plane, _, line) in read_rows(&first, &mut Vec::new())?.map(|(_, r)| r).unwrap_or_default() {
+            for (key, plane, _, line) in read_rows(&first, &mut Vec::new())?
+                .map(|(_, r)| r)
+                .unwrap_or_default()
+            {
                 self.frame(folder, &key, plane, None, (first.clone(), line));
             }
         }
@@ -360,14 +375,20 @@ impl LabelStore {
         for f in refused.iter().take(MAX_REFUSED_WARNINGS) {
             let why = f.refused.as_deref().unwrap_or_default();
             let (file, line) = &f.listed_at;
-            let message = format!("frame {}: {why}: cannot be shown or labelled (its row is kept)", f.rel);
+            let message = format!(
+                "frame {}: {why}: cannot be shown or labelled (its row is kept)",
+                f.rel
+            );
             warnings.push(Warning::new(file, (*line > 0).then_some(*line), message));
         }
         if refused.len() > MAX_REFUSED_WARNINGS {
             warnings.push(Warning::new(
                 &b.root,
                 None,
-                format!("{} more frames cannot be shown or labelled", refused.len() - MAX_REFUSED_WARNINGS),
+                format!(
+                    "{} more frames cannot be shown or labelled",
+                    refused.len() - MAX_REFUSED_WARNINGS
+                ),
             ));
         }
         let store = LabelStore {

@@ -9,7 +9,9 @@ use crate::config::ReadOptions;
 /// A 4x3 gray PNG at `path` (folders created).
 fn png(path: &Path) {
     fs::create_dir_all(path.parent().expect("parent")).expect("mkdir");
-    image::GrayImage::from_pixel(4, 3, image::Luma([90])).save(path).expect("png");
+    image::GrayImage::from_pixel(4, 3, image::Luma([90]))
+        .save(path)
+        .expect("png");
 }
 
 /// A folder of images: S/a.png, S/b.png, T/c.png, with labels.csv labelling T/c.png and S/b.png.
@@ -18,7 +20,11 @@ fn folder() -> tempfile::TempDir {
     for f in ["S/a.png", "S/b.png", "T/c.png"] {
         png(&tmp.path().join(f));
     }
-    fs::write(tmp.path().join("labels.csv"), "image,plane,u,v\nT/c.png,T,1.5,2.25\nS/b.png,S,,\n").expect("labels");
+    fs::write(
+        tmp.path().join("labels.csv"),
+        "image,plane,u,v\nT/c.png,T,1.5,2.25\nS/b.png,S,,\n",
+    )
+    .expect("labels");
     tmp
 }
 
@@ -65,8 +71,15 @@ fn changes_are_saved_at_once_with_a_backup_and_undone() {
     assert_eq!(fs::read_to_string(&bak).expect("backup"), original);
     s.set(0, LabelState::NoNeedle).expect("set");
     s.set(1, LabelState::Absent).expect("set");
-    assert_eq!(fs::read_to_string(&file).expect("read"), "image,plane,u,v\nT/c.png,T,,\nS/a.png,S,3.25,1\n");
-    assert_eq!(fs::read_to_string(&bak).expect("backup"), original, "the backup is the file before the run");
+    assert_eq!(
+        fs::read_to_string(&file).expect("read"),
+        "image,plane,u,v\nT/c.png,T,,\nS/a.png,S,3.25,1\n"
+    );
+    assert_eq!(
+        fs::read_to_string(&bak).expect("backup"),
+        original,
+        "the backup is the file before the run"
+    );
     assert_eq!(s.set(1, LabelState::Absent).expect("no change"), None);
     assert_eq!(s.history_len(), 3);
     assert_eq!(s.undo().expect("undo"), Some(1));
@@ -75,12 +88,21 @@ fn changes_are_saved_at_once_with_a_backup_and_undone() {
     assert_eq!(s.undo().expect("undo"), Some(2));
     assert_eq!(s.undo().expect("nothing left"), None);
     assert_eq!(fs::read_to_string(&file).expect("read"), original);
-    assert!(matches!(s.set(9, LabelState::NoNeedle), Err(LabelError::UnknownFrame { frame: 9, count: 3 })));
-    assert!(matches!(s.set(0, point(f64::NAN, 1.0)), Err(LabelError::BadPoint { .. })));
+    assert!(matches!(
+        s.set(9, LabelState::NoNeedle),
+        Err(LabelError::UnknownFrame { frame: 9, count: 3 })
+    ));
+    assert!(matches!(
+        s.set(0, point(f64::NAN, 1.0)),
+        Err(LabelError::BadPoint { .. })
+    ));
     // a new store on the saved file reads back what was saved
     s.set(2, point(0.5, 0.75)).expect("set");
     let again = open(tmp.path());
-    assert_eq!((0..3).map(|i| again.label(i)).collect::<Vec<_>>(), (0..3).map(|i| s.label(i)).collect::<Vec<_>>());
+    assert_eq!(
+        (0..3).map(|i| again.label(i)).collect::<Vec<_>>(),
+        (0..3).map(|i| s.label(i)).collect::<Vec<_>>()
+    );
 }
 
 /// A file changed by someone else since it was read is not overwritten, and the label stays.
@@ -95,24 +117,42 @@ fn a_file_changed_on_disk_is_not_overwritten() {
     assert!(err.to_string().contains("labels.csv: changed on disk"), "{err}");
     assert_eq!(s.label(2), LabelState::Absent);
     assert_eq!(s.history_len(), 0);
-    assert_eq!(fs::read_to_string(&file).expect("read"), "image,plane,u,v\nT/c.png,T,7,7\n");
+    assert_eq!(
+        fs::read_to_string(&file).expect("read"),
+        "image,plane,u,v\nT/c.png,T,7,7\n"
+    );
 }
 
 /// A labels file with other columns would lose them when rewritten: refused, naming the column.
 #[test]
 fn a_labels_file_with_other_columns_is_refused() {
     let tmp = folder();
-    fs::write(tmp.path().join("labels.csv"), "image,plane,u,v,note\nT/c.png,T,1,2,x\n").expect("write");
+    fs::write(
+        tmp.path().join("labels.csv"),
+        "image,plane,u,v,note\nT/c.png,T,1,2,x\n",
+    )
+    .expect("write");
     let err = LabelStore::open(tmp.path(), &LabelOptions::default()).expect_err("extra column");
     let msg = err.to_string();
-    assert!(msg.contains("labels.csv:1: unknown column note") || msg.contains("unknown column note"), "{msg}");
+    assert!(
+        msg.contains("labels.csv:1: unknown column note") || msg.contains("unknown column note"),
+        "{msg}"
+    );
     assert!(msg.contains("would drop it"), "{msg}");
 }
 
 #[test]
 fn labels_file_names_are_plain_csv_names() {
     assert!(check_labels_name("labels-b.csv").is_ok());
-    for bad in ["../x.csv", "a/b.csv", "x.txt", ".csv", ".hidden.csv", "poses.csv", "/abs.csv"] {
+    for bad in [
+        "../x.csv",
+        "a/b.csv",
+        "x.txt",
+        ".csv",
+        ".hidden.csv",
+        "poses.csv",
+        "/abs.csv",
+    ] {
         assert!(check_labels_name(bad).is_err(), "{bad}");
     }
 }
@@ -131,18 +171,29 @@ fn a_second_pass_goes_to_its_own_file_on_the_same_frames() {
     s.set(0, point(1.0, 2.0)).expect("set");
     s.set(1, point(2.0, 2.0)).expect("set");
     s.set(2, LabelState::NoNeedle).expect("set");
-    assert!(!tmp.path().join("labels-b.csv.bak").exists(), "no file before: no backup");
+    assert!(
+        !tmp.path().join("labels-b.csv.bak").exists(),
+        "no file before: no backup"
+    );
     assert_eq!(
         fs::read_to_string(tmp.path().join("labels.csv")).expect("read"),
         "image,plane,u,v\nT/c.png,T,1.5,2.25\nS/b.png,S,,\n"
     );
-    let (planes, warnings) = compare_passes(tmp.path(), "labels-b.csv", &ReadOptions::default()).expect("compare");
+    let (planes, warnings) =
+        compare_passes(tmp.path(), "labels-b.csv", &ReadOptions::default()).expect("compare");
     assert!(warnings.is_empty(), "{warnings:?}");
     let (sp, tp) = (&planes[0], &planes[1]);
-    assert_eq!((sp.plane, sp.both, sp.one_needle, sp.second_only), (Plane::S, 0, 1, 1));
+    assert_eq!(
+        (sp.plane, sp.both, sp.one_needle, sp.second_only),
+        (Plane::S, 0, 1, 1)
+    );
     assert_eq!((tp.plane, tp.both, tp.one_needle), (Plane::T, 1, 0));
     // T/c.png: (1.5, 2.25) against (1, 2)
-    assert!((tp.median_px - 0.5f64.hypot(0.25)).abs() < 1e-12, "{}", tp.median_px);
+    assert!(
+        (tp.median_px - 0.5f64.hypot(0.25)).abs() < 1e-12,
+        "{}",
+        tp.median_px
+    );
     assert_eq!(tp.mm_per_px, None, "no session.toml: no spacing");
     let csv = passes_csv(&planes);
     assert!(csv.starts_with("stage,image,plane,outcome,first_u"), "{csv}");
@@ -158,11 +209,23 @@ fn only_frames_inside_the_folder_are_served() {
     let tmp = folder();
     let s = open(tmp.path());
     let root = s.root().to_path_buf();
-    assert_eq!(s.frame_file("S/a.png").expect("a frame"), (2, root.join("S/a.png")));
+    assert_eq!(
+        s.frame_file("S/a.png").expect("a frame"),
+        (2, root.join("S/a.png"))
+    );
     assert_eq!(s.frame_file("./S//a.png").expect("a frame").0, 2);
-    assert!(matches!(s.frame_file("labels.csv"), Err(PathRefusal::NotAFrame { .. })));
-    assert!(matches!(s.frame_file("S/../labels.csv"), Err(PathRefusal::ParentDir { .. })));
-    assert!(matches!(s.frame_file("/etc/passwd"), Err(PathRefusal::Absolute { .. })));
+    assert!(matches!(
+        s.frame_file("labels.csv"),
+        Err(PathRefusal::NotAFrame { .. })
+    ));
+    assert!(matches!(
+        s.frame_file("S/../labels.csv"),
+        Err(PathRefusal::ParentDir { .. })
+    ));
+    assert!(matches!(
+        s.frame_file("/etc/passwd"),
+        Err(PathRefusal::Absolute { .. })
+    ));
 }
 
 /// A labels row whose image is a link out of the folder keeps its row, but its image is
@@ -177,10 +240,23 @@ fn a_frame_linked_out_of_the_folder_is_refused_but_its_row_kept() {
     fs::write(tmp.path().join("labels.csv"), "image,plane,u,v\nS/x.png,S,1,1\n").expect("labels");
     let (mut s, warnings) = LabelStore::open(tmp.path(), &LabelOptions::default()).expect("open");
     assert_eq!(rels(&s)[0], "S/x.png");
-    assert!(s.frames()[0].refused.as_deref().unwrap_or("").contains("outside the labelled folder"));
-    assert!(warnings.iter().any(|w| w.message.contains("S/x.png")), "{warnings:?}");
-    assert!(matches!(s.frame_file("S/x.png"), Err(PathRefusal::Outside { .. })));
-    assert!(matches!(s.set(0, LabelState::NoNeedle), Err(LabelError::Refused { .. })));
+    assert!(s.frames()[0]
+        .refused
+        .as_deref()
+        .unwrap_or("")
+        .contains("outside the labelled folder"));
+    assert!(
+        warnings.iter().any(|w| w.message.contains("S/x.png")),
+        "{warnings:?}"
+    );
+    assert!(matches!(
+        s.frame_file("S/x.png"),
+        Err(PathRefusal::Outside { .. })
+    ));
+    assert!(matches!(
+        s.set(0, LabelState::NoNeedle),
+        Err(LabelError::Refused { .. })
+    ));
     s.set(1, LabelState::NoNeedle).expect("another frame");
     let text = fs::read_to_string(tmp.path().join("labels.csv")).expect("read");
     assert!(text.contains("S/x.png,S,1,1\n"), "{text}");
@@ -224,7 +300,9 @@ left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,s_image,t_image\n";
     fs::create_dir_all(&dir).expect("mkdir");
     let mut poses = header.to_string();
     for frame in [4, 5] {
-        poses.push_str(&format!("{frame},0,0,0,0,0,0,1,0,0,0,0,0,0,1,S/{frame}.png,T/{frame}.png\n"));
+        poses.push_str(&format!(
+            "{frame},0,0,0,0,0,0,1,0,0,0,0,0,0,1,S/{frame}.png,T/{frame}.png\n"
+        ));
         png(&dir.join(format!("S/{frame}.png")));
         png(&dir.join(format!("T/{frame}.png")));
     }
@@ -234,7 +312,12 @@ left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,s_image,t_image\n";
     assert_eq!(s.input(), &LabelInput::Session);
     assert_eq!(
         rels(&s),
-        ["probe-init/S/4.png", "probe-init/T/4.png", "probe-init/S/5.png", "probe-init/T/5.png"]
+        [
+            "probe-init/S/4.png",
+            "probe-init/T/4.png",
+            "probe-init/S/5.png",
+            "probe-init/T/5.png"
+        ]
     );
     assert_eq!(s.frames()[3].frame_id, Some(5));
     assert_eq!(s.label(3), point(1.0, 2.0));
@@ -247,7 +330,10 @@ left_x,left_y,left_z,left_qx,left_qy,left_qz,left_qw,s_image,t_image\n";
     let (st, _) = LabelStore::open(&dir, &LabelOptions::default()).expect("stage");
     assert!(matches!(st.input(), LabelInput::Stage { stage, .. } if stage == "probe-init"));
     assert_eq!(rels(&st), ["S/4.png", "T/4.png", "S/5.png", "T/5.png"]);
-    assert!(matches!(st.frame_file("../session.toml"), Err(PathRefusal::ParentDir { .. })));
+    assert!(matches!(
+        st.frame_file("../session.toml"),
+        Err(PathRefusal::ParentDir { .. })
+    ));
     let err = LabelStore::open(&root.join("nope"), &LabelOptions::default()).expect_err("missing");
     assert!(err.to_string().ends_with("nope: no such folder"), "{err}");
     let empty = tempfile::tempdir().expect("tempdir");

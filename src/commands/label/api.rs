@@ -94,7 +94,9 @@ pub fn state(store: &LabelStore) -> Value {
     let opts = store.detect_options();
     let geometry = |plane: Plane| match plane {
         Plane::S => json!({"axis_offset_px": opts.s.axis_offset_px, "apex_px": null}),
-        Plane::T => json!({"axis_offset_px": opts.t.axis_offset_px, "apex_px": opts.t.apex_px.map(|(u, v)| [u, v])}),
+        Plane::T => {
+            json!({"axis_offset_px": opts.t.axis_offset_px, "apex_px": opts.t.apex_px.map(|(u, v)| [u, v])})
+        }
     };
     json!({
         "frames": frames,
@@ -130,7 +132,10 @@ pub fn apply(store: &mut LabelStore, c: &Change) -> Result<Option<Value>, LabelE
         Change::Clear { frame } => (frame, LabelState::Absent),
         Change::Proposal { frame } => {
             let count = store.frames().len();
-            let f = store.frames().get(frame).ok_or(LabelError::UnknownFrame { frame, count })?;
+            let f = store
+                .frames()
+                .get(frame)
+                .ok_or(LabelError::UnknownFrame { frame, count })?;
             match f.proposal {
                 Some(p) => (frame, LabelState::of_row(p.uv)),
                 None => return Ok(None),

@@ -58,13 +58,20 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     let frames = store.frames();
     let count = |p: Plane| frames.iter().filter(|f| f.plane == p).count();
-    let labelled = (0..frames.len()).filter(|&i| store.label(i) != LabelState::Absent).count();
+    let labelled = (0..frames.len())
+        .filter(|&i| store.label(i) != LabelState::Absent)
+        .count();
     println!(
         "{} frames (S {}, T {}), {labelled} labelled in {}; the detector proposes a point in {} of {}",
         frames.len(),
         count(Plane::S),
         count(Plane::T),
-        store.files().iter().map(|f| f.name.as_str()).collect::<Vec<_>>().join(", "),
+        store
+            .files()
+            .iter()
+            .map(|f| f.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", "),
         stats.found,
         stats.frames,
     );

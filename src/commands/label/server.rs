@@ -129,7 +129,10 @@ impl App {
     /// Answers one request (see the module docs for what is refused).
     pub fn route(&mut self, req: &Request<'_>) -> Reply {
         if !self.host_ok(req.host) {
-            return Reply::refuse(403, format!("refused: Host {:?} is not this server", req.host.unwrap_or("")));
+            return Reply::refuse(
+                403,
+                format!("refused: Host {:?} is not this server", req.host.unwrap_or("")),
+            );
         }
         let path = req.url.split(['?', '#']).next().unwrap_or("");
         match req.method {
@@ -171,15 +174,20 @@ impl App {
         if req.origin != Some(own.as_str()) {
             return Reply::refuse(
                 403,
-                format!("refused: a POST from {:?}, not from this page ({own})", req.origin.unwrap_or("no origin")),
+                format!(
+                    "refused: a POST from {:?}, not from this page ({own})",
+                    req.origin.unwrap_or("no origin")
+                ),
             );
         }
         if req.fetch_site.is_some_and(|s| s != "same-origin") {
             return Reply::refuse(403, "refused: a cross-site POST");
         }
-        let json = req
-            .content_type
-            .is_some_and(|t| t.split(';').next().is_some_and(|m| m.trim().eq_ignore_ascii_case("application/json")));
+        let json = req.content_type.is_some_and(|t| {
+            t.split(';')
+                .next()
+                .is_some_and(|m| m.trim().eq_ignore_ascii_case("application/json"))
+        });
         if !json {
             return Reply::refuse(415, "refused: the body must be application/json");
         }
@@ -191,7 +199,10 @@ impl App {
                 Ok(change) => api::apply(&mut self.store, &change),
                 Err(e) => return Reply::refuse(400, format!("not a label change: {e}")),
             },
-            "/api/undo" => self.store.undo().map(|frame| frame.map(|f| api::change(&self.store, f))),
+            "/api/undo" => self
+                .store
+                .undo()
+                .map(|frame| frame.map(|f| api::change(&self.store, f))),
             _ => return Reply::refuse(404, format!("no such API: {path}")),
         };
         match result {
@@ -219,7 +230,10 @@ pub fn serve(http: &tiny_http::Server, app: &mut App) {
         let method = rq.method().as_str().to_string();
         let mut body = Vec::new();
         if method == "POST" {
-            let _ = rq.as_reader().take(MAX_BODY_BYTES as u64 + 1).read_to_end(&mut body);
+            let _ = rq
+                .as_reader()
+                .take(MAX_BODY_BYTES as u64 + 1)
+                .read_to_end(&mut body);
         }
         let reply = {
             let req = Request {
