@@ -85,6 +85,7 @@ fn documented_examples_parse() {
         "tracks.csv",
         "calibration.json",
         "frames.csv",
+        "passes.csv",
         "summary.csv",
         "assumptions.json",
     ] {
@@ -132,7 +133,7 @@ fn documented_examples_parse() {
                 let json: Value = serde_json::from_str(body).expect("the example is JSON");
                 assert!(json["session_toml"].is_null() && json["assumed"].is_object());
             }
-            "frames.csv" | "summary.csv" => {
+            "frames.csv" | "summary.csv" | "passes.csv" => {
                 // written, not read: their headers are checked against the writers below
                 let rows: Vec<usize> = body.lines().map(|l| l.split(',').count()).collect();
                 assert!(rows.iter().all(|&n| n == rows[0]), "{words:?}: ragged rows");
@@ -196,11 +197,15 @@ fn calibrate_output_matches_the_schema_and_the_documented_headers() {
     );
 }
 
-/// evaluate's frames.csv header is the documented one.
+/// evaluate's frames.csv and passes.csv headers are the documented ones.
 #[test]
 fn frames_csv_has_the_documented_header() {
     assert_eq!(
         frames_csv(&[]).lines().next(),
         example("frames.csv", None).lines().next()
+    );
+    assert_eq!(
+        truscal_pipeline::label::compare::passes_csv(&[]).lines().next(),
+        example("passes.csv", None).lines().next()
     );
 }

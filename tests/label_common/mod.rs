@@ -71,6 +71,7 @@ impl LabelServer {
             let left = deadline.saturating_duration_since(Instant::now());
             let line = rx.recv_timeout(left).unwrap_or_else(|_| {
                 let _ = child.kill();
+                let _ = child.wait();
                 panic!("truscal label printed no address; it printed:\n{stdout}")
             });
             if let Some(rest) = line.split("http://127.0.0.1:").nth(1) {

@@ -82,7 +82,7 @@ pub fn compare_passes(
             dir,
             &LabelOptions {
                 labels_file: name.into(),
-                read: read.clone(),
+                read: *read,
             },
         )
     };

@@ -168,9 +168,12 @@ fn scan_images(dir: &Path) -> Vec<(Plane, String)> {
 /// A labels row: image key, plane, label, line.
 type Row = (String, Plane, LabelState, usize);
 
+/// A labels file's bytes and its rows.
+type FileRows = (Vec<u8>, Vec<Row>);
+
 /// The rows of a labels file; `None` when there is no file.
 /// A file with columns besides `image,plane,u,v` is refused: rewriting it would drop them.
-fn read_rows(path: &Path, warnings: &mut Vec<Warning>) -> Result<Option<(Vec<u8>, Vec<Row>)>, PipelineError> {
+fn read_rows(path: &Path, warnings: &mut Vec<Warning>) -> Result<Option<FileRows>, PipelineError> {
     let bytes = match fs::read(path) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
