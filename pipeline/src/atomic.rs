@@ -196,6 +196,17 @@ impl OutputDir {
     /// Temporary files left by an earlier writer that was killed (its process has ended) are
     /// removed first, so they neither linger nor make the folder count as non-empty.
     pub fn prepare(dir: &Path, force: bool) -> Result<Self, PipelineError> {
+        Self::prepare_with(dir, force, false)
+    }
+
+    /// [`OutputDir::prepare`] for an import's session folder: with `force`, a session that an
+    /// earlier import wrote (it holds `import.json`) is replaced too; any other session is
+    /// still refused.
+    pub fn prepare_import(dir: &Path, force: bool) -> Result<Self, PipelineError> {
+        Self::prepare_with(dir, force, true)
+    }
+
+    fn prepare_with(dir: &Path, force: bool, imported_session: bool) -> Result<Self, PipelineError> {
         let refuse = |message: &str| PipelineError::Output {
             path: dir.to_path_buf(),
             message: message.into(),
@@ -213,7 +224,8 @@ impl OutputDir {
                             "output folder exists and is not empty (--force replaces it)",
                         ));
                     }
-                    if dir.join("session.toml").exists() {
+                    let earlier_import = imported_session && dir.join("import.json").is_file();
+                    if dir.join("session.toml").exists() && !earlier_import {
                         return Err(refuse(
                             "holds a session.toml: a session, not an output folder (--force would replace it)",
                         ));
@@ -510,6 +522,9 @@ mod tests {
         let tmp = tempfile::tempdir().expect("tempdir");
         fs::write(tmp.path().join("session.toml"), b"format = \"session/1\"\n").expect("write");
         let err = OutputDir::prepare(tmp.path(), true).expect_err("a session");
+        // nor by an import, unless an import wrote it
+        let again = OutputDir::prepare_import(tmp.path(), true).expect_err("a session");
+        assert_eq!(again.to_string(), err.to_string());
         assert_eq!(
             err.to_string(),
             format!(
@@ -517,6 +532,9 @@ mod tests {
                 tmp.path().display()
             )
         );
+        fs::write(tmp.path().join("import.json"), b"{}").expect("write");
+        assert!(OutputDir::prepare(tmp.path(), true).is_err());
+        OutputDir::prepare_import(tmp.path(), true).expect("an earlier import's output");
     }
 
     /// Folders a run created are removed again when they stay empty (a failed run); a folder

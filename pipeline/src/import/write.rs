@@ -102,7 +102,7 @@ fn pose_cols(p: Option<&nalgebra::Isometry3<f64>>) -> String {
 impl SessionWriter {
     /// Prepares `out` (refused when not empty unless `force`) and plans the files of `sel`.
     pub fn new(out: &Path, force: bool, sel: &Selected, map: &ImportMap) -> Result<Self, ImportError> {
-        let out = OutputDir::prepare(out, force)?;
+        let out = OutputDir::prepare_import(out, force)?;
         let mut wanted: BTreeMap<FrameId, (Plane, Vec<String>)> = BTreeMap::new();
         let mut poses: BTreeMap<String, String> = BTreeMap::new();
         let mut next: BTreeMap<String, usize> = BTreeMap::new();
