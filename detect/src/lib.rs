@@ -26,6 +26,7 @@
 pub mod filters;
 pub mod frame;
 pub mod hough;
+pub mod imaging_region;
 pub mod integral;
 #[cfg(feature = "opencv")]
 pub mod opencv_ref;
@@ -47,6 +48,9 @@ mod test_rng;
 use image::GrayImage;
 use rayon::prelude::*;
 
+pub use imaging_region::{
+    estimate_imaging_region, ImagingRegion, RegionAccumulator, RegionOptions, RegionShape,
+};
 pub use s_tip::{
     detect_s_tip, s_tip_candidate, s_tip_candidates, s_tip_candidates_near, s_tip_candidates_with_evidence,
     SScratch, STipCandidate, STipEvidence, STipOptions,
