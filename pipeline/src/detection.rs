@@ -19,6 +19,7 @@ use crate::associate::{
 };
 use crate::error::{PipelineError, Warning};
 use crate::frame_io::{load_frame_with, FrameBuffers};
+use crate::region::{mask_candidates, PlaneRegions, RegionMaskOptions, RegionReport};
 use crate::session::{Session, SessionConfig};
 use crate::tracks::{image_key, TrackPoint, Tracks};
 
@@ -57,6 +58,11 @@ pub struct DetectOptions {
     /// Association of each frame's candidates over a stage, using the robot (see
     /// [`crate::associate`]; only where a session is at hand).
     pub associate: AssociationOptions,
+    /// Each plane's imaging region (see [`crate::region`]; none by default): candidates
+    /// outside it or within `mask`'s margin of its edge are removed.
+    pub regions: PlaneRegions,
+    /// How the imaging regions mask the candidates.
+    pub mask: RegionMaskOptions,
 }
 
 impl DetectOptions {
@@ -132,6 +138,9 @@ pub struct DetectStats {
     pub unreadable: usize,
     /// Frames left out because their size differs from their plane's (see [`detect_jobs`]).
     pub wrong_size: usize,
+    /// Candidates removed as outside their plane's imaging region or within the margin of its
+    /// edge (see [`crate::region::mask_candidates`]), over all frames.
+    pub masked: usize,
     /// Frames whose point the association chose among their candidates where the frame alone
     /// gave none (see [`crate::associate`]; counted in `found`).
     pub recovered: usize,
@@ -150,6 +159,10 @@ pub struct DetectStats {
     pub s_plane: PlaneTime,
     /// The T-plane frames' share of the detector time.
     pub t_plane: PlaneTime,
+    /// The imaging regions the detectors were given and where the T apex came from, when they
+    /// were estimated (not written with the figures).
+    #[serde(skip)]
+    pub region: Option<RegionReport>,
 }
 
 /// Detector time of one plane's frames, and the time of a plain copy of such a frame (the
@@ -263,6 +276,8 @@ struct JobOutcome {
     warning: Option<Warning>,
     /// (width, height) of the decoded frame; `None` when unreadable.
     dims: Option<(u32, u32)>,
+    /// Candidates removed by the imaging region's mask.
+    masked: usize,
 }
 
 /// The expected frame size of each plane: the most common size among the readable frames of
@@ -309,18 +324,20 @@ fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<
 
 /// One frame's candidates (pixels, best first, whatever their score: every candidate line's tip
 /// in S, every separated spot in T; in multi-spot mode the spots scoring at least the threshold,
-/// at most `max_spots`) and the detector's time per stage (nanoseconds).
+/// at most `max_spots`), those the imaging region masks out removed (and counted), and the
+/// detector's time per stage (nanoseconds).
 fn detect_frame(
     img: &image::GrayImage,
     plane: Plane,
     opts: &DetectOptions,
     ss: &mut SScratch,
     ts: &mut TScratch,
-) -> (Vec<Candidate>, [u64; MAX_STAGES]) {
+) -> ((Vec<Candidate>, usize), [u64; MAX_STAGES]) {
+    let region = opts.regions.get(plane);
     match plane {
         Plane::S => {
             ss.take_stage_ns();
-            let found = s_tip_candidates_with_evidence(img, &opts.s, ss)
+            let mut found = s_tip_candidates_with_evidence(img, &opts.s, ss)
                 .iter()
                 .map(|c| Candidate {
                     uv: (c.tip.u, c.tip.v),
@@ -328,7 +345,8 @@ fn detect_frame(
                     contrast: c.evidence.z_shaft,
                 })
                 .collect();
-            (found, ss.take_stage_ns())
+            let masked = mask_candidates(&mut found, region, &opts.mask);
+            ((found, masked), ss.take_stage_ns())
         }
         Plane::T => {
             ts.take_stage_ns();
@@ -340,11 +358,12 @@ fn detect_frame(
                     contrast: c.evidence.z_contrast,
                 })
                 .collect();
+            let masked = mask_candidates(&mut found, region, &opts.mask);
             if opts.t.max_spots > 1 {
                 found.retain(|c| c.score >= opts.t.min_score);
                 found.truncate(opts.t.max_spots);
             }
-            (found, ts.take_stage_ns())
+            ((found, masked), ts.take_stage_ns())
         }
     }
 }
@@ -355,11 +374,11 @@ const NEAR_NOISE_LEVELS: f64 = 2.0;
 
 /// The candidates of `job`'s frame near `p` (pixels) within `gate` of the axis point, the frame
 /// read again (T: spots from lower local maxima, see [`truscal_detect::t_spot_candidates_near`];
-/// S: the candidate lines' ends read near `p`, see [`truscal_detect::s_tip_candidates_near`]);
-/// none if it cannot be read.
+/// S: the candidate lines' ends read near `p`, see [`truscal_detect::s_tip_candidates_near`]),
+/// those the imaging region masks out removed (not counted); none if it cannot be read.
 fn search_near(job: &DetectJob, p: (f64, f64), gate: f64, opts: &DetectOptions) -> Vec<Candidate> {
     with_frame(&job.path, |img| {
-        with_thread_scratch(|ss, ts| match job.plane {
+        let mut found: Vec<Candidate> = with_thread_scratch(|ss, ts| match job.plane {
             Plane::S => s_tip_candidates_near(img, &opts.s, ss, p, gate)
                 .iter()
                 .map(|c| Candidate {
@@ -380,7 +399,9 @@ fn search_near(job: &DetectJob, p: (f64, f64), gate: f64, opts: &DetectOptions) 
                     })
                     .collect()
             }
-        })
+        });
+        mask_candidates(&mut found, opts.regions.get(job.plane), &opts.mask);
+        found
     })
     .unwrap_or_default()
 }
@@ -569,6 +590,7 @@ fn detect_candidates(
                     Err(e) => {
                         unreadable.fetch_add(1, Ordering::Relaxed);
                         JobOutcome {
+                            masked: 0,
                             cands: None,
                             warning: Some(Warning::new(
                                 job.poses_line.0.clone(),
@@ -578,7 +600,8 @@ fn detect_candidates(
                             dims: None,
                         }
                     }
-                    Ok((found, dims)) => JobOutcome {
+                    Ok(((found, masked), dims)) => JobOutcome {
+                        masked,
                         cands: Some(found),
                         warning: None,
                         dims: Some(dims),
@@ -626,6 +649,7 @@ fn detect_candidates(
         found: 0,
         unreadable: unreadable.into_inner(),
         wrong_size,
+        masked: outcomes.iter().map(|o| o.masked).sum(),
         recovered: 0,
         reassigned: 0,
         contradicted: 0,
@@ -634,6 +658,7 @@ fn detect_candidates(
         detect_s: s_plane.detect_s + t_plane.detect_s,
         s_plane,
         t_plane,
+        region: None,
     };
     (outcomes, warnings, stats)
 }
@@ -692,7 +717,7 @@ pub fn detect_sequence(
         if chunk.is_empty() && broken.is_none() {
             break;
         }
-        let found: Vec<Vec<Candidate>> = chunk
+        let found: Vec<(Vec<Candidate>, usize)> = chunk
             .par_iter()
             .with_max_len(1)
             .map(|img| {
@@ -703,8 +728,9 @@ pub fn detect_sequence(
                 r
             })
             .collect();
-        for cands in found {
+        for (cands, masked) in found {
             stats.frames += 1;
+            stats.masked += masked;
             // single-needle frames: the best candidate if it scores enough; spots: all
             let spots: Vec<Candidate> = if associable(opts, plane) {
                 cands

@@ -22,6 +22,7 @@ pub mod mha;
 mod mha_orientation;
 pub mod overlay;
 pub mod refine;
+pub mod region;
 pub mod report;
 pub mod run;
 mod sanity;

@@ -15,6 +15,7 @@ use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationR
 use crate::detection::{detect_session_jobs, session_jobs, DetectOptions, DetectStats, Progress};
 use crate::elevation::ElevationBeam;
 use crate::error::{PipelineError, Warning};
+use crate::region::{prepare_regions, RegionEstimateOptions};
 use crate::report::{render_report, ReportOptions};
 use crate::session::{load_session_with, ReadOptions, Session};
 use crate::tracks::{read_tracks_file, Tracks};
@@ -54,20 +55,28 @@ pub fn detect_options(session: &Session, independent_frames: bool) -> DetectOpti
     o
 }
 
-/// Detects the needle in every frame of `session` as [`run_calibration`] does: the tracks,
-/// the warnings of detection, its figures.
+/// Detects the needle in every frame of `session` as [`run_calibration`] does, each plane's
+/// imaging region estimated first (see [`crate::region`]; in the figures' `region`): the
+/// tracks, the warnings of detection, its figures.
 pub fn detect_session(
     session: &Session,
     independent_frames: bool,
     progress: &dyn Progress,
 ) -> (Tracks, Vec<Warning>, DetectStats) {
     let jobs = session_jobs(session, None);
-    detect_session_jobs(
-        session,
+    let mut opts = detect_options(session, independent_frames);
+    let mut warnings = Vec::new();
+    let region = prepare_regions(
         &jobs,
-        &detect_options(session, independent_frames),
-        progress,
-    )
+        &mut opts,
+        &session.root.join("session.toml"),
+        &RegionEstimateOptions::default(),
+        &mut warnings,
+    );
+    let (tracks, w, mut stats) = detect_session_jobs(session, &jobs, &opts, progress);
+    warnings.extend(w);
+    stats.region = region;
+    (tracks, warnings, stats)
 }
 
 impl Default for RunOptions {
@@ -238,7 +247,7 @@ pub fn run_calibration(
     {
         cal_opts.elevation = ElevationBeam::Off;
     }
-    let record = record(&session, session_dir, opts, &cal_opts);
+    let record = record(&session, session_dir, opts, &cal_opts, detect_stats.as_ref());
     finish(
         session,
         (tracks, warnings, detect_stats),
@@ -261,7 +270,7 @@ pub fn calibrate_detected(
 ) -> Result<RunOutput, RunError> {
     check_outside_inputs(out_dir, &[("session", session_dir)])?;
     let out = OutputDir::prepare(out_dir, opts.force)?;
-    let record = record(&session, session_dir, opts, &opts.calibrate);
+    let record = record(&session, session_dir, opts, &opts.calibrate, Some(&detect_stats));
     finish(
         session,
         (tracks, warnings, Some(detect_stats)),
@@ -272,8 +281,15 @@ pub fn calibrate_detected(
     )
 }
 
-/// What `calibration.json` records of a run of `opts` on the session read from `session_dir`.
-fn record(session: &Session, session_dir: &Path, opts: &RunOptions, cal_opts: &CalibrateOptions) -> Record {
+/// What `calibration.json` records of a run of `opts` on the session read from `session_dir`
+/// (with detection, its figures `stats`: the imaging regions and the T apex used).
+fn record(
+    session: &Session,
+    session_dir: &Path,
+    opts: &RunOptions,
+    cal_opts: &CalibrateOptions,
+    stats: Option<&DetectStats>,
+) -> Record {
     Record {
         inputs: serde_json::json!({
             "session": absolute(session_dir),
@@ -288,9 +304,13 @@ fn record(session: &Session, session_dir: &Path, opts: &RunOptions, cal_opts: &C
             o["calibrate"] = serde_json::json!(cal_opts);
             if matches!(opts.tracks, TrackSource::Detect) {
                 let d = detect_options(session, opts.independent_frames);
+                let region = stats.and_then(|s| s.region.as_ref());
+                let apex = region.map_or(d.t.apex_px, |r| r.t_apex_px);
                 o["detect"] = serde_json::json!({
                     "axis_offset_px": { "S": d.s.axis_offset_px, "T": d.t.axis_offset_px },
-                    "apex_px": d.t.apex_px.map(|(u, v)| [u, v]),
+                    "apex_px": apex.map(|(u, v)| [u, v]),
+                    "apex_source": region.map(|r| r.t_apex_source),
+                    "imaging_region": region.map(|r| r.summary_json()),
                     "association": d.associate.enabled,
                 });
             }

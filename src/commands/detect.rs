@@ -13,6 +13,9 @@ use truscal_pipeline::error::Warning;
 use truscal_pipeline::evaluate::labelled_folder_with;
 use truscal_pipeline::mha::SequenceReader;
 use truscal_pipeline::overlay::overlay;
+use truscal_pipeline::region::{
+    prepare_regions, prepare_sequence_region, RegionEstimateOptions, RegionReport,
+};
 use truscal_pipeline::session::{load_frame, load_session_with, stage_of_session, Session};
 use truscal_pipeline::tracks::Tracks;
 
@@ -50,6 +53,10 @@ pub struct Args {
     /// kinematics predict.
     #[arg(long)]
     pub independent_frames: bool,
+    /// Do not estimate each plane's imaging region (the image data inside the screen's margins,
+    /// a convex probe's fan): no T apex from the fan and no candidates removed near its edge.
+    #[arg(long)]
+    pub no_imaging_region: bool,
     #[command(flatten)]
     pub shared: SharedArgs,
 }
@@ -95,6 +102,24 @@ impl Args {
         }
         o
     }
+
+    fn region_options(&self) -> RegionEstimateOptions {
+        RegionEstimateOptions {
+            enabled: !self.no_imaging_region,
+            ..RegionEstimateOptions::default()
+        }
+    }
+}
+
+/// The file a given T apex comes from, for the warning when it disagrees with the frames:
+/// `session.toml` beside `input` (or one folder up, for a stage folder), else `input`.
+fn apex_source(input: &Path, root: Option<&Path>) -> PathBuf {
+    let toml = root.unwrap_or(input).join("session.toml");
+    if toml.is_file() {
+        toml
+    } else {
+        input.to_path_buf()
+    }
 }
 
 /// What an input of `detect` or `evaluate` is, in a word for messages.
@@ -124,6 +149,8 @@ struct FolderInput {
     session: Option<Session>,
     /// The defaults assumed, where no session.toml applies.
     assumed: Option<Assumed>,
+    /// The imaging regions estimated (and put into `opts`).
+    region: Option<RegionReport>,
 }
 
 /// The frames named by a folder input, with their detector options: a stage folder of a
@@ -133,38 +160,47 @@ fn folder_jobs(args: &Args) -> anyhow::Result<FolderInput> {
     let input = &args.input;
     if let Some((root, stage)) = stage_of_session(input) {
         let s = load_session_with(&root, &args.shared.read())?;
-        let opts = args.apply(DetectOptions::for_session(&s.config));
-        let jobs = session_jobs(&s, opts.plane)
+        let mut opts = args.apply(DetectOptions::for_session(&s.config));
+        let jobs: Vec<DetectJob> = session_jobs(&s, opts.plane)
             .into_iter()
             .filter(|j| j.stage == stage)
             .collect();
+        let mut warnings = s.warnings.clone();
+        let source = apex_source(input, Some(&root));
+        let region = prepare_regions(&jobs, &mut opts, &source, &args.region_options(), &mut warnings);
         return Ok(FolderInput {
             jobs,
             opts,
-            warnings: s.warnings.clone(),
+            warnings,
             session: Some(s),
             assumed: None,
+            region,
         });
     }
     // A labelled folder (labels.csv at its root, which a session never has) may carry a
     // session.toml for spacing, apex and needle diameter.
     if input.join("labels.csv").is_file() {
-        let set = labelled_folder_with(input, &args.shared.read())?;
-        let opts = args.apply(set.detect_options());
+        let mut set = labelled_folder_with(input, &args.shared.read())?;
+        let mut opts = args.apply(set.detect_options());
+        set.jobs.retain(|j| opts.plane.is_none_or(|p| p == j.plane));
+        let source = apex_source(input, None);
+        let region = prepare_regions(
+            &set.jobs,
+            &mut opts,
+            &source,
+            &args.region_options(),
+            &mut set.warnings,
+        );
         let assumed = (!input.join("session.toml").is_file()).then(|| {
             Assumed::without_session_toml(input, &opts, args.axis_offset_px.is_some(), args.apex.is_some())
         });
-        let jobs = set
-            .jobs
-            .into_iter()
-            .filter(|j| opts.plane.is_none_or(|p| p == j.plane))
-            .collect();
         return Ok(FolderInput {
-            jobs,
+            jobs: set.jobs,
             opts,
             warnings: set.warnings,
             session: None,
             assumed,
+            region,
         });
     }
     if input.is_dir() && !input.join("session.toml").is_file() {
@@ -176,13 +212,18 @@ fn folder_jobs(args: &Args) -> anyhow::Result<FolderInput> {
         );
     }
     let s = load_session_with(input, &args.shared.read())?;
-    let opts = args.apply(DetectOptions::for_session(&s.config));
+    let mut opts = args.apply(DetectOptions::for_session(&s.config));
+    let jobs = session_jobs(&s, opts.plane);
+    let mut warnings = s.warnings.clone();
+    let source = apex_source(input, None);
+    let region = prepare_regions(&jobs, &mut opts, &source, &args.region_options(), &mut warnings);
     Ok(FolderInput {
-        jobs: session_jobs(&s, opts.plane),
+        jobs,
         opts,
-        warnings: s.warnings.clone(),
+        warnings,
         session: Some(s),
         assumed: None,
+        region,
     })
 }
 
@@ -281,10 +322,14 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let plane = args
             .plane
             .context("a PLUS sequence holds one plane: say which with --plane S or --plane T")?;
-        let opts = args.apply(DetectOptions::default());
+        let mut opts = args.apply(DetectOptions::default());
+        let mut warnings = Vec::new();
+        let region = prepare_sequence_region(input, plane, &mut opts, &args.region_options(), &mut warnings);
         let assumed =
             Assumed::without_session_toml(input, &opts, args.axis_offset_px.is_some(), args.apex.is_some());
-        let (tracks, stats, warnings) = detect_sequence(input, plane, &opts, &bar)?;
+        let (tracks, mut stats, w) = detect_sequence(input, plane, &opts, &bar)?;
+        warnings.extend(w);
+        stats.region = region;
         (tracks, stats, warnings, Some(assumed), None)
     } else {
         let FolderInput {
@@ -293,6 +338,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             mut warnings,
             session,
             assumed,
+            region,
         } = folder_jobs(args)?;
         let (tracks, w, stats) = match &session {
             Some(s) => {
@@ -303,6 +349,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
             None => detect_jobs(&jobs, &opts, &bar),
         };
         warnings.extend(w);
+        let mut stats = stats;
+        stats.region = region;
         (tracks, stats, warnings, assumed, Some(jobs))
     };
     let path = out.write("tracks.csv", tracks.to_csv().as_bytes())?;
@@ -324,6 +372,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     if args.shared.stats {
         println!("{}", summary::detect_stats(&stats));
+    }
+    if let Some(r) = &stats.region {
+        print!("{}", summary::region_lines(r, stats.masked));
     }
     println!(
         "{} frames, needle found in {}; wrote {}",

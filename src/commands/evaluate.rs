@@ -12,6 +12,7 @@ use truscal_pipeline::evaluate::{
     evaluate, frames_csv, labelled_folder_with, labelled_session, LabelledSet, PlaneEvaluation,
 };
 use truscal_pipeline::overlay::overlay;
+use truscal_pipeline::region::{prepare_regions, RegionEstimateOptions};
 use truscal_pipeline::report::evaluation_figure;
 use truscal_pipeline::session::{load_frame, load_session_with, stage_of_session, Session};
 
@@ -169,7 +170,7 @@ fn labelled_set(args: &Args) -> anyhow::Result<(Option<Session>, LabelledSet, Op
 
 /// Runs `truscal evaluate`.
 pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    let (session, set, assumed) = labelled_set(args)?;
+    let (session, set, mut assumed) = labelled_set(args)?;
     anyhow::ensure!(
         !set.jobs.is_empty(),
         "{}: no labelled frames found (no stage has a labels.csv)",
@@ -180,7 +181,21 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         &[(super::detect::input_kind(&args.dir), args.dir.as_path())],
     )?;
     let out = OutputDir::prepare(&args.out, args.shared.force)?;
-    let opts = set.detect_options();
+    let mut opts = set.detect_options();
+    let mut region_warnings = Vec::new();
+    let toml = args.dir.join("session.toml");
+    let source = if toml.is_file() { toml } else { args.dir.clone() };
+    let region = prepare_regions(
+        &set.jobs,
+        &mut opts,
+        &source,
+        &RegionEstimateOptions::default(),
+        &mut region_warnings,
+    );
+    if let Some(a) = assumed.as_mut() {
+        // the T apex may now come from the fan
+        *a = Assumed::without_session_toml(&args.dir, &opts, false, false);
+    }
     let bar = Bar::new("detecting", args.shared.quiet);
     let (tracks, detect_warnings, stats) = match &session {
         Some(s) => {
@@ -192,7 +207,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         }
         None => detect_jobs(&set.jobs, &opts, &bar),
     };
-    let mut warnings: Vec<Warning> = set.warnings.iter().chain(&detect_warnings).cloned().collect();
+    let mut warnings: Vec<Warning> = set
+        .warnings
+        .iter()
+        .chain(&region_warnings)
+        .chain(&detect_warnings)
+        .cloned()
+        .collect();
     if let Some(a) = &assumed {
         let file = a.write(&out)?;
         warnings.insert(0, a.warning(&file));
@@ -207,6 +228,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     }
     if args.shared.stats {
         println!("{}", summary::detect_stats(&stats));
+    }
+    if let (Some(r), false) = (&region, args.shared.quiet) {
+        print!("{}", summary::region_lines(r, stats.masked));
     }
     if !args.shared.quiet {
         print!("{}", table(&evals));

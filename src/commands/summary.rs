@@ -441,3 +441,21 @@ mod tests {
         assert_eq!(fit("short\n"), "short\n");
     }
 }
+
+/// The imaging regions the detectors were given, a line each (wrapped), and how many
+/// candidates they removed (`masked`).
+pub fn region_lines(r: &truscal_pipeline::region::RegionReport, masked: usize) -> String {
+    let mut out = String::new();
+    for line in r.lines() {
+        out += &wrap(&format!("imaging region: {line}"), 2);
+        out.push('\n');
+    }
+    if !r.regions.is_empty() {
+        out += &wrap(
+            &format!("{masked} candidates outside the imaging regions or at their edges removed"),
+            2,
+        );
+        out.push('\n');
+    }
+    out
+}
