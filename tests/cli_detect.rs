@@ -351,6 +351,8 @@ fn a_truncated_sequence_keeps_the_frames_read_before_the_break() {
         .position(|w| w == b"ElementDataFile = LOCAL\n")
         .expect("header end")
         + 24;
+    // (without the imaging region, estimated from the frames read: the cut file's own would
+    // differ from the whole file's a little, and so would the detections)
     let run = |input: &std::path::Path, out: &str| {
         Command::new(env!("CARGO_BIN_EXE_truscal"))
             .args([
@@ -359,6 +361,7 @@ fn a_truncated_sequence_keeps_the_frames_read_before_the_break() {
                 "T",
                 "--max-spots",
                 "6",
+                "--no-imaging-region",
                 "--overlays",
                 "--quiet",
                 "--out",

@@ -238,13 +238,17 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     })
 }
 
-/// The run's figures, unless quiet: the detection line (or `--stats` figures) and the tables.
+/// The run's figures, unless quiet: the detection line (or `--stats` figures), the imaging
+/// regions and the tables.
 fn print_run(out: &RunOutput, args: &Args) {
     if let Some(st) = &out.detect_stats {
         if args.shared.stats {
             println!("{}", summary::detect_stats(st));
         } else if !args.shared.quiet {
             println!("{}", summary::detect_line(st));
+        }
+        if let (Some(r), false) = (&st.region, args.shared.quiet) {
+            print!("{}", summary::region_lines(r, st.masked));
         }
     }
     if !args.shared.quiet {

@@ -424,24 +424,6 @@ pub fn detect_stats(st: &DetectStats) -> String {
     out
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn wrap_fits_the_width_and_keeps_long_words_whole() {
-        let text = format!("  {}", ["word"; 40].join(" "));
-        let w = wrap(&text, 2);
-        assert!(w.lines().count() > 1, "{w}");
-        assert!(w.lines().all(|l| l.chars().count() <= WIDTH), "{w}");
-        assert!(w.lines().skip(1).all(|l| l.starts_with("    word")), "{w}");
-        assert_eq!(w.split_whitespace().count(), 40);
-        let path = format!("see /{}", "p".repeat(100));
-        assert_eq!(wrap(&path, 2).lines().nth(1).map(str::trim), Some(&path[4..]));
-        assert_eq!(fit("short\n"), "short\n");
-    }
-}
-
 /// The imaging regions the detectors were given, a line each (wrapped), and how many
 /// candidates they removed (`masked`).
 pub fn region_lines(r: &truscal_pipeline::region::RegionReport, masked: usize) -> String {
@@ -458,4 +440,22 @@ pub fn region_lines(r: &truscal_pipeline::region::RegionReport, masked: usize) -
         out.push('\n');
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_fits_the_width_and_keeps_long_words_whole() {
+        let text = format!("  {}", ["word"; 40].join(" "));
+        let w = wrap(&text, 2);
+        assert!(w.lines().count() > 1, "{w}");
+        assert!(w.lines().all(|l| l.chars().count() <= WIDTH), "{w}");
+        assert!(w.lines().skip(1).all(|l| l.starts_with("    word")), "{w}");
+        assert_eq!(w.split_whitespace().count(), 40);
+        let path = format!("see /{}", "p".repeat(100));
+        assert_eq!(wrap(&path, 2).lines().nth(1).map(str::trim), Some(&path[4..]));
+        assert_eq!(fit("short\n"), "short\n");
+    }
 }
