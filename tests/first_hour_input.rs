@@ -89,10 +89,10 @@ fn a_stage_folder_is_read_with_its_sessions_session_toml() {
     let out = tmp.path().join("ev-loose");
     let run = run_on("evaluate", &loose, &[], &out);
     assert_eq!(run.code, Some(0), "{run:?}");
+    // (the T fan's apex is not assumed away: it is estimated from the frames' fan)
     let said = format!(
         "{}: no session.toml applies: assumed no echo-to-axis shift (0 px: needle diameter and \
-         spacing unknown), no pixel spacing (errors in pixels only), T-plane beams along +v (no fan \
-         apex); recorded in {}",
+         spacing unknown), no pixel spacing (errors in pixels only); recorded in {}",
         loose.display(),
         out.join("assumptions.json").display()
     );
@@ -103,7 +103,7 @@ fn a_stage_folder_is_read_with_its_sessions_session_toml() {
             .expect("JSON");
     assert_eq!(
         assumed["assumed"],
-        serde_json::json!({ "axis_offset_px": 0.0, "spacing_mm": null, "planes.T.apex_px": null })
+        serde_json::json!({ "axis_offset_px": 0.0, "spacing_mm": null })
     );
     let loose_frames = frames(&out);
     let s_px: Vec<f64> = loose_frames

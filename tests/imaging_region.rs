@@ -4,9 +4,10 @@
 //! T fan's apex comes from the frames, within 2 px of the simulator's, and the T detections are
 //! those with the apex given (and a simulated fan of other geometry gives its apex too).
 
-use std::path::{Path, PathBuf};
+mod region_common;
 
 use image::GrayImage;
+use region_common::{fixture, regions_without_apex, wire_points};
 use truscal_detect::imaging_region::{estimate_imaging_region, ImagingRegion, RegionOptions, RegionShape};
 use truscal_geometry::Plane;
 use truscal_pipeline::detection::{detect_session_jobs, session_jobs, DetectOptions, NoProgress};
@@ -15,31 +16,6 @@ use truscal_pipeline::region::{prepare_regions, ApexSource, RegionEstimateOption
 use truscal_pipeline::session::load_session;
 use truscal_pipeline::tracks::Tracks;
 use truscal_sim::{ConvexPlane, SimOptions};
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("fixtures/plus")
-        .join(name)
-}
-
-/// PLUS's segmented wire points of the USTC rotation sequence, per frame (MF pixels).
-fn wire_points() -> Vec<Vec<(f64, f64)>> {
-    let xml = std::fs::read_to_string(fixture(
-        "USTC_FrameGrabber_ProbeRotationData_Segmentation_baseline.xml",
-    ))
-    .expect("read the baseline");
-    let key = "SegmentationPoints=\"";
-    xml.match_indices(key)
-        .filter_map(|(i, _)| {
-            let rest = &xml[i + key.len()..];
-            let nums: Vec<f64> = rest[..rest.find('"')?]
-                .split_whitespace()
-                .filter_map(|x| x.parse().ok())
-                .collect();
-            Some(nums.chunks_exact(2).map(|c| (c[0], c[1])).collect())
-        })
-        .collect()
-}
 
 /// A sequence's frames and their estimated region.
 fn region_of(name: &str) -> (Vec<GrayImage>, ImagingRegion) {
@@ -128,15 +104,17 @@ fn the_ustc_rotation_sequence_is_a_fan_shown_in_a_viewport() {
     // each wire keeps its distance from it (PLUS's wire points, nearest first), and an apex
     // 10 px to either side would not
     let spread = |c: (f64, f64)| -> f64 {
-        let radii: Vec<Vec<f64>> = wire_points()
-            .iter()
-            .filter(|f| f.len() == 6)
-            .map(|f| {
-                let mut r: Vec<f64> = f.iter().map(|p| (p.0 - c.0).hypot(p.1 - c.1)).collect();
-                r.sort_by(f64::total_cmp);
-                r
-            })
-            .collect();
+        let radii: Vec<Vec<f64>> =
+            wire_points("USTC_FrameGrabber_ProbeRotationData_Segmentation_baseline.xml")
+                .iter()
+                .map(|(_, f)| f)
+                .filter(|f| f.len() == 6)
+                .map(|f| {
+                    let mut r: Vec<f64> = f.iter().map(|p| (p.0 - c.0).hypot(p.1 - c.1)).collect();
+                    r.sort_by(f64::total_cmp);
+                    r
+                })
+                .collect();
         (0..6)
             .map(|k| {
                 let n = radii.len() as f64;
@@ -315,18 +293,7 @@ fn simulated_fans_of_other_geometry_give_their_apex() {
         ..SimOptions::default()
     };
     truscal_sim::simulate_session(&sim, tmp.path()).expect("simulate");
-    let session = load_session(tmp.path()).expect("load");
-    let jobs = session_jobs(&session, Some(Plane::T));
-    let mut opts = DetectOptions::for_session(&session.config);
-    opts.t.apex_px = None;
-    let report = prepare_regions(
-        &jobs,
-        &mut opts,
-        tmp.path(),
-        &RegionEstimateOptions::default(),
-        &mut Vec::new(),
-    )
-    .expect("estimated");
+    let (_, _, _, report) = regions_without_apex(tmp.path(), Some(Plane::T));
     let fan = *report.regions.t.as_ref().and_then(|r| r.fan()).expect("a fan");
     let err = (fan.apex_px.0 - 290.0).hypot(fan.apex_px.1 + 40.0);
     assert!(err <= 2.0, "{fan:?}: apex {err:.2} px off");

@@ -10,23 +10,18 @@
 //!   seeds), without `apex_px`: the fan's apex from the frames within 2 px of the simulator's,
 //!   its edges within 0.5 deg, and every labelled needle point beyond the mask's margin.
 
-use std::path::{Path, PathBuf};
+mod region_common;
+
+use std::path::Path;
 use std::process::Command;
 
+use region_common::{fixture, regions_without_apex, wire_points};
 use truscal_detect::imaging_region::RegionShape;
-use truscal_pipeline::detection::{session_jobs, DetectOptions};
 use truscal_pipeline::region::{
-    estimate_sequence_region, prepare_regions, ApexSource, RegionEstimateOptions, RegionMaskOptions,
+    estimate_sequence_region, ApexSource, RegionEstimateOptions, RegionMaskOptions,
 };
-use truscal_pipeline::session::load_session;
 use truscal_pipeline::tracks::Tracks;
 use truscal_sim::{AppearanceMode, SimOptions, StageOptions};
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("fixtures/plus")
-        .join(name)
-}
 
 /// `truscal detect` on the sequence `name` (plane `plane`, `extra` arguments): the detections
 /// `(frame, u, v)` of its tracks.csv.
@@ -122,26 +117,6 @@ fn needle_free_sequences_report_at_most_one_frame_with_a_needle() {
     }
 }
 
-/// PLUS's segmented wire points per frame index (MF pixels), from a baseline's
-/// `...FrameIndex="i"` and the `SegmentationPoints` that follow it (frames without points are
-/// not in it).
-fn wire_points(baseline: &str) -> Vec<(usize, Vec<(f64, f64)>)> {
-    let xml = std::fs::read_to_string(fixture(baseline)).expect("read the baseline");
-    let (index_key, key) = ("FrameIndex=\"", "SegmentationPoints=\"");
-    xml.split(index_key)
-        .skip(1)
-        .filter_map(|chunk| {
-            let index = chunk[..chunk.find('"')?].parse().ok()?;
-            let rest = &chunk[chunk.find(key)? + key.len()..];
-            let nums: Vec<f64> = rest[..rest.find('"')?]
-                .split_whitespace()
-                .filter_map(|x| x.parse().ok())
-                .collect();
-            Some((index, nums.chunks_exact(2).map(|c| (c[0], c[1])).collect()))
-        })
-        .collect()
-}
-
 /// The fraction of PLUS's points with a detection within 4 px, and the detections farther than
 /// 4 px from every PLUS point, per frame.
 fn wire_figures(dets: &[(usize, f64, f64)], points: &[(usize, Vec<(f64, f64)>)]) -> (f64, f64) {
@@ -216,19 +191,7 @@ fn random_looks_give_the_fan_apex_within_2_px() {
         };
         let drawn = truscal_sim::simulate_session(&sim, tmp.path()).expect("simulate");
         let t_plane = drawn.appearance.expect("a random look").t_plane;
-        let session = load_session(tmp.path()).expect("load");
-        let jobs = session_jobs(&session, None);
-        let mut opts = DetectOptions::for_session(&session.config);
-        let in_toml = opts.t.apex_px.is_some();
-        opts.t.apex_px = None;
-        let report = prepare_regions(
-            &jobs,
-            &mut opts,
-            tmp.path(),
-            &RegionEstimateOptions::default(),
-            &mut Vec::new(),
-        )
-        .expect("estimated");
+        let (session, opts, in_toml, report) = regions_without_apex(tmp.path(), None);
         let region = report.regions.t.as_ref().expect("a T region");
         let fan = *region
             .fan()
