@@ -31,6 +31,7 @@ use truscal_geometry::pivot::{pivot_calibrate, PivotOptions};
 use truscal_geometry::registration::{register_known_spacing, register_unknown_spacing, RegistrationOptions};
 use truscal_geometry::{GeometryError, LeftFlangeToBase, NeedleModel, Plane, ProbeModel, RightFlangeToBase};
 
+use crate::corrections::{DetectorOffset, OffsetReport};
 use crate::cross_validation::{cross_validate, StageCrossValidation};
 use crate::elevation::{ElevationBeam, ElevationReport};
 use crate::error::Warning;
@@ -74,13 +75,18 @@ pub struct CalibrateOptions {
     pub cross_validate: bool,
     /// Elevation-beam correction of the T-plane detections (see [`crate::elevation`]).
     pub elevation: ElevationBeam,
+    /// The S detections' offset along the needle (see [`crate::corrections`]).
+    pub s_tip_offset: DetectorOffset,
+    /// The T detections' radial offset (see [`crate::corrections`]).
+    pub t_radial_offset: DetectorOffset,
 }
 
 impl Default for CalibrateOptions {
     /// Every solver's defaults, the default sanity limits, the paper's sequential method
     /// (joint refinement off: with biased detections it trades parameter accuracy for
     /// consistency; see the README), leave-one-out cross-validation on, the elevation beam
-    /// estimated from probe-init/T (set [`ElevationBeam::Off`] for true labels).
+    /// estimated from probe-init/T, the S tip offset and the T radial offset estimated from
+    /// probe-init (set [`ElevationBeam::Off`] and [`DetectorOffset::Off`] for true labels).
     fn default() -> Self {
         Self {
             pivot: PivotOptions::default(),
@@ -93,6 +99,8 @@ impl Default for CalibrateOptions {
             joint: None,
             cross_validate: true,
             elevation: ElevationBeam::Estimate,
+            s_tip_offset: DetectorOffset::Estimate,
+            t_radial_offset: DetectorOffset::Estimate,
         }
     }
 }
@@ -238,6 +246,8 @@ pub struct CalibrationRun {
     pub cross_validation: Vec<StageCrossValidation>,
     /// The elevation-beam correction of the T-plane detections, when it ran.
     pub elevation: Option<ElevationReport>,
+    /// The detector offsets estimated (or given), in the order S tip, T radial.
+    pub detector_offsets: Vec<OffsetReport>,
     /// Non-fatal problems (states left out, and why).
     pub warnings: Vec<Warning>,
 }
@@ -711,7 +721,7 @@ pub fn calibrate(
     tracks: &Tracks,
     opts: &CalibrateOptions,
 ) -> Result<CalibrationRun, CalibrateError> {
-    crate::elevation::calibrate_with_elevation(session, tracks, opts)
+    crate::corrections::calibrate_with_corrections(session, tracks, opts)
 }
 
 /// [`calibrate`] of `tracks` as they are (no elevation-beam correction).
@@ -810,6 +820,7 @@ pub(crate) fn calibrate_tracks(
         sequential_uncertainty,
         cross_validation,
         elevation: None,
+        detector_offsets: Vec::new(),
         warnings,
     })
 }

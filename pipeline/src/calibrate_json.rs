@@ -116,6 +116,10 @@ impl CalibrationRun {
         if let Some(e) = &self.elevation {
             j.extra.insert("elevation_correction".into(), json!(e));
         }
+        if !self.detector_offsets.is_empty() {
+            j.extra
+                .insert("detector_offsets".into(), json!(self.detector_offsets));
+        }
         if let Some(jo) = &self.joint {
             let r = &jo.report;
             j.extra.insert(

@@ -9,6 +9,7 @@ pub mod atomic;
 pub mod calibrate;
 mod calibrate_json;
 pub mod config;
+pub mod corrections;
 pub mod cross_validation;
 mod csv_table;
 pub mod detection;

@@ -13,6 +13,7 @@ use truscal_geometry::Plane;
 use crate::atomic::{check_outside_inputs, OutputDir};
 use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationRun};
 use crate::detection::{detect_session_jobs, session_jobs, DetectOptions, DetectStats, Progress};
+use crate::corrections::DetectorOffset;
 use crate::elevation::ElevationBeam;
 use crate::error::{PipelineError, Warning};
 use crate::report::{render_report, ReportOptions};
@@ -232,11 +233,13 @@ pub fn run_calibration(
     };
     let mut cal_opts = opts.calibrate.clone();
     // Labels (from labels.csv, or a tracks file without scores) are the axis crossings
-    // themselves, not echoes: nothing to correct.
+    // themselves, not echoes: nothing to correct (no elevation beam, no detector offsets).
     let unscored = tracks.points().iter().all(|p| p.score.is_none());
     if matches!(opts.tracks, TrackSource::Labels) || (matches!(opts.tracks, TrackSource::File(_)) && unscored)
     {
         cal_opts.elevation = ElevationBeam::Off;
+        cal_opts.s_tip_offset = DetectorOffset::Off;
+        cal_opts.t_radial_offset = DetectorOffset::Off;
     }
     let record = record(&session, session_dir, opts, &cal_opts);
     finish(

@@ -100,6 +100,7 @@ pub(crate) fn refusal(
         sequential_uncertainty: None,
         cross_validation: Vec::new(),
         elevation: None,
+        detector_offsets: Vec::new(),
         warnings,
     };
     CalibrateError::Poor {
