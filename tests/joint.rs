@@ -70,7 +70,8 @@ fn joint_lowers_the_system_error_on_every_seed() {
         joint_truth += tb;
         assert!(
             joint.joint.as_ref().is_some_and(|j| j.adopted),
-            "seed {seed}: joint not adopted"
+            "seed {seed}: joint not adopted: {:?}",
+            joint.failures
         );
         // Equal within 2 um counts as not worse (already at the pose-noise floor).
         assert!(

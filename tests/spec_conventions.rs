@@ -15,7 +15,7 @@ mod spec_common;
 use spec_common::{build, Design, Plane, SpecSession, State};
 use truscal_geometry::calibration::Calibration;
 use truscal_geometry::joint::JointOptions;
-use truscal_pipeline::calibrate::{calibrate, validate, CalibrateOptions, CalibrationRun};
+use truscal_pipeline::calibrate::{calibrate, validate, CalibrateOptions, CalibrationRun, ValidationResult};
 use truscal_pipeline::corrections::DetectorOffset;
 use truscal_pipeline::elevation::ElevationBeam;
 use truscal_pipeline::session::{load_session, Session};
@@ -77,9 +77,9 @@ fn options(joint: bool) -> CalibrateOptions {
 /// Every validation point of `run` against the truth (the image side: the seen pixel mapped
 /// with the run's calibration and the recorded poses against the same pixel mapped with the
 /// true calibration and the true poses), mm.
-fn image_errors_mm(w: &Written, run: &CalibrationRun) -> Vec<f64> {
+fn image_errors_mm(w: &Written, validation: &[ValidationResult]) -> Vec<f64> {
     let mut out = Vec::new();
-    for v in &run.validation {
+    for v in validation {
         for p in &v.points {
             let s = state(&w.spec, &v.stage, p.frame);
             let plane = match p.plane {
@@ -102,13 +102,17 @@ fn mean(v: &[f64]) -> f64 {
 }
 
 fn against_truth(w: &Written, run: &CalibrationRun) -> TruthComparison {
+    compare_cal(w, &run.calibration)
+}
+
+fn compare_cal(w: &Written, cal: &Calibration) -> TruthComparison {
     let sizes = [
         (truscal_geometry::Plane::S, (640, 480)),
         (truscal_geometry::Plane::T, (640, 480)),
     ]
     .into_iter()
     .collect();
-    compare(&run.calibration, &w.truth, &sizes)
+    compare(cal, &w.truth, &sizes)
 }
 
 /// With exact poses and pixels, the pipeline maps every validation pixel (through
@@ -165,15 +169,31 @@ fn exact_data_give_the_truth() {
         let name = if joint { "joint" } else { "sequential" };
         eprintln!("{name}: {c:?}");
         assert!(c.tip_mm < 0.01, "{name}: tip {:.4} mm", c.tip_mm);
-        assert!(c.needle_direction_deg < 0.01, "{name}: v_n {:.4} deg", c.needle_direction_deg);
+        assert!(
+            c.needle_direction_deg < 0.01,
+            "{name}: v_n {:.4} deg",
+            c.needle_direction_deg
+        );
         for (plane, p) in &c.planes {
             assert!(p.fov_max_mm < 0.05, "{name}: {plane} FOV {:.4} mm", p.fov_max_mm);
         }
-        assert!(c.probe_direction_deg < 0.02, "{name}: v_p {:.4} deg", c.probe_direction_deg);
-        assert!(c.rotation_center_mm < 0.3, "{name}: c0 {:.4} mm", c.rotation_center_mm);
+        assert!(
+            c.probe_direction_deg < 0.02,
+            "{name}: v_p {:.4} deg",
+            c.probe_direction_deg
+        );
+        assert!(
+            c.rotation_center_mm < 0.3,
+            "{name}: c0 {:.4} mm",
+            c.rotation_center_mm
+        );
         // the true axis is 0.5 deg off the T normal, which the circle of T points cannot see
-        assert!(c.rotation_axis_deg < 0.7, "{name}: n {:.4} deg", c.rotation_axis_deg);
-        let e = image_errors_mm(&w, &run);
+        assert!(
+            c.rotation_axis_deg < 0.7,
+            "{name}: n {:.4} deg",
+            c.rotation_axis_deg
+        );
+        let e = image_errors_mm(&w, &run.validation);
         assert!(mean(&e) < 0.05, "{name}: image-side error {:.4} mm", mean(&e));
     }
 }
@@ -189,8 +209,19 @@ fn joint_refinement_treats_probe_rotation_points_as_crossings() {
         let w = write(&Design::new(seed));
         let seq = calibrate(&w.session, &w.labels, &options(false)).expect("sequential");
         let joint = calibrate(&w.session, &w.labels, &options(true)).expect("joint");
-        let (cs, cj) = (against_truth(&w, &seq), against_truth(&w, &joint));
-        let (es, ej) = (mean(&image_errors_mm(&w, &seq)), mean(&image_errors_mm(&w, &joint)));
+        let outcome = joint.joint.as_ref().expect("the joint refinement ran");
+        let (cs, cj) = (
+            against_truth(&w, &seq),
+            compare_cal(&w, &outcome.report.calibration),
+        );
+        let (es, ej) = (
+            mean(&image_errors_mm(&w, &seq.validation)),
+            mean(&image_errors_mm(&w, &outcome.validation)),
+        );
+        eprintln!(
+            "seed {seed}: adopted {}, {:?}\n  sequential {cs:?}\n  joint {cj:?}",
+            outcome.adopted, joint.failures
+        );
         let t = |c: &TruthComparison| c.planes[&truscal_geometry::Plane::T].fov_max_mm;
         eprintln!(
             "seed {seed}: T FOV sequential {:.3} mm, joint {:.3} mm; image-side error {es:.3} / {ej:.3} mm",
@@ -198,7 +229,143 @@ fn joint_refinement_treats_probe_rotation_points_as_crossings() {
             t(&cj)
         );
         assert!(t(&cj) < 0.3, "seed {seed}: joint T FOV {:.3} mm", t(&cj));
-        assert!(ej <= es + 0.01, "seed {seed}: joint {ej:.3} mm vs sequential {es:.3} mm");
+        assert!(
+            ej <= es + 0.01,
+            "seed {seed}: joint {ej:.3} mm vs sequential {es:.3} mm"
+        );
         let _ = &w.dir;
     }
+}
+
+/// Detections as a detector gives them on the sessions of issue #17: N(0, 0.3 px) per axis, a
+/// bias of 1 px along `+v` in every T frame, and probe-rotation's T frames found sparsely (1 in
+/// 3, and none beyond theta = 20 degrees).
+fn sparse_biased_tracks(w: &Written, seed: u64) -> Tracks {
+    let csv = w.spec.tracks_csv(
+        seed,
+        0.3,
+        &|stage, s| stage != "probe-rotation" || (s.frame % 3 == 0 && s.motors.theta_deg <= 20.0),
+        &|_, s| match s.image {
+            Some((Plane::T, _)) => (0.0, 1.0),
+            _ => (0.0, 0.0),
+        },
+    );
+    let path = w.dir.path().join("tracks.csv");
+    std::fs::write(&path, csv).expect("tracks.csv");
+    truscal_pipeline::tracks::read_tracks_file(&path, &w.session).expect("read tracks.csv")
+}
+
+/// The session-c failure mode, from detected tracks (sparse, biased T detections in
+/// probe-rotation, the tip 10 mm beyond the T plane there): the joint refinement is either
+/// refused (not adopted, its failed checks listed) or correct: T plane within 0.5 mm of the
+/// truth over its field of view, every validation state keeping its frames, and a system error
+/// against the truth not worse than the sequential one's by more than 0.02 mm. Never adopted
+/// with a validation state emptied.
+#[test]
+fn joint_refinement_from_sparse_biased_detections_is_correct_or_refused() {
+    for seed in [1731, 1732] {
+        let w = write(&Design::new(seed));
+        let tracks = sparse_biased_tracks(&w, seed);
+        let opts = CalibrateOptions {
+            joint: Some(JointOptions::default()),
+            cross_validate: false,
+            ..CalibrateOptions::default()
+        };
+        let run = calibrate(&w.session, &tracks, &opts).expect("calibrate");
+        let joint = run.joint.as_ref().expect("the joint refinement ran");
+        let t = |c: &TruthComparison| c.planes[&truscal_geometry::Plane::T].fov_max_mm;
+        let seq_cmp = compare_cal(&w, &run.sequential);
+        let joint_cmp = compare_cal(&w, &joint.report.calibration);
+        let (es, ej) = (
+            mean(&image_errors_mm(&w, &run.sequential_validation)),
+            mean(&image_errors_mm(&w, &joint.validation)),
+        );
+        eprintln!(
+            "seed {seed}: adopted {}, failures {:?}; T FOV sequential {:.3} mm, joint {:.3} mm; error against truth {es:.3} / {ej:.3} mm",
+            joint.adopted,
+            run.failures,
+            t(&seq_cmp),
+            t(&joint_cmp)
+        );
+        if joint.adopted {
+            assert!(run.failures.is_empty(), "seed {seed}: adopted with failures");
+            assert!(
+                t(&joint_cmp) < 0.5,
+                "seed {seed}: adopted, T FOV {:.3} mm",
+                t(&joint_cmp)
+            );
+            assert!(ej <= es + 0.02, "seed {seed}: adopted, {ej:.3} mm vs {es:.3} mm");
+            for (s, j) in run.sequential_validation.iter().zip(&run.validation) {
+                assert!(
+                    2 * j.points.len() >= s.points.len(),
+                    "seed {seed}: {} kept {} of {}",
+                    j.stage,
+                    j.points.len(),
+                    s.points.len()
+                );
+            }
+        } else {
+            assert!(
+                !run.failures.is_empty(),
+                "seed {seed}: refused without a failed check"
+            );
+            assert!(joint.note.is_some(), "seed {seed}: refused without a note");
+        }
+    }
+}
+
+/// The checks refuse what the joint refinement returned on session c: the T plane 9 mm off
+/// along its normal. Under that calibration validation/probe-rotation keeps none of its frames
+/// (every kinematic tip lies more than 3 mm off the plane), and `joint_failures` names it; the
+/// sequential calibration itself passes.
+#[test]
+fn a_calibration_that_empties_a_validation_state_is_refused() {
+    use truscal_pipeline::checks::{coverage_failures, joint_failures, CheckKind};
+    let w = write(&Design::new(1741));
+    let seq = calibrate(&w.session, &w.labels, &options(false)).expect("sequential");
+    let mut bad = seq.calibration.clone();
+    let t = bad.planes.get_mut(&truscal_geometry::Plane::T).expect("T");
+    let normal = t.image_to_flange.0.rotation * nalgebra::Vector3::z();
+    t.image_to_flange.0.translation.vector += 9.0 * normal;
+    let (sv, bv) = (
+        validate(&w.session, &w.labels, &seq.calibration),
+        validate(&w.session, &w.labels, &bad),
+    );
+    assert!(
+        coverage_failures(&sv, "sequential").is_empty(),
+        "{:?}",
+        coverage_failures(&sv, "sequential")
+    );
+    let rot = |v: &[truscal_pipeline::calibrate::ValidationResult]| {
+        v.iter()
+            .find(|v| v.stage == "validation/probe-rotation")
+            .map(|v| v.points.len())
+            .expect("validation/probe-rotation")
+    };
+    assert!(rot(&sv) >= 30, "sequential keeps {}", rot(&sv));
+    assert_eq!(rot(&bv), 0, "the T plane 9 mm off keeps {}", rot(&bv));
+    let obs =
+        truscal_pipeline::refine::joint_observations(&w.session, &w.labels, &seq.stages, &seq.sequential);
+    let pivot = seq
+        .sequential_uncertainty
+        .as_ref()
+        .expect("uncertainty")
+        .report
+        .pivot_in_base_mm;
+    let o = JointOptions::default();
+    let before = truscal_geometry::uncertainty::evaluate_joint(&seq.calibration, pivot, &obs, &o)
+        .expect("at sequential");
+    let after = truscal_geometry::uncertainty::evaluate_joint(&bad, pivot, &obs, &o).expect("at the bad one");
+    let report = truscal_geometry::joint::JointReport {
+        after: after.after.clone(),
+        calibration: bad,
+        ..before
+    };
+    let f = joint_failures(&sv, &bv, &report);
+    eprintln!("{f:#?}");
+    assert!(
+        f.iter()
+            .any(|f| f.kind == CheckKind::ValidationCoverage && f.subject == "validation/probe-rotation"),
+        "{f:?}"
+    );
 }

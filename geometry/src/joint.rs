@@ -25,7 +25,10 @@
 //!   by an unknown elevation, e.g. S frames of the probe translation): the in-plane part only;
 //! - **Image, [`ImagePoint::AxisCrossing`]** (where the needle axis crosses the plane, e.g. T
 //!   frames): the needle axis (through the kinematic tip, direction `R_R v_n`) intersected with
-//!   the plane, `p - (p_z / d_z) d` in the plane frame, minus the seen point, in-plane only.
+//!   the plane, `p - (p_z / d_z) d` in the plane frame, minus the seen point, in-plane only;
+//! - **Image, [`ImagePoint::TrackCrossing`]** (the T frames of the probe rotation): as
+//!   `AxisCrossing`, plus the tip's elevation relative to its track's mean as for `TrackTip`
+//!   (a design prior on the tilt of `n`, see there).
 //!
 //! Frames: `P_t(0)`, `v_n` in `R`; `L_T_img(0,0)` plane (mm) to `L`; `v_p`, `n`, `c0` in `L`;
 //! pixel `(u, v)` -> plane `(u sx, v sy, 0)` mm. Residuals are whitened (dimensionless).
@@ -74,6 +77,16 @@ pub enum ImagePoint {
     TrackTip,
     /// Where the needle axis crosses the plane (T frames with the needle passing through).
     AxisCrossing,
+    /// Where the needle axis crosses the plane, one of a track (one group and plane) over
+    /// which the plane turns about the rotation axis `n` while the needle stays still, with its
+    /// tip at one unknown distance beyond the plane (the paper's procedure 5: a needle close to
+    /// parallel to the probe, its tip up to centimetres past the T plane). In-plane residuals
+    /// as [`ImagePoint::AxisCrossing`]; the tip's elevation, which is not seen, is held
+    /// constant over the track as for [`ImagePoint::TrackTip`] (its common value is a
+    /// nuisance): a design prior that keeps the tilt of `n` against the plane's normal, which
+    /// the crossings of a near-parallel needle barely observe, where the design puts it (the
+    /// elevation stays constant exactly when `n` is the plane's normal).
+    TrackCrossing,
     /// The tip seen within the beam but not necessarily in the plane (e.g. S frames of the
     /// probe translation, where the plane moves past a still tip): in-plane residuals only,
     /// the tip's elevation is not taken as an error.
@@ -161,6 +174,13 @@ pub struct JointOptions {
     /// 1-sigma error of a pivot pose (the tip's slip on the pivot point plus pose noise), mm.
     /// Default 0.1.
     pub pivot_sigma_mm: f64,
+    /// 1-sigma of the change of the unseen tip elevation over an
+    /// [`ImagePoint::TrackCrossing`] track, mm: the design prior on the tilt of `n` against
+    /// the plane's normal (about `sigma / r` rad per frame at `r` mm from the axis). Default 0.1
+    /// (as tight as the in-plane fit: the crossings' own pull on the tilt, a few hundredths of a
+    /// millimetre, is below the pose noise and took `n` 1.7-2.1 degrees off in the spec
+    /// sessions of issue #17).
+    pub rotation_track_sigma_mm: f64,
     /// Also refine the planes' pixel spacings. Default false.
     pub refine_spacing: bool,
     /// Most IRLS rounds (each one LM run); 0 is treated as 1. Default 10.
@@ -170,12 +190,25 @@ pub struct JointOptions {
     pub weak_singular_value_rel: f64,
 }
 
+impl JointOptions {
+    /// The elevation sigma of a tracked point kind (mm): [`JointOptions::rotation_track_sigma_mm`]
+    /// for [`ImagePoint::TrackCrossing`], else [`JointOptions::elevation_sigma_mm`].
+    pub fn track_sigma_mm(&self, point: ImagePoint) -> f64 {
+        if point == ImagePoint::TrackCrossing {
+            self.rotation_track_sigma_mm
+        } else {
+            self.elevation_sigma_mm
+        }
+    }
+}
+
 impl Default for JointOptions {
     fn default() -> Self {
         Self {
             loss: RobustLoss::Huber { k: 1.345 },
             in_plane_sigma_mm: 0.1,
             elevation_sigma_mm: 1.0,
+            rotation_track_sigma_mm: 0.1,
             pivot_sigma_mm: 0.1,
             refine_spacing: false,
             max_irls_rounds: 10,
@@ -241,7 +274,7 @@ pub(crate) fn rows_of(o: &JointObservation) -> usize {
     match o {
         JointObservation::Pivot { .. } => 3,
         JointObservation::Image {
-            point: ImagePoint::Tip | ImagePoint::TrackTip,
+            point: ImagePoint::Tip | ImagePoint::TrackTip | ImagePoint::TrackCrossing,
             ..
         } => 3,
         JointObservation::Image { .. } => 2,
@@ -297,18 +330,23 @@ pub(crate) fn evaluate(
                 let ev = layout.image_eval(&st, *plane, &right.0, &left.0, motors, jac)?;
                 let (sx, sy) = (ev.spacing.sx_mm, ev.spacing.sy_mm);
                 let si = sw / opts.in_plane_sigma_mm;
-                let se = sw / opts.elevation_sigma_mm;
+                let se = sw / opts.track_sigma_mm(*point);
                 let (ex, ey, ez, rows) = match point {
                     ImagePoint::Tip | ImagePoint::TrackTip => (ev.p.x - u * sx, ev.p.y - v * sy, ev.p.z, 3),
                     ImagePoint::TipProjection => (ev.p.x - u * sx, ev.p.y - v * sy, 0.0, 2),
-                    ImagePoint::AxisCrossing => {
+                    ImagePoint::AxisCrossing | ImagePoint::TrackCrossing => {
                         let dz = if ev.d.z.abs() < MIN_CROSSING_COSINE {
                             MIN_CROSSING_COSINE.copysign(ev.d.z)
                         } else {
                             ev.d.z
                         };
                         let s = ev.p.z / dz;
-                        (ev.p.x - s * ev.d.x - u * sx, ev.p.y - s * ev.d.y - v * sy, 0.0, 2)
+                        let (ex, ey) = (ev.p.x - s * ev.d.x - u * sx, ev.p.y - s * ev.d.y - v * sy);
+                        if *point == ImagePoint::TrackCrossing {
+                            (ex, ey, ev.p.z, 3)
+                        } else {
+                            (ex, ey, 0.0, 2)
+                        }
                     }
                 };
                 r[row] = ex * si;
@@ -320,7 +358,12 @@ pub(crate) fn evaluate(
                     match point {
                         ImagePoint::Tip | ImagePoint::TrackTip => put_rows(j, row, &ev.jp, 3, &[si, si, se]),
                         ImagePoint::TipProjection => put_rows(j, row, &ev.jp, 2, &[si, si, 0.0]),
-                        ImagePoint::AxisCrossing => {
+                        ImagePoint::AxisCrossing | ImagePoint::TrackCrossing => {
+                            if *point == ImagePoint::TrackCrossing {
+                                for c in 0..layout.len() {
+                                    j[(row + 2, c)] = ev.jp[(2, c)] * se;
+                                }
+                            }
                             let dz = ev.d.z;
                             let (p, d) = (ev.p, ev.d);
                             for c in 0..layout.len() {
@@ -339,7 +382,7 @@ pub(crate) fn evaluate(
                         j[(row + 1, i + 1)] -= v * si;
                     }
                 }
-                if *point == ImagePoint::TrackTip {
+                if matches!(point, ImagePoint::TrackTip | ImagePoint::TrackCrossing) {
                     let t = tracks.index(g, *plane);
                     tracks.rows.push(TrackRow {
                         track: t,
@@ -347,11 +390,13 @@ pub(crate) fn evaluate(
                         obs: per_obs.len(),
                         weight: sw * sw,
                         elevation_mm: ez,
+                        sigma_mm: opts.track_sigma_mm(*point),
                         jac: jac.then(|| ev.jp.row(2).clone_owned()),
                     });
                 }
                 let ip = (ex * ex + ey * ey).sqrt();
-                per_obs.push((ip, ez.abs(), white_norm(ip, ez, opts)));
+                let wn = white_norm(ip, ez, opts.in_plane_sigma_mm, opts.track_sigma_mm(*point));
+                per_obs.push((ip, ez.abs(), wn));
             }
         }
         row += rows_of(o);
@@ -361,8 +406,8 @@ pub(crate) fn evaluate(
 }
 
 /// The whitened norm of an image observation's residual block.
-fn white_norm(in_plane_mm: f64, elevation_mm: f64, opts: &JointOptions) -> f64 {
-    ((in_plane_mm / opts.in_plane_sigma_mm).powi(2) + (elevation_mm / opts.elevation_sigma_mm).powi(2)).sqrt()
+fn white_norm(in_plane_mm: f64, elevation_mm: f64, in_plane_sigma_mm: f64, elevation_sigma_mm: f64) -> f64 {
+    ((in_plane_mm / in_plane_sigma_mm).powi(2) + (elevation_mm / elevation_sigma_mm).powi(2)).sqrt()
 }
 
 /// The elevation row of one [`ImagePoint::TrackTip`] observation before its track's mean
@@ -374,6 +419,8 @@ struct TrackRow {
     /// IRLS weight.
     weight: f64,
     elevation_mm: f64,
+    /// The row's sigma, mm ([`JointOptions::track_sigma_mm`]).
+    sigma_mm: f64,
     /// d elevation / d parameters (mm per parameter unit), when the Jacobian is requested.
     jac: Option<nalgebra::RowDVector<f64>>,
 }
@@ -418,7 +465,7 @@ impl Tracks {
             });
             for tr in &rows {
                 let sw = sqrt_w[tr.obs];
-                let se = sw / opts.elevation_sigma_mm;
+                let se = sw / tr.sigma_mm;
                 let ez = tr.elevation_mm - mean;
                 r[tr.row] = ez * se;
                 if let (Some(j), Some(jr), Some(mj)) = (j.as_mut(), tr.jac.as_ref(), mean_jac.as_ref()) {
@@ -427,7 +474,11 @@ impl Tracks {
                     }
                 }
                 let ip = per_obs[tr.obs].0;
-                per_obs[tr.obs] = (ip, ez.abs(), white_norm(ip, ez, opts));
+                per_obs[tr.obs] = (
+                    ip,
+                    ez.abs(),
+                    white_norm(ip, ez, opts.in_plane_sigma_mm, tr.sigma_mm),
+                );
             }
         }
     }
@@ -488,6 +539,7 @@ fn validate(
     let positive = |v: f64| v.is_finite() && v > 0.0;
     if !(positive(opts.in_plane_sigma_mm)
         && positive(opts.elevation_sigma_mm)
+        && positive(opts.rotation_track_sigma_mm)
         && positive(opts.pivot_sigma_mm))
     {
         return Err(GeometryError::Degenerate {

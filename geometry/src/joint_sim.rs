@@ -190,7 +190,7 @@ impl Gen<'_> {
         let q = base_to_plane(&ll, &self.truth.probe, &pc.image_to_flange, &m, &tip_b);
         let q = match point {
             ImagePoint::Tip | ImagePoint::TrackTip | ImagePoint::TipProjection => q,
-            ImagePoint::AxisCrossing => {
+            ImagePoint::AxisCrossing | ImagePoint::TrackCrossing => {
                 let img = self
                     .truth
                     .probe

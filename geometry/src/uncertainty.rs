@@ -239,7 +239,7 @@ pub(crate) fn robust_covariance(
 ) -> Option<ParameterCovariance> {
     let (m, p) = jw.shape();
     let mut track_keys: Vec<(&str, Plane)> = Vec::new();
-    let mut track_rows: Vec<(usize, usize)> = Vec::new();
+    let mut track_rows: Vec<(usize, usize, f64)> = Vec::new();
     let mut blocks = Vec::with_capacity(obs.len());
     let mut row = 0;
     for ((g, o), &sw) in obs.iter().zip(sqrt_w) {
@@ -253,14 +253,14 @@ pub(crate) fn robust_covariance(
                     Plane::T => 1,
                 };
                 match point {
-                    ImagePoint::Tip | ImagePoint::TrackTip => vec![ip, ip, 2],
+                    ImagePoint::Tip | ImagePoint::TrackTip | ImagePoint::TrackCrossing => vec![ip, ip, 2],
                     ImagePoint::AxisCrossing | ImagePoint::TipProjection => vec![ip; 2],
                 }
             }
         };
         if let JointObservation::Image {
             plane,
-            point: ImagePoint::TrackTip,
+            point: point @ (ImagePoint::TrackTip | ImagePoint::TrackCrossing),
             ..
         } = o
         {
@@ -271,7 +271,7 @@ pub(crate) fn robust_covariance(
                     track_keys.push((g, *plane));
                     track_keys.len() - 1
                 });
-            track_rows.push((row + 2, t));
+            track_rows.push((row + 2, t, opts.track_sigma_mm(*point)));
         }
         let unweighted = DVector::from_fn(d, |k, _| rw[row + k] / sw.max(f64::MIN_POSITIVE));
         blocks.push(RowBlock {
@@ -295,8 +295,8 @@ pub(crate) fn robust_covariance(
             }
         }
     }
-    for (i, t) in track_rows {
-        j[(i, p + t)] = -1.0 / opts.elevation_sigma_mm;
+    for (i, t, sigma_mm) in track_rows {
+        j[(i, p + t)] = -1.0 / sigma_mm;
     }
     covariance_of(&j, &r, &blocks, nt, layout.clone())
 }

@@ -31,12 +31,13 @@ use truscal_geometry::pivot::{pivot_calibrate, PivotOptions};
 use truscal_geometry::registration::{register_known_spacing, register_unknown_spacing, RegistrationOptions};
 use truscal_geometry::{GeometryError, LeftFlangeToBase, NeedleModel, Plane, ProbeModel, RightFlangeToBase};
 
+use crate::checks::CheckFailure;
 use crate::corrections::{DetectorOffset, OffsetReport};
 use crate::cross_validation::{cross_validate, StageCrossValidation};
 use crate::elevation::{ElevationBeam, ElevationReport};
 use crate::error::Warning;
 use crate::refine::{
-    joint_observations, plane_extents, run_joint, sequential_uncertainty, JointOutcome, SequentialUncertainty,
+    joint_observations, plane_extents, sequential_uncertainty, JointOutcome, SequentialUncertainty,
 };
 pub use crate::sanity::SanityLimits;
 use crate::sanity::{over_limit, refusal};
@@ -248,6 +249,11 @@ pub struct CalibrationRun {
     pub elevation: Option<ElevationReport>,
     /// The detector offsets estimated (or given), in the order S tip, T radial.
     pub detector_offsets: Vec<OffsetReport>,
+    /// The checks this run failed (see [`crate::checks`]): a joint refinement not adopted
+    /// because of them, a validation state that lost most of its frames. Not empty: the
+    /// calibration is not to be trusted as it stands (`truscal calibrate` exits with an error
+    /// unless `--accept-poor`).
+    pub failures: Vec<CheckFailure>,
     /// Non-fatal problems (states left out, and why).
     pub warnings: Vec<Warning>,
 }
@@ -779,7 +785,7 @@ pub(crate) fn calibrate_tracks(
     // The joint model's options (its defaults without `--joint`).
     let model_opts = opts.joint.unwrap_or_default();
     // the joint model's observations, for the uncertainty and (with `--joint`) the refinement
-    let joint_obs = joint_observations(session, tracks, &stages);
+    let joint_obs = joint_observations(session, tracks, &stages, &calibration);
     let sequential_uncertainty = sequential_uncertainty(
         session,
         &joint_obs,
@@ -789,27 +795,20 @@ pub(crate) fn calibrate_tracks(
         &sizes,
         &mut warnings,
     );
-    let mut joint = None;
-    let mut final_calibration = calibration.clone();
-    if let Some(jopts) = &opts.joint {
-        match run_joint(&joint_obs, &calibration, pivot_in_base_mm, jopts, &sizes) {
-            Ok(outcome) => {
-                if let Some(note) = &outcome.note {
-                    warnings.push(Warning::new(&session.root, None, note.clone()));
-                }
-                if outcome.adopted {
-                    final_calibration = outcome.report.calibration.clone();
-                }
-                joint = Some(outcome);
-            }
-            Err(why) => warnings.push(Warning::new(
-                &session.root,
-                None,
-                format!("joint refinement could not run ({why}): kept the sequential calibration"),
-            )),
-        }
-    }
+    let (joint, final_calibration, mut failures) = crate::refine::joint_step(
+        session,
+        tracks,
+        &joint_obs,
+        (&calibration, &sequential_validation),
+        pivot_in_base_mm,
+        opts.joint.as_ref(),
+        &sizes,
+        &mut warnings,
+    );
     let validation = run_validation(session, tracks, &final_calibration, &mut warnings);
+    if !joint.as_ref().is_some_and(|j| j.adopted) {
+        failures.extend(crate::checks::coverage_failures(&validation, "sequential"));
+    }
     Ok(CalibrationRun {
         calibration: final_calibration,
         stages,
@@ -821,6 +820,7 @@ pub(crate) fn calibrate_tracks(
         cross_validation,
         elevation: None,
         detector_offsets: Vec::new(),
+        failures,
         warnings,
     })
 }

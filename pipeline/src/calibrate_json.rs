@@ -120,6 +120,7 @@ impl CalibrationRun {
             j.extra
                 .insert("detector_offsets".into(), json!(self.detector_offsets));
         }
+        j.extra.insert("failures".into(), json!(self.failures));
         if let Some(jo) = &self.joint {
             let r = &jo.report;
             j.extra.insert(
@@ -127,6 +128,7 @@ impl CalibrationRun {
                 json!({
                     "adopted": jo.adopted,
                     "note": jo.note,
+                    "validation": jo.validation.iter().map(|v| (v.stage.clone(), v.stats)).collect::<BTreeMap<_, _>>(),
                     "before": r.before,
                     "after": r.after,
                     "solver": r.solver,

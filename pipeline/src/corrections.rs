@@ -271,8 +271,15 @@ pub(crate) fn calibrate_with_corrections(
                 ..Correction::default()
             };
             let corrected = corrected_tracks(&fixed, &geo, cal, &c).0;
-            run_probe_init(session, &corrected, Plane::S, &cal.needle.tip_mm, &plain, &mut Vec::new())
-                .map_or(f64::INFINITY, |(pc, r)| across_needle_rms(&r, &pc, &geo, cal))
+            run_probe_init(
+                session,
+                &corrected,
+                Plane::S,
+                &cal.needle.tip_mm,
+                &plain,
+                &mut Vec::new(),
+            )
+            .map_or(f64::INFINITY, |(pc, r)| across_needle_rms(&r, &pc, &geo, cal))
         };
         // one residual per frame; the rigid fit takes about 3 of them (the shift across the
         // needle, the turn about the plane's normal, the tilt) and the offset one
@@ -416,7 +423,12 @@ fn push_notes(run: &mut CalibrationRun, session: &Session, notes: Vec<String>) {
 
 /// The RMS (mm) over the inliers of a probe-init/S registration `stage` (solved as `pc`) of
 /// the residuals' component across the needle in the image (the needle's direction from `cal`).
-fn across_needle_rms(stage: &StageResult, pc: &PlaneCalibration, geo: &Geometry<'_>, cal: &Calibration) -> f64 {
+fn across_needle_rms(
+    stage: &StageResult,
+    pc: &PlaneCalibration,
+    geo: &Geometry<'_>,
+    cal: &Calibration,
+) -> f64 {
     let folder = stage.name.split('/').next().unwrap_or(&stage.name);
     let mut sum = 0.0;
     let mut n = 0usize;

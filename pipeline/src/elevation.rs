@@ -20,8 +20,8 @@
 
 use serde::Serialize;
 
-pub use crate::corrections::{MIN_F_STATISTIC, MIN_RMS_GAIN};
 use crate::corrections::{f_statistic, minimise, registration_dof};
+pub use crate::corrections::{MIN_F_STATISTIC, MIN_RMS_GAIN};
 
 /// How T-plane detections are corrected for the elevation beam.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]

@@ -8,6 +8,7 @@ pub mod associate;
 pub mod atomic;
 pub mod calibrate;
 mod calibrate_json;
+pub mod checks;
 pub mod config;
 pub mod corrections;
 pub mod cross_validation;

@@ -7,6 +7,7 @@
 use std::collections::BTreeMap;
 
 use serde::Serialize;
+use truscal_geometry::calibration::Calibration;
 use truscal_geometry::joint::{refine_joint, ImagePoint, JointObservation, JointOptions, JointReport};
 use truscal_geometry::uncertainty::{
     evaluate_joint, pixel_to_base_covariance_mm2, ParameterCovariance, VARIANCE_KINDS,
@@ -14,9 +15,12 @@ use truscal_geometry::uncertainty::{
 use truscal_geometry::{LeftFlangeToBase, MotorState, Plane};
 
 use crate::calibrate::StageResult;
+use crate::checks::{joint_failures, CheckFailure};
+use crate::corrections::needle_in_plane;
 use crate::error::Warning;
 use crate::session::{Session, StageKind};
 use crate::tracks::Tracks;
+use crate::validation::{run_validation, ValidationResult, MAX_TIP_ELEVATION_MM};
 
 /// Radius of the 95 % sphere of a 3D Gaussian, in units of its (isotropic) 1-sigma:
 /// `sqrt(chi2_3(0.95))`.
@@ -53,6 +57,9 @@ pub struct JointOutcome {
     pub uncertainty: Vec<PixelUncertainty>,
     /// Why the refined calibration was not adopted, when it was not.
     pub note: Option<String>,
+    /// The system error of the refined calibration per validation state (whether adopted or
+    /// not; empty when the refinement did not lower its cost).
+    pub validation: Vec<ValidationResult>,
 }
 
 fn state_of<'a>(
@@ -66,12 +73,15 @@ fn state_of<'a>(
 }
 
 /// The joint observations: each calibration stage's inlier observations (pivot poses; tips in
-/// S frames and in T frames of probe-init and probe-rotation), and the T-plane axis crossings
-/// recorded during probe-translation (which pin `v_p` out of the S plane). Grouped by stage.
+/// S frames and in the T frames of probe-init; the needle's axis crossing in the T frames of
+/// probe-rotation, or the tip where the `sequential` calibration puts it within
+/// [`MAX_TIP_ELEVATION_MM`] of the plane), and the T-plane axis crossings recorded during
+/// probe-translation (which pin `v_p` out of the S plane). Grouped by stage.
 pub fn joint_observations(
     session: &Session,
     tracks: &Tracks,
     stages: &[StageResult],
+    sequential: &Calibration,
 ) -> Vec<(String, JointObservation)> {
     let t_in_translation = session.stages_of(StageKind::ProbeTranslation).any(|stage| {
         stage.rows.iter().any(|r| {
@@ -100,17 +110,28 @@ pub fn joint_observations(
                     // v_p out of the S plane, the S tips are taken as projections; without
                     // them their elevation term (sigma = the beam width) is what keeps v_p near
                     // the S plane, which the mechanism's design puts it in (v_p out of the S
-                    // plane is otherwise unobservable and drifts). In probe-rotation the tip
-                    // also drifts off the T plane by less than the beam sigma; keeping its
-                    // elevation term avoids the mirror minimum of the n tilt that the axis
-                    // crossings alone allow. In needle-translation the tip advances along one
-                    // track at one unknown elevation within the beam: that common elevation is
-                    // not an error (only its change along the track, the needle's tilt out of
-                    // the plane, is information), and counting it 20 times over made the
-                    // covariance optimistic.
+                    // plane is otherwise unobservable and drifts). In probe-rotation the T
+                    // plane shows where the needle, kept near parallel to the probe, crosses
+                    // it (the paper's procedure 5; the spec's labels mark the axis crossing):
+                    // the tip may lie well beyond the plane (8-12 mm in the sessions of issue
+                    // #17), so the point constrains the needle's line, not its tip (the tip's
+                    // unseen elevation held constant over the stage keeps n's tilt against
+                    // the T normal, which those crossings barely observe, at the design's; see
+                    // `ImagePoint::TrackCrossing`). Where the sequential calibration puts the
+                    // tip within MAX_TIP_ELEVATION_MM of the plane (as the validation does),
+                    // the tip is what is seen and its elevation is information. In
+                    // needle-translation the tip advances along one track at one unknown
+                    // elevation within the beam: that common elevation is not an error (only
+                    // its change along the track, the needle's tilt out of the plane, is
+                    // information), and counting it 20 times over made the covariance
+                    // optimistic.
                     point: match kind {
                         StageKind::ProbeTranslation if t_in_translation => ImagePoint::TipProjection,
                         StageKind::NeedleTranslation => ImagePoint::TrackTip,
+                        StageKind::ProbeRotation => match needle_in_plane(row, sequential, plane) {
+                            Some((_, e)) if e.abs() <= MAX_TIP_ELEVATION_MM => ImagePoint::Tip,
+                            _ => ImagePoint::TrackCrossing,
+                        },
                         _ => ImagePoint::Tip,
                     },
                 },
@@ -214,7 +235,64 @@ pub fn run_joint(
         adopted: ok,
         uncertainty,
         note,
+        validation: Vec::new(),
     })
+}
+
+/// The joint refinement of `calibrate` (with `opts`; `None`: not asked for) from the
+/// `sequential` calibration and its validation, with the checks of [`crate::checks`]: a
+/// refinement that fails one is not adopted. Returns the outcome, the calibration to use and
+/// the failed checks.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn joint_step(
+    session: &Session,
+    tracks: &Tracks,
+    obs: &[(String, JointObservation)],
+    (sequential, sequential_validation): (&Calibration, &[ValidationResult]),
+    pivot_in_base_mm: nalgebra::Point3<f64>,
+    opts: Option<&JointOptions>,
+    sizes: &[PlaneExtent],
+    warnings: &mut Vec<Warning>,
+) -> (Option<JointOutcome>, Calibration, Vec<CheckFailure>) {
+    let Some(opts) = opts else {
+        return (None, sequential.clone(), Vec::new());
+    };
+    let mut outcome = match run_joint(obs, sequential, pivot_in_base_mm, opts, sizes) {
+        Ok(o) => o,
+        Err(why) => {
+            warnings.push(Warning::new(
+                &session.root,
+                None,
+                format!("joint refinement could not run ({why}): kept the sequential calibration"),
+            ));
+            return (None, sequential.clone(), Vec::new());
+        }
+    };
+    let mut failures = Vec::new();
+    if outcome.adopted {
+        outcome.validation = run_validation(session, tracks, &outcome.report.calibration, &mut Vec::new());
+        failures = joint_failures(sequential_validation, &outcome.validation, &outcome.report);
+        if !failures.is_empty() {
+            outcome.adopted = false;
+            let what: Vec<String> = failures
+                .iter()
+                .map(|f| format!("{}: {}", f.subject, f.message))
+                .collect();
+            outcome.note = Some(format!(
+                "joint refinement not adopted (kept the sequential calibration): {}",
+                what.join("; ")
+            ));
+        }
+    }
+    if let Some(note) = &outcome.note {
+        warnings.push(Warning::new(&session.root, None, note.clone()));
+    }
+    let calibration = if outcome.adopted {
+        outcome.report.calibration.clone()
+    } else {
+        sequential.clone()
+    };
+    (Some(outcome), calibration, failures)
 }
 
 /// The region of a plane whose centre and corners [`pixel_uncertainties`] evaluates.

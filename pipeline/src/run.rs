@@ -12,8 +12,8 @@ use truscal_geometry::Plane;
 
 use crate::atomic::{check_outside_inputs, OutputDir};
 use crate::calibrate::{calibrate, CalibrateError, CalibrateOptions, CalibrationRun};
-use crate::detection::{detect_session_jobs, session_jobs, DetectOptions, DetectStats, Progress};
 use crate::corrections::DetectorOffset;
+use crate::detection::{detect_session_jobs, session_jobs, DetectOptions, DetectStats, Progress};
 use crate::elevation::ElevationBeam;
 use crate::error::{PipelineError, Warning};
 use crate::report::{render_report, ReportOptions};

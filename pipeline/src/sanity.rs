@@ -101,6 +101,7 @@ pub(crate) fn refusal(
         cross_validation: Vec::new(),
         elevation: None,
         detector_offsets: Vec::new(),
+        failures: Vec::new(),
         warnings,
     };
     CalibrateError::Poor {

@@ -160,8 +160,13 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                 summary::print_warning_list(&out.warnings, 20, "calibration.json");
                 warnings += out.warnings.len();
                 let sys = out.run.overall_validation();
+                let status = match (out.run.failures.is_empty(), args.accept_poor) {
+                    (true, _) => "ok",
+                    (false, true) => "accepted-poor",
+                    (false, false) => "failed-checks",
+                };
                 rows.push(format!(
-                    "{},ok,{},{:.4},{:.4},{:.4},{:.4},{},{}",
+                    "{},{status},{},{:.4},{:.4},{:.4},{:.4},{},{}",
                     csv_field(&session.display().to_string()),
                     sys.n,
                     sys.mae_mm,
@@ -178,6 +183,26 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                     sys.rmse_mm,
                     sys.n,
                 );
+                if !out.run.failures.is_empty() {
+                    let _ = std::io::stdout().flush();
+                    let what: Vec<String> = out.run.failures.iter().map(|f| format!("  {f}")).collect();
+                    if args.accept_poor {
+                        eprintln!(
+                            "truscal: warning: {}{} failed check(s), accepted (--accept-poor):\n{}",
+                            prefix(session),
+                            what.len(),
+                            summary::wrap(&what.join("\n"), 4)
+                        );
+                    } else {
+                        failed += 1;
+                        eprintln!(
+                            "truscal: error: {}{} failed check(s); calibration.json written with them under \"failures\" (accept with --accept-poor):\n{}",
+                            prefix(session),
+                            what.len(),
+                            summary::wrap(&what.join("\n"), 4)
+                        );
+                    }
+                }
                 for line in summary::estimated_spacing(&out) {
                     println!("  {line}");
                 }

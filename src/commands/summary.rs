@@ -10,6 +10,8 @@ use truscal_pipeline::error::Warning;
 
 use truscal_detect::stage_clock::{S_STAGES, T_STAGES};
 use truscal_geometry::joint::JointReport;
+use truscal_pipeline::calibrate::overall;
+use truscal_pipeline::checks::coverage_line;
 use truscal_pipeline::detection::DetectStats;
 use truscal_pipeline::refine::{main_sigmas, variance_factors, PixelUncertainty, UncertaintyBasis};
 use truscal_pipeline::run::RunOutput;
@@ -235,22 +237,23 @@ pub fn render(out: &RunOutput) -> String {
         "{:<28} {:>4} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
         "all states", all.n, all.mae_mm, all.rmse_mm, all.sd_mm, all.max_mm
     );
+    let _ = writeln!(s, "{}", wrap(&coverage_line(&out.run.validation), 2));
     if let Some(j) = &out.run.joint {
-        let seq: Vec<f64> = out
-            .run
-            .sequential_validation
-            .iter()
-            .flat_map(|v| v.points.iter().map(|p| p.error_mm))
-            .collect();
-        let seq = truscal_geometry::metrics::error_stats(&seq);
+        let seq = overall(&out.run.sequential_validation);
+        let joint = if j.validation.is_empty() {
+            "-".to_string()
+        } else {
+            let jv = overall(&j.validation);
+            format!("{:.3} mm (n = {})", jv.mae_mm, jv.n)
+        };
         let _ = writeln!(
             s,
             "\n{}",
             wrap(
                 &format!(
-                    "joint refinement: system error MAE {:.3} mm sequential -> {:.3} mm joint ({}; solver: {})",
+                    "joint refinement: system error MAE {:.3} mm (n = {}) sequential -> {joint} joint ({}; solver: {})",
                     seq.mae_mm,
-                    all.mae_mm,
+                    seq.n,
                     if j.adopted { "adopted" } else { "not adopted" },
                     j.report.solver.termination,
                 ),
@@ -338,7 +341,24 @@ pub fn render(out: &RunOutput) -> String {
             "mm (off the true axis)",
         );
     }
+    failures(&mut s, out);
     fit(&s)
+}
+
+/// The failed checks (see `truscal_pipeline::checks`), one wrapped line each, last so that
+/// they are not missed.
+fn failures(s: &mut String, out: &RunOutput) {
+    if out.run.failures.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\nFAILED CHECKS ({}): do not trust this calibration as it stands",
+        out.run.failures.len()
+    );
+    for f in &out.run.failures {
+        let _ = writeln!(s, "{}", wrap(&format!("  {f}"), 4));
+    }
 }
 
 /// The pixel spacings estimated in probe-init (none given by `session.toml`), one line each:

@@ -86,7 +86,11 @@ pub fn quat_between(a: V3, b: V3) -> Quat {
         if d > 0.0 {
             return [0.0, 0.0, 0.0, 1.0];
         }
-        let other = if a[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+        let other = if a[0].abs() < 0.9 {
+            [1.0, 0.0, 0.0]
+        } else {
+            [0.0, 1.0, 0.0]
+        };
         return quat_axis_angle(cross(a, other), std::f64::consts::PI);
     }
     quat_axis_angle(c, d.clamp(-1.0, 1.0).acos())
@@ -225,7 +229,7 @@ impl Truth {
     }
 
     /// The plane frame (mm) of the point `x_b` of `B` at the state.
-    pub fn to_plane(&self, p: Plane, left: &Pose, m: &Motors, x_b: V3) -> V3 {
+    pub fn in_plane_frame(&self, p: Plane, left: &Pose, m: &Motors, x_b: V3) -> V3 {
         self.image_to_flange(p, m).inverse_apply(left.inverse_apply(x_b))
     }
 
@@ -238,13 +242,16 @@ impl Truth {
     /// The point of `B` a pixel maps to at the state.
     pub fn pixel_to_b(&self, p: Plane, left: &Pose, m: &Motors, uv: (f64, f64)) -> V3 {
         let (_, sp) = self.plane(p);
-        left.apply(self.image_to_flange(p, m).apply([uv.0 * sp[0], uv.1 * sp[1], 0.0]))
+        left.apply(
+            self.image_to_flange(p, m)
+                .apply([uv.0 * sp[0], uv.1 * sp[1], 0.0]),
+        )
     }
 
     /// Where the needle's axis (through the tip, direction `B_T_R v_n`) crosses the plane, in
     /// the plane frame (mm).
     pub fn crossing(&self, p: Plane, left: &Pose, right: &Pose, m: &Motors) -> V3 {
-        let tip = self.to_plane(p, left, m, self.tip_b(right, m.d_n));
+        let tip = self.in_plane_frame(p, left, m, self.tip_b(right, m.d_n));
         let img = self.image_to_flange(p, m);
         let dir = rotate(
             quat_conj(img.q),
@@ -263,7 +270,7 @@ impl Truth {
     }
 
     /// `truth.json` (calibration/1).
-    pub fn to_json(&self) -> String {
+    pub fn json(&self) -> String {
         let m = |p: &Pose| format!("{:?}", p.matrix());
         format!(
             r#"{{"format": "calibration/1",
@@ -389,18 +396,26 @@ fn noisy(rng: &mut Rng, p: &Pose, d: &Design) -> Pose {
 /// `u` along `+x_L`, `v` along `+y_L`; each off its nominal by up to 1.5 degrees.
 pub fn truth_of(rng: &mut Rng, d: &Design) -> Truth {
     let s_nominal = quat_between([0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]); // normal z -> -x_L
-    // then make u (x of the plane) go to +z_L: about the normal (-x_L)
+                                                                     // then make u (x of the plane) go to +z_L: about the normal (-x_L)
     let u_now = rotate(s_nominal, [1.0, 0.0, 0.0]);
     let fix = quat_between(u_now, [0.0, 0.0, 1.0]);
     let s_q = quat_mul(rng.small_rotation(1.5), quat_mul(fix, s_nominal));
     let s = Pose {
         q: s_q,
-        t: [rng.uniform(-1.0, 1.0), rng.uniform(7.0, 10.0), rng.uniform(55.0, 62.0)],
+        t: [
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(7.0, 10.0),
+            rng.uniform(55.0, 62.0),
+        ],
     };
     let t_q = rng.small_rotation(1.5);
     let t = Pose {
         q: t_q,
-        t: [rng.uniform(-44.0, -40.0), rng.uniform(6.0, 9.0), rng.uniform(146.0, 152.0)],
+        t: [
+            rng.uniform(-44.0, -40.0),
+            rng.uniform(6.0, 9.0),
+            rng.uniform(146.0, 152.0),
+        ],
     };
     // n: the T normal tilted by axis_tilt_deg about a random in-plane direction
     let t_normal = rotate(t_q, [0.0, 0.0, 1.0]);
@@ -413,7 +428,10 @@ pub fn truth_of(rng: &mut Rng, d: &Design) -> Truth {
     // v_p: along the shaft within the S plane (a small in-plane tilt), then out of it
     let s_normal = rotate(s_q, [0.0, 0.0, 1.0]);
     let s_u = rotate(s_q, [1.0, 0.0, 0.0]);
-    let v_p_in = rotate(quat_axis_angle(s_normal, rng.uniform(-0.5, 0.5).to_radians()), s_u);
+    let v_p_in = rotate(
+        quat_axis_angle(s_normal, rng.uniform(-0.5, 0.5).to_radians()),
+        s_u,
+    );
     let v_p = rotate(
         quat_axis_angle(cross(s_normal, v_p_in), d.v_p_out_of_s_deg.to_radians()),
         v_p_in,
@@ -421,7 +439,11 @@ pub fn truth_of(rng: &mut Rng, d: &Design) -> Truth {
     let v_p = unit(v_p);
     let c0_any = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), 0.0];
     Truth {
-        tip_r: [rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0), rng.uniform(145.0, 155.0)],
+        tip_r: [
+            rng.uniform(-3.0, 3.0),
+            rng.uniform(-3.0, 3.0),
+            rng.uniform(145.0, 155.0),
+        ],
         v_n: unit([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), 1.0]),
         s,
         t,
@@ -450,7 +472,9 @@ impl Builder<'_> {
         // labels mark the axis: S the tip (its in-plane position), T where the axis crosses
         let image = plane.map(|p| {
             let x = match p {
-                Plane::S => self.truth.to_plane(p, &left, &m, self.truth.tip_b(&right, m.d_n)),
+                Plane::S => self
+                    .truth
+                    .in_plane_frame(p, &left, &m, self.truth.tip_b(&right, m.d_n)),
                 Plane::T => self.truth.crossing(p, &left, &right, &m),
             };
             (p, self.truth.pixel(p, x))
@@ -498,9 +522,11 @@ impl Builder<'_> {
         [axis_px[0] + rho * phi.sin(), axis_px[1] + rho * phi.cos(), 0.0]
     }
 
-    fn in_plane_dir(&mut self, max_deg: f64) -> V3 {
+    /// A direction within `max_deg` of the plane's `u` axis in the plane, and up to
+    /// `out_deg` out of it.
+    fn in_plane_dir(&mut self, max_deg: f64, out_deg: f64) -> V3 {
         let a = self.rng.uniform(-max_deg, max_deg).to_radians();
-        let b = self.rng.uniform(-2.0f64, 2.0).to_radians();
+        let b = self.rng.uniform(-out_deg, out_deg).to_radians();
         [a.cos() * b.cos(), a.sin() * b.cos(), b.sin()]
     }
 
@@ -569,9 +595,10 @@ pub fn build(design: &Design) -> SpecSession {
         let (plane, x, dir) = if i < 30 {
             let x = b.s_point(0.1, 0.9);
             let spread = design.probe_init_s_spread_deg;
-            (Plane::S, x, b.in_plane_dir(spread))
+            (Plane::S, x, b.in_plane_dir(spread, 2.0))
         } else {
-            let x = b.t_point(b.rng.uniform(15.0, 45.0), 45.0);
+            let rho = b.rng.uniform(15.0, 45.0);
+            let x = b.t_point(rho, 45.0);
             (Plane::T, x, b.across_dir(15.0))
         };
         let right = b.place(plane, &left, &zero, x, dir);
@@ -584,8 +611,13 @@ pub fn build(design: &Design) -> SpecSession {
 
     let needle_translation = |b: &mut Builder, left: Pose| {
         // the tip advances 55 mm along u from near the image's left edge
-        let x = [b.rng.uniform(3.0, 6.0), b.rng.uniform(0.3, 0.7) * S_SIZE.1 * 0.1, 0.0];
-        let dir = b.in_plane_dir(4.0);
+        let x = [
+            b.rng.uniform(3.0, 6.0),
+            b.rng.uniform(0.3, 0.7) * S_SIZE.1 * 0.1,
+            0.0,
+        ];
+        // in the plane: procedure 3 sees only the in-plane projection of the needle's advance
+        let dir = b.in_plane_dir(4.0, 0.0);
         let m0 = zero;
         let right = b.place(Plane::S, &left, &m0, x, dir);
         (0..12)
@@ -601,7 +633,7 @@ pub fn build(design: &Design) -> SpecSession {
     let probe_translation = |b: &mut Builder, left: Pose| {
         let mid = Motors { d_p: 30.0, ..zero };
         let x = b.s_point(0.45, 0.55);
-        let dir = b.in_plane_dir(3.0);
+        let dir = b.in_plane_dir(3.0, 2.0);
         let right = b.place(Plane::S, &left, &mid, x, dir);
         (0..13)
             .map(|i| {
@@ -614,7 +646,8 @@ pub fn build(design: &Design) -> SpecSession {
             .collect::<Vec<_>>()
     };
     let probe_rotation = |b: &mut Builder, left: Pose, beyond_mm: f64| {
-        let x = b.t_point(b.rng.uniform(25.0, 30.0), 5.0);
+        let rho = b.rng.uniform(25.0, 30.0);
+        let x = b.t_point(rho, 5.0);
         let dir = b.across_dir(design.rotation_needle_tilt_deg);
         // the crossing at theta = 0 is x; the tip lies beyond it along the needle
         let tip = add(x, scale(dir, beyond_mm));
@@ -666,13 +699,18 @@ pub fn build(design: &Design) -> SpecSession {
         let m = Motors {
             d_n: b.rng.uniform(0.0, 40.0),
             d_p: b.rng.uniform(0.0, 40.0),
-            theta_deg: if i % 2 == 0 { 0.0 } else { b.rng.uniform(-40.0, 40.0) },
+            theta_deg: if i % 2 == 0 {
+                0.0
+            } else {
+                b.rng.uniform(-40.0, 40.0)
+            },
         };
         let (plane, x, dir) = if i % 2 == 0 {
             let x = b.s_point(0.15, 0.85);
-            (Plane::S, x, b.in_plane_dir(5.0))
+            (Plane::S, x, b.in_plane_dir(5.0, 2.0))
         } else {
-            let x = b.t_point(b.rng.uniform(15.0, 40.0), 40.0);
+            let rho = b.rng.uniform(15.0, 40.0);
+            let x = b.t_point(rho, 40.0);
             (Plane::T, x, b.across_dir(8.0))
         };
         let right = b.place(plane, &leftv, &m, x, dir);
@@ -707,7 +745,7 @@ impl SpecSession {
             "format = \"session/1\"\n\n[planes.S]\nspacing_mm = [0.1, 0.1]\n\n[planes.T]\nspacing_mm = [0.12, 0.12]\n",
         )
         .expect("session.toml");
-        std::fs::write(root.join("truth.json"), self.truth.to_json()).expect("truth.json");
+        std::fs::write(root.join("truth.json"), self.truth.json()).expect("truth.json");
         for stage in &self.stages {
             let dir = root.join(&stage.name);
             std::fs::create_dir_all(&dir).expect("mkdir");

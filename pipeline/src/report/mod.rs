@@ -7,6 +7,7 @@
 //!   its count `id="warning-count"`);
 //! - for a refused calibration (`id="refused"`): why, every stage's RMS
 //!   (`table-refused-stages`) and the failed stage's residuals (`table-refused-residuals`);
+//! - the checks the run failed (`id="failed-checks"`, see [`crate::checks`]);
 //! - calibrated parameters (`table-parameters`: `P_t(0)`, `v_n` in `R`; `v_p`, `n`, `c0` in
 //!   `L`) and `L_T_S(0,0)`, `L_T_T(0,0)` as 4x4 matrices with their spacing
 //!   (`table-image-to-flange`, `table-image-to-flange-S`, `-T`);
@@ -99,7 +100,8 @@ code, .mono { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-
 .badge { display: inline-block; padding: 1px 8px; border-radius: 10px; background: var(--band); }
 .badge.warn { background: #fdecea; color: var(--bad); }
 #refused { border: 2px solid var(--bad); border-radius: 4px; padding: 4px 14px; margin: 16px 0; }
-#refused h2 { color: var(--bad); border: none; margin-top: 8px; }
+#refused h2, #failed-checks h2 { color: var(--bad); border: none; margin-top: 8px; }
+#failed-checks { border: 2px solid var(--bad); border-radius: 4px; padding: 4px 14px; margin: 16px 0; }
 .refused { font-weight: 600; color: var(--bad); }
 table { border-collapse: collapse; margin: 8px 0 16px; width: 100%; }
 caption { text-align: left; font-weight: 600; padding: 4px 0 6px; }
@@ -167,11 +169,12 @@ fn header(out: &mut String, o: &RunOutput) {
     let sys = o.run.overall_validation();
     let _ = writeln!(
         out,
-        "<p class=\"meta\"><b>System error (all states):</b> MAE {} mm, RMSE {} mm, SD {} mm over {} tips</p>",
+        "<p class=\"meta\"><b>System error (all states):</b> MAE {} mm, RMSE {} mm, SD {} mm over {} tips ({})</p>",
         mm(sys.mae_mm),
         mm(sys.rmse_mm),
         mm(sys.sd_mm),
-        sys.n
+        sys.n,
+        esc(&crate::checks::coverage_line(&o.run.validation))
     );
     // the count once: a line without warnings, else the list's summary
     let n = o.warnings.len();
@@ -193,6 +196,16 @@ fn header(out: &mut String, o: &RunOutput) {
     out.push_str("</header>\n");
     if let Some(r) = &o.refused {
         refusal(out, o, r);
+    }
+    if !o.run.failures.is_empty() {
+        let _ = writeln!(
+            out,
+            "<section id=\"failed-checks\">\n<h2>Failed checks: do not trust this calibration as it stands</h2>\n<ol>"
+        );
+        for f in &o.run.failures {
+            let _ = writeln!(out, "<li class=\"refused\">{}</li>", esc(&f.to_string()));
+        }
+        out.push_str("</ol>\n</section>\n");
     }
 }
 
