@@ -369,3 +369,43 @@ fn a_calibration_that_empties_a_validation_state_is_refused() {
         "{f:?}"
     );
 }
+
+/// The consistency check (issue #17 item 5) flags the stage whose detections are worse than its
+/// peers': with N(0, 0.3 px) detections everywhere and, in needle-translation only, a further
+/// +-3 px across the needle alternating frame by frame, needle-translation is flagged (its RMS
+/// in pixels more than 2x the other image stages' median) and no other stage is.
+#[test]
+fn consistency_flags_the_stage_with_bad_frames() {
+    let w = write(&Design::new(1751));
+    let csv = w
+        .spec
+        .tracks_csv(1751, 0.3, &|_, _| true, &|stage, s| match stage {
+            "needle-translation" => (0.0, if s.frame % 2 == 0 { 3.0 } else { -3.0 }),
+            _ => (0.0, 0.0),
+        });
+    let path = w.dir.path().join("tracks.csv");
+    std::fs::write(&path, csv).expect("tracks.csv");
+    let tracks = truscal_pipeline::tracks::read_tracks_file(&path, &w.session).expect("read tracks.csv");
+    let opts = CalibrateOptions {
+        cross_validate: false,
+        limits: truscal_pipeline::calibrate::SanityLimits {
+            line_rms_mm: 10.0,
+            ..Default::default()
+        },
+        ..options(false)
+    };
+    let run = calibrate(&w.session, &tracks, &opts).expect("calibrate");
+    let rows = truscal_pipeline::consistency::consistency(&run);
+    for r in &rows {
+        eprintln!(
+            "{:<20} {} {:.2} px, peers {:.2} px, ratio {:.2}",
+            r.stage, r.plane, r.rms_px, r.peers_px, r.ratio
+        );
+    }
+    let flagged: Vec<&str> = rows
+        .iter()
+        .filter(|r| r.flagged)
+        .map(|r| r.stage.as_str())
+        .collect();
+    assert_eq!(flagged, vec!["needle-translation"], "{rows:?}");
+}

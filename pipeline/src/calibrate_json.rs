@@ -121,6 +121,8 @@ impl CalibrationRun {
                 .insert("detector_offsets".into(), json!(self.detector_offsets));
         }
         j.extra.insert("failures".into(), json!(self.failures));
+        j.extra
+            .insert("consistency".into(), json!(crate::consistency::consistency(self)));
         if let Some(jo) = &self.joint {
             let r = &jo.report;
             j.extra.insert(

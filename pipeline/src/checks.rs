@@ -26,14 +26,20 @@ use crate::validation::{ValidationResult, MAX_TIP_ELEVATION_MM};
 /// observations".
 pub const MIN_KEPT_FRACTION: f64 = 0.5;
 
-/// A joint-refinement group (stage) whose RMS in-plane residual grows by more than this factor
-/// (and by more than [`RESIDUAL_JUMP_FLOOR_MM`]) from the sequential solution to the refined one
-/// has "jumped": the refinement traded that stage's fit for the others'.
+/// A joint-refinement group (stage) whose RMS in-plane (or elevation) residual grows by more than
+/// this factor (and by more than [`RESIDUAL_JUMP_FLOOR_MM`], resp. [`ELEVATION_JUMP_FLOOR_MM`])
+/// from the sequential solution to the refined one has "jumped": the refinement traded that
+/// stage's fit for the others' (bench seed 7301: probe-init/T elevation 0.54 -> 1.95 mm with the
+/// T plane turned 7 degrees, while the validation MAE fell 0.427 -> 0.404 mm).
 pub const MAX_RESIDUAL_JUMP: f64 = 2.0;
 
 /// Growth of a group's RMS in-plane residual (mm) below which it is not counted as a jump
 /// whatever the factor (a stage fitted to 0.01 mm may well go to 0.03 mm).
 pub const RESIDUAL_JUMP_FLOOR_MM: f64 = 0.05;
+
+/// Growth of a group's RMS elevation residual (mm) below which it is not counted as a jump
+/// whatever the factor (a quarter of a typical 1 mm beam sigma).
+pub const ELEVATION_JUMP_FLOOR_MM: f64 = 0.25;
 
 /// A joint refinement whose MAE over the validation frames both calibrations keep exceeds the
 /// sequential one's by more than this fraction makes the held-out error worse (within it the
@@ -122,16 +128,31 @@ pub fn joint_failures(
         }
     }
     for (b, a) in report.before.iter().zip(&report.after) {
-        let (rb, ra) = (b.rms_in_plane_mm, a.rms_in_plane_mm);
-        if ra > MAX_RESIDUAL_JUMP * rb && ra - rb > RESIDUAL_JUMP_FLOOR_MM {
-            out.push(CheckFailure {
-                kind: CheckKind::ResidualJump,
-                calibration: "joint",
-                subject: b.group.clone(),
-                message: format!(
-                    "in-plane RMS residual {rb:.3} mm at the sequential solution -> {ra:.3} mm refined (more than {MAX_RESIDUAL_JUMP}x): the refinement gave up this stage's fit"
-                ),
-            });
+        let jumps = [
+            (
+                "in-plane",
+                b.rms_in_plane_mm,
+                a.rms_in_plane_mm,
+                RESIDUAL_JUMP_FLOOR_MM,
+            ),
+            (
+                "elevation",
+                b.rms_elevation_mm,
+                a.rms_elevation_mm,
+                ELEVATION_JUMP_FLOOR_MM,
+            ),
+        ];
+        for (what, rb, ra, floor) in jumps {
+            if ra > MAX_RESIDUAL_JUMP * rb && ra - rb > floor {
+                out.push(CheckFailure {
+                    kind: CheckKind::ResidualJump,
+                    calibration: "joint",
+                    subject: b.group.clone(),
+                    message: format!(
+                        "{what} RMS residual {rb:.3} mm at the sequential solution -> {ra:.3} mm refined (more than {MAX_RESIDUAL_JUMP}x): the refinement gave up this stage's fit"
+                    ),
+                });
+            }
         }
     }
     let (ms, mj, n) = common_mae(sequential, joint);

@@ -10,6 +10,7 @@ pub mod calibrate;
 mod calibrate_json;
 pub mod checks;
 pub mod config;
+pub mod consistency;
 pub mod corrections;
 pub mod cross_validation;
 mod csv_table;

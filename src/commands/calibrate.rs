@@ -7,6 +7,7 @@ use anyhow::Context;
 use std::io::Write as _;
 use truscal_geometry::joint::JointOptions;
 use truscal_pipeline::calibrate::{CalibrateOptions, SanityLimits};
+use truscal_pipeline::corrections::DetectorOffset;
 use truscal_pipeline::elevation::ElevationBeam;
 
 use truscal_pipeline::run::{run_calibration, RunError, RunOptions, RunOutput, TrackSource};
@@ -55,6 +56,17 @@ pub struct Args {
     /// with --labels, nor to a --tracks file without scores (labels).
     #[arg(long, value_name = "MM", value_parser = parse_sigma)]
     pub elevation_sigma_mm: Option<f64>,
+    /// The S detections' offset along the needle, mm (positive: the echo of the tip ends short
+    /// of the tip): every S detection is moved this far along the needle. Default: estimated
+    /// from the probe-init/S registration across the needle (used when it lowers that RMS by
+    /// 5 % or more with F >= 9). 0: no correction. Never applied with --labels, nor to a
+    /// --tracks file without scores.
+    #[arg(long, value_name = "MM", allow_negative_numbers = true)]
+    pub s_tip_offset_mm: Option<f64>,
+    /// The T detections' radial offset away from the fan's apex, mm (needs apex_px in
+    /// session.toml). Default: estimated from probe-init/T. 0: no correction.
+    #[arg(long, value_name = "MM", allow_negative_numbers = true)]
+    pub t_radial_offset_mm: Option<f64>,
     /// When detecting: judge every frame on its own (no association of the frames' candidates
     /// over their stages with the robot's kinematics).
     #[arg(long, conflicts_with_all = ["tracks", "labels"])]
@@ -126,6 +138,8 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
                 Some(s) if s > 0.0 => ElevationBeam::SigmaMm(s),
                 Some(_) => ElevationBeam::Off,
             },
+            s_tip_offset: offset_option(args.s_tip_offset_mm),
+            t_radial_offset: offset_option(args.t_radial_offset_mm),
             ..CalibrateOptions::default()
         },
         force: args.shared.force,
@@ -283,6 +297,15 @@ fn csv_field(s: &str) -> String {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {
         s.to_string()
+    }
+}
+
+/// A detector offset option: none given, estimated; 0, off; else the value, mm.
+fn offset_option(mm: Option<f64>) -> DetectorOffset {
+    match mm {
+        None => DetectorOffset::Estimate,
+        Some(x) if x == 0.0 => DetectorOffset::Off,
+        Some(x) => DetectorOffset::Mm(x),
     }
 }
 

@@ -175,7 +175,43 @@ pub fn stage_table(out: &RunOutput) -> String {
             st.max_mm
         );
     }
+    consistency(&mut s, out);
     s
+}
+
+/// Per image stage, the RMS in pixels against its peers' median (what the detector's noise
+/// predicts), flagged beyond `CONSISTENCY_FACTOR`.
+fn consistency(s: &mut String, out: &RunOutput) {
+    let rows = truscal_pipeline::consistency::consistency(&out.run);
+    if rows.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\nconsistency (RMS in pixels against the other image stages' median; flagged > {}x)\n{:<26} {:>5} {:>8} {:>8} {:>6}",
+        truscal_pipeline::consistency::CONSISTENCY_FACTOR,
+        "stage",
+        "plane",
+        "rms_px",
+        "peers_px",
+        "ratio"
+    );
+    for r in &rows {
+        let _ = writeln!(
+            s,
+            "{:<26} {:>5} {:>8.2} {:>8.2} {:>6.2}{}",
+            r.stage,
+            r.plane.to_string(),
+            r.rms_px,
+            r.peers_px,
+            r.ratio,
+            if r.flagged {
+                "  FLAGGED: bad frames, a loose probe or a wrong spacing?"
+            } else {
+                ""
+            }
+        );
+    }
 }
 
 /// The leave-one-out cross-validation table: per stage the left-out count, their RMS and

@@ -474,4 +474,47 @@ pub fn system_error(out: &mut String, run: &CalibrationRun) {
     out.push_str("<tfoot>");
     row(out, &stats_cells("all states".into(), &run.overall_validation()));
     out.push_str("</tfoot></table>\n");
+    let _ = writeln!(
+        out,
+        "<p class=\"meta\">{}</p>",
+        esc(&crate::checks::coverage_line(&run.validation))
+    );
+    consistency(out, run);
+}
+
+/// `table-consistency`: per image stage, the RMS residual in pixels against the median of the
+/// other image stages' (see [`crate::consistency`]), flagged beyond the factor.
+fn consistency(out: &mut String, run: &CalibrationRun) {
+    let rows = crate::consistency::consistency(run);
+    if rows.is_empty() {
+        return;
+    }
+    table_open(
+        out,
+        "table-consistency",
+        &format!(
+            "Consistency: each image stage's RMS residual in pixels against the median of the other image stages' (what the detector's noise predicts); flagged beyond {}x",
+            crate::consistency::CONSISTENCY_FACTOR
+        ),
+    );
+    head(out, &["Stage", "Plane", "RMS (px)", "Peers (px)", "Ratio", ""]);
+    for r in &rows {
+        row(
+            out,
+            &[
+                esc(&r.stage),
+                r.plane.to_string(),
+                format!("{:.2}", r.rms_px),
+                format!("{:.2}", r.peers_px),
+                format!("{:.2}", r.ratio),
+                if r.flagged {
+                    "<span class=\"refused\">flagged: bad frames, a loose probe or a wrong spacing?</span>"
+                        .into()
+                } else {
+                    String::new()
+                },
+            ],
+        );
+    }
+    out.push_str("</table>\n");
 }
