@@ -304,7 +304,7 @@ fn csv_field(s: &str) -> String {
 fn offset_option(mm: Option<f64>) -> DetectorOffset {
     match mm {
         None => DetectorOffset::Estimate,
-        Some(x) if x == 0.0 => DetectorOffset::Off,
+        Some(0.0) => DetectorOffset::Off,
         Some(x) => DetectorOffset::Mm(x),
     }
 }
