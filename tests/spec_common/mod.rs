@@ -537,6 +537,36 @@ impl Builder<'_> {
     }
 }
 
+/// Where a state's tip is drawn: in S, a point within `s_range` of the image's extent and a
+/// direction within `s_spread_deg` of `u` (up to 2 degrees out of the plane); in T, a point
+/// `rho_mm` from the probe axis within `angle_deg` of `+v`, the needle within `across_deg`
+/// of the normal.
+struct Target {
+    s_range: (f64, f64),
+    s_spread_deg: f64,
+    rho_mm: (f64, f64),
+    angle_deg: f64,
+    across_deg: f64,
+}
+
+impl Builder<'_> {
+    /// A state at motors `m` and probe pose `left` with the tip drawn by `t` in `plane`.
+    fn imaged(&mut self, frame: usize, m: Motors, left: Pose, plane: Plane, t: &Target) -> State {
+        let (x, dir) = match plane {
+            Plane::S => {
+                let x = self.s_point(t.s_range.0, t.s_range.1);
+                (x, self.in_plane_dir(t.s_spread_deg, 2.0))
+            }
+            Plane::T => {
+                let rho = self.rng.uniform(t.rho_mm.0, t.rho_mm.1);
+                (self.t_point(rho, t.angle_deg), self.across_dir(t.across_deg))
+            }
+        };
+        let right = self.place(plane, &left, &m, x, dir);
+        self.state(frame, m, right, left, Some(plane))
+    }
+}
+
 /// The left-arm pose of the probe at rest (calibration) and for validation.
 fn left_nominal(validation: bool) -> Pose {
     let q = quat_mul(
@@ -592,17 +622,14 @@ pub fn build(design: &Design) -> SpecSession {
                 ],
             ),
         };
-        let (plane, x, dir) = if i < 30 {
-            let x = b.s_point(0.1, 0.9);
-            let spread = design.probe_init_s_spread_deg;
-            (Plane::S, x, b.in_plane_dir(spread, 2.0))
-        } else {
-            let rho = b.rng.uniform(15.0, 45.0);
-            let x = b.t_point(rho, 45.0);
-            (Plane::T, x, b.across_dir(15.0))
+        let s = Target {
+            s_range: (0.1, 0.9),
+            s_spread_deg: design.probe_init_s_spread_deg,
+            rho_mm: (15.0, 45.0),
+            angle_deg: 45.0,
+            across_deg: 15.0,
         };
-        let right = b.place(plane, &left, &zero, x, dir);
-        st.push(b.state(i, zero, right, left, Some(plane)));
+        st.push(b.imaged(i, zero, left, if i < 30 { Plane::S } else { Plane::T }, &s));
     }
     stages.push(Stage {
         name: "probe-init".into(),
@@ -705,16 +732,14 @@ pub fn build(design: &Design) -> SpecSession {
                 b.rng.uniform(-40.0, 40.0)
             },
         };
-        let (plane, x, dir) = if i % 2 == 0 {
-            let x = b.s_point(0.15, 0.85);
-            (Plane::S, x, b.in_plane_dir(5.0, 2.0))
-        } else {
-            let rho = b.rng.uniform(15.0, 40.0);
-            let x = b.t_point(rho, 40.0);
-            (Plane::T, x, b.across_dir(8.0))
+        let s = Target {
+            s_range: (0.15, 0.85),
+            s_spread_deg: 5.0,
+            rho_mm: (15.0, 40.0),
+            angle_deg: 40.0,
+            across_deg: 8.0,
         };
-        let right = b.place(plane, &leftv, &m, x, dir);
-        st.push(b.state(i, m, right, leftv, Some(plane)));
+        st.push(b.imaged(i, m, leftv, if i % 2 == 0 { Plane::S } else { Plane::T }, &s));
     }
     stages.push(Stage {
         name: "validation/combined".into(),
