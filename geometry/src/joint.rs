@@ -58,6 +58,7 @@ use levenberg_marquardt::LeastSquaresProblem;
 use crate::calibration::Calibration;
 use crate::frames::{LeftFlangeToBase, Plane, RightFlangeToBase};
 use crate::joint_model::{put_rows, Layout, MIN_CROSSING_COSINE};
+use crate::joint_tracks::{TrackRow, Tracks};
 use crate::kinematics::MotorState;
 use crate::observability::{analyse, Observability};
 use crate::solver::{minimize, SolverReport};
@@ -406,82 +407,13 @@ pub(crate) fn evaluate(
 }
 
 /// The whitened norm of an image observation's residual block.
-fn white_norm(in_plane_mm: f64, elevation_mm: f64, in_plane_sigma_mm: f64, elevation_sigma_mm: f64) -> f64 {
-    ((in_plane_mm / in_plane_sigma_mm).powi(2) + (elevation_mm / elevation_sigma_mm).powi(2)).sqrt()
-}
-
-/// The elevation row of one [`ImagePoint::TrackTip`] observation before its track's mean
-/// is removed.
-struct TrackRow {
-    track: usize,
-    row: usize,
-    obs: usize,
-    /// IRLS weight.
-    weight: f64,
+pub(crate) fn white_norm(
+    in_plane_mm: f64,
     elevation_mm: f64,
-    /// The row's sigma, mm ([`JointOptions::track_sigma_mm`]).
-    sigma_mm: f64,
-    /// d elevation / d parameters (mm per parameter unit), when the Jacobian is requested.
-    jac: Option<nalgebra::RowDVector<f64>>,
-}
-
-/// The tracks of [`ImagePoint::TrackTip`] observations (one per group and plane).
-#[derive(Default)]
-struct Tracks {
-    keys: Vec<(String, Plane)>,
-    rows: Vec<TrackRow>,
-}
-
-impl Tracks {
-    fn index(&mut self, group: &str, plane: Plane) -> usize {
-        if let Some(i) = self.keys.iter().position(|(g, p)| g == group && *p == plane) {
-            return i;
-        }
-        self.keys.push((group.to_string(), plane));
-        self.keys.len() - 1
-    }
-
-    /// Replaces each track row's elevation residual (and Jacobian row) by its deviation from
-    /// the track's weighted mean: the exact elimination of a per-track elevation offset.
-    fn remove_means(
-        &self,
-        r: &mut DVector<f64>,
-        mut j: Option<&mut DMatrix<f64>>,
-        per_obs: &mut [(f64, f64, f64)],
-        sqrt_w: &[f64],
-        opts: &JointOptions,
-    ) {
-        for t in 0..self.keys.len() {
-            let rows: Vec<&TrackRow> = self.rows.iter().filter(|tr| tr.track == t).collect();
-            let wsum: f64 = rows.iter().map(|tr| tr.weight).sum();
-            if wsum <= 0.0 {
-                continue;
-            }
-            let mean = rows.iter().map(|tr| tr.weight * tr.elevation_mm).sum::<f64>() / wsum;
-            let mean_jac = j.as_ref().and_then(|_| {
-                rows.iter()
-                    .filter_map(|tr| tr.jac.as_ref().map(|jr| jr * (tr.weight / wsum)))
-                    .reduce(|a, b| a + b)
-            });
-            for tr in &rows {
-                let sw = sqrt_w[tr.obs];
-                let se = sw / tr.sigma_mm;
-                let ez = tr.elevation_mm - mean;
-                r[tr.row] = ez * se;
-                if let (Some(j), Some(jr), Some(mj)) = (j.as_mut(), tr.jac.as_ref(), mean_jac.as_ref()) {
-                    for c in 0..j.ncols() {
-                        j[(tr.row, c)] = (jr[c] - mj[c]) * se;
-                    }
-                }
-                let ip = per_obs[tr.obs].0;
-                per_obs[tr.obs] = (
-                    ip,
-                    ez.abs(),
-                    white_norm(ip, ez, opts.in_plane_sigma_mm, tr.sigma_mm),
-                );
-            }
-        }
-    }
+    in_plane_sigma_mm: f64,
+    elevation_sigma_mm: f64,
+) -> f64 {
+    ((in_plane_mm / in_plane_sigma_mm).powi(2) + (elevation_mm / elevation_sigma_mm).powi(2)).sqrt()
 }
 
 /// The LM problem of one IRLS round: increments about the round's base calibration.

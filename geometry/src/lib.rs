@@ -29,6 +29,7 @@ pub mod joint;
 pub(crate) mod joint_model;
 #[cfg(test)]
 mod joint_sim;
+mod joint_tracks;
 pub mod kinematics;
 pub mod line_fit;
 pub mod metrics;

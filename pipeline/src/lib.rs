@@ -7,6 +7,7 @@
 pub mod associate;
 pub mod atomic;
 pub mod calibrate;
+mod calibrate_error;
 mod calibrate_json;
 pub mod checks;
 pub mod config;
