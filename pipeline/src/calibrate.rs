@@ -20,7 +20,6 @@ use std::collections::BTreeMap;
 use nalgebra::{Point3, Unit, Vector3};
 use serde::Serialize;
 use serde_json::{json, Value};
-use thiserror::Error;
 
 use truscal_geometry::calibration::{Calibration, PlaneCalibration};
 use truscal_geometry::circle_fit::{fit_circle, CircleFitOptions};
@@ -31,11 +30,13 @@ use truscal_geometry::pivot::{pivot_calibrate, PivotOptions};
 use truscal_geometry::registration::{register_known_spacing, register_unknown_spacing, RegistrationOptions};
 use truscal_geometry::{GeometryError, LeftFlangeToBase, NeedleModel, Plane, ProbeModel, RightFlangeToBase};
 
+use crate::checks::CheckFailure;
+use crate::corrections::{DetectorOffset, OffsetReport};
 use crate::cross_validation::{cross_validate, StageCrossValidation};
 use crate::elevation::{ElevationBeam, ElevationReport};
 use crate::error::Warning;
 use crate::refine::{
-    joint_observations, plane_extents, run_joint, sequential_uncertainty, JointOutcome, SequentialUncertainty,
+    joint_observations, plane_extents, sequential_uncertainty, JointOutcome, SequentialUncertainty,
 };
 pub use crate::sanity::SanityLimits;
 use crate::sanity::{over_limit, refusal};
@@ -74,13 +75,18 @@ pub struct CalibrateOptions {
     pub cross_validate: bool,
     /// Elevation-beam correction of the T-plane detections (see [`crate::elevation`]).
     pub elevation: ElevationBeam,
+    /// The S detections' offset along the needle (see [`crate::corrections`]).
+    pub s_tip_offset: DetectorOffset,
+    /// The T detections' radial offset (see [`crate::corrections`]).
+    pub t_radial_offset: DetectorOffset,
 }
 
 impl Default for CalibrateOptions {
     /// Every solver's defaults, the default sanity limits, the paper's sequential method
     /// (joint refinement off: with biased detections it trades parameter accuracy for
     /// consistency; see the README), leave-one-out cross-validation on, the elevation beam
-    /// estimated from probe-init/T (set [`ElevationBeam::Off`] for true labels).
+    /// estimated from probe-init/T, the S tip offset and the T radial offset estimated from
+    /// probe-init (set [`ElevationBeam::Off`] and [`DetectorOffset::Off`] for true labels).
     fn default() -> Self {
         Self {
             pivot: PivotOptions::default(),
@@ -93,64 +99,13 @@ impl Default for CalibrateOptions {
             joint: None,
             cross_validate: true,
             elevation: ElevationBeam::Estimate,
+            s_tip_offset: DetectorOffset::Estimate,
+            t_radial_offset: DetectorOffset::Estimate,
         }
     }
 }
 
-/// Why a calibration could not be produced.
-#[derive(Debug, Error)]
-pub enum CalibrateError {
-    /// A stage the calibration needs is missing from the session.
-    #[error("stage {stage}: missing from the session ({needed_for})")]
-    MissingStage {
-        /// The stage folder.
-        stage: &'static str,
-        /// What it is needed for.
-        needed_for: &'static str,
-    },
-    /// A stage's solver failed on its observations.
-    #[error("stage {stage}: {source}")]
-    Solver {
-        /// The stage folder.
-        stage: String,
-        /// The solver's error.
-        source: GeometryError,
-    },
-    /// A stage's residuals exceed the sanity limit: the calibration is refused.
-    #[error("stage {stage}: RMS residual {rms_mm:.3} mm exceeds the limit of {limit_mm:.3} mm (poor or wrong data; accept with --accept-poor)")]
-    Poor {
-        /// The stage.
-        stage: String,
-        /// Its RMS residual, mm.
-        rms_mm: f64,
-        /// The limit, mm.
-        limit_mm: f64,
-        /// The refused run as far as it went, for a report of why: every stage's result, the
-        /// calibration they give and its validation (no cross-validation, uncertainty or
-        /// joint refinement).
-        refused: Option<Box<CalibrationRun>>,
-    },
-    /// A stage without a single frame of the plane it images.
-    #[error("{}:1: stage {stage}: no {plane}-plane frames recorded{hint}", file.display())]
-    NoFrames {
-        /// The stage's `poses.csv`.
-        file: std::path::PathBuf,
-        /// The stage (`probe-init/S`).
-        stage: String,
-        /// The plane.
-        plane: Plane,
-        /// Why, as far as the header tells: ` (no column s_image; ...)`, or empty.
-        hint: String,
-    },
-    /// A stage had no usable observations.
-    #[error("stage {stage}: {why}")]
-    NoData {
-        /// The stage folder.
-        stage: String,
-        /// What is missing.
-        why: String,
-    },
-}
+pub use crate::calibrate_error::CalibrateError;
 
 /// One observation: a recorded state with a pose pair and the pixel where the needle was seen.
 #[derive(Debug, Clone, Copy)]
@@ -238,6 +193,13 @@ pub struct CalibrationRun {
     pub cross_validation: Vec<StageCrossValidation>,
     /// The elevation-beam correction of the T-plane detections, when it ran.
     pub elevation: Option<ElevationReport>,
+    /// The detector offsets estimated (or given), in the order S tip, T radial.
+    pub detector_offsets: Vec<OffsetReport>,
+    /// The checks this run failed (see [`crate::checks`]): a joint refinement not adopted
+    /// because of them, a validation state that lost most of its frames. Not empty: the
+    /// calibration is not to be trusted as it stands (`truscal calibrate` exits with an error
+    /// unless `--accept-poor`).
+    pub failures: Vec<CheckFailure>,
     /// Non-fatal problems (states left out, and why).
     pub warnings: Vec<Warning>,
 }
@@ -711,7 +673,7 @@ pub fn calibrate(
     tracks: &Tracks,
     opts: &CalibrateOptions,
 ) -> Result<CalibrationRun, CalibrateError> {
-    crate::elevation::calibrate_with_elevation(session, tracks, opts)
+    crate::corrections::calibrate_with_corrections(session, tracks, opts)
 }
 
 /// [`calibrate`] of `tracks` as they are (no elevation-beam correction).
@@ -769,7 +731,7 @@ pub(crate) fn calibrate_tracks(
     // The joint model's options (its defaults without `--joint`).
     let model_opts = opts.joint.unwrap_or_default();
     // the joint model's observations, for the uncertainty and (with `--joint`) the refinement
-    let joint_obs = joint_observations(session, tracks, &stages);
+    let joint_obs = joint_observations(session, tracks, &stages, &calibration);
     let sequential_uncertainty = sequential_uncertainty(
         session,
         &joint_obs,
@@ -779,27 +741,20 @@ pub(crate) fn calibrate_tracks(
         &sizes,
         &mut warnings,
     );
-    let mut joint = None;
-    let mut final_calibration = calibration.clone();
-    if let Some(jopts) = &opts.joint {
-        match run_joint(&joint_obs, &calibration, pivot_in_base_mm, jopts, &sizes) {
-            Ok(outcome) => {
-                if let Some(note) = &outcome.note {
-                    warnings.push(Warning::new(&session.root, None, note.clone()));
-                }
-                if outcome.adopted {
-                    final_calibration = outcome.report.calibration.clone();
-                }
-                joint = Some(outcome);
-            }
-            Err(why) => warnings.push(Warning::new(
-                &session.root,
-                None,
-                format!("joint refinement could not run ({why}): kept the sequential calibration"),
-            )),
-        }
-    }
+    let (joint, final_calibration, mut failures) = crate::refine::joint_step(
+        session,
+        tracks,
+        &joint_obs,
+        (&calibration, &sequential_validation),
+        pivot_in_base_mm,
+        opts.joint.as_ref(),
+        &sizes,
+        &mut warnings,
+    );
     let validation = run_validation(session, tracks, &final_calibration, &mut warnings);
+    if !joint.as_ref().is_some_and(|j| j.adopted) {
+        failures.extend(crate::checks::coverage_failures(&validation, "sequential"));
+    }
     Ok(CalibrationRun {
         calibration: final_calibration,
         stages,
@@ -810,6 +765,8 @@ pub(crate) fn calibrate_tracks(
         sequential_uncertainty,
         cross_validation,
         elevation: None,
+        detector_offsets: Vec::new(),
+        failures,
         warnings,
     })
 }

@@ -116,6 +116,13 @@ impl CalibrationRun {
         if let Some(e) = &self.elevation {
             j.extra.insert("elevation_correction".into(), json!(e));
         }
+        if !self.detector_offsets.is_empty() {
+            j.extra
+                .insert("detector_offsets".into(), json!(self.detector_offsets));
+        }
+        j.extra.insert("failures".into(), json!(self.failures));
+        j.extra
+            .insert("consistency".into(), json!(crate::consistency::consistency(self)));
         if let Some(jo) = &self.joint {
             let r = &jo.report;
             j.extra.insert(
@@ -123,6 +130,7 @@ impl CalibrationRun {
                 json!({
                     "adopted": jo.adopted,
                     "note": jo.note,
+                    "validation": jo.validation.iter().map(|v| (v.stage.clone(), v.stats)).collect::<BTreeMap<_, _>>(),
                     "before": r.before,
                     "after": r.after,
                     "solver": r.solver,

@@ -7,8 +7,12 @@
 pub mod associate;
 pub mod atomic;
 pub mod calibrate;
+mod calibrate_error;
 mod calibrate_json;
+pub mod checks;
 pub mod config;
+pub mod consistency;
+pub mod corrections;
 pub mod cross_validation;
 mod csv_table;
 pub mod detection;

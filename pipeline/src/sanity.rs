@@ -100,6 +100,8 @@ pub(crate) fn refusal(
         sequential_uncertainty: None,
         cross_validation: Vec::new(),
         elevation: None,
+        detector_offsets: Vec::new(),
+        failures: Vec::new(),
         warnings,
     };
     CalibrateError::Poor {
