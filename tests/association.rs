@@ -8,7 +8,7 @@ use truscal_geometry::Plane;
 use truscal_pipeline::associate::Chosen;
 use truscal_pipeline::detection::{detect_session_jobs_with, session_jobs, DetectOptions, NoProgress};
 use truscal_pipeline::evaluate::{evaluate, labelled_session};
-use truscal_pipeline::session::load_session;
+use truscal_pipeline::session::{load_session, Session};
 use truscal_pipeline::tracks::Tracks;
 use truscal_sim::{AppearanceMode, HardCaseOptions, SimOptions, StageOptions};
 
@@ -36,21 +36,29 @@ fn figures(
         .collect()
 }
 
-#[test]
-fn association_beats_frames_judged_alone_against_labels() {
+/// A simulated session of random appearance (`seed`), a fraction `no_needle` of its frames
+/// without a needle, in a temporary folder (kept while the guard lives).
+fn random_session(seed: u64, no_needle: f64, stages: StageOptions) -> (tempfile::TempDir, Session) {
     let tmp = tempfile::tempdir().expect("tempdir");
-    // a random look: tissue clutter fixed in the body, as bright as the needle
     let sim = SimOptions {
-        seed: 6061,
+        seed,
         appearance: AppearanceMode::Random,
+        stages,
         hard: HardCaseOptions {
-            no_needle: 0.15,
+            no_needle,
             ..HardCaseOptions::default()
         },
         ..SimOptions::default()
     };
     truscal_sim::simulate_session(&sim, tmp.path()).expect("simulate");
     let session = load_session(tmp.path()).expect("load");
+    (tmp, session)
+}
+
+#[test]
+fn association_beats_frames_judged_alone_against_labels() {
+    // a random look: tissue clutter fixed in the body, as bright as the needle
+    let (_tmp, session) = random_session(6061, 0.15, StageOptions::default());
     let set = labelled_session(&session);
     let jobs = session_jobs(&session, None);
     let mut opts = DetectOptions::for_session(&session.config);
@@ -141,19 +149,7 @@ struct Pooled {
 fn pooled(seeds: &[u64]) -> Vec<(Plane, Pooled)> {
     let mut out: Vec<(Plane, Pooled)> = vec![(Plane::S, Pooled::default()), (Plane::T, Pooled::default())];
     for &seed in seeds {
-        let tmp = tempfile::tempdir().expect("tempdir");
-        let sim = SimOptions {
-            seed,
-            appearance: AppearanceMode::Random,
-            stages: StageOptions::scaled(0.5),
-            hard: HardCaseOptions {
-                no_needle: 0.1,
-                ..HardCaseOptions::default()
-            },
-            ..SimOptions::default()
-        };
-        truscal_sim::simulate_session(&sim, tmp.path()).expect("simulate");
-        let session = load_session(tmp.path()).expect("load");
+        let (_tmp, session) = random_session(seed, 0.1, StageOptions::scaled(0.5));
         let set = labelled_session(&session);
         let jobs = session_jobs(&session, None);
         let opts = DetectOptions::for_session(&session.config);
