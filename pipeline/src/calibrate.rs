@@ -752,9 +752,13 @@ pub(crate) fn calibrate_tracks(
         &mut warnings,
     );
     let validation = run_validation(session, tracks, &final_calibration, &mut warnings);
-    if !joint.as_ref().is_some_and(|j| j.adopted) {
+    let adopted = if joint.as_ref().is_some_and(|j| j.adopted) {
+        "joint"
+    } else {
         failures.extend(crate::checks::coverage_failures(&validation, "sequential"));
-    }
+        "sequential"
+    };
+    failures.extend(crate::checks::error_failures(&validation, adopted));
     Ok(CalibrationRun {
         calibration: final_calibration,
         stages,

@@ -47,6 +47,12 @@ pub const ELEVATION_JUMP_FLOOR_MM: f64 = 0.25;
 /// 0.124 -> 0.126 mm, 0.114 mm against the truth both).
 pub const MAX_VALIDATION_WORSENING: f64 = 0.03;
 
+/// A validation state whose mean system error (the needle's kinematic tip against the tip seen
+/// through the probe's kinematics) exceeds this, mm, fails: 2.5 times the paper's 0.80 mm, the
+/// registration's own RMS limit; a calibration that bad has a wrong stage (detections on
+/// another echo, a wrong motion parameter), however well each stage fitted its own points.
+pub const MAX_VALIDATION_MAE_MM: f64 = 2.0;
+
 /// Which check failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub enum CheckKind {
@@ -57,6 +63,8 @@ pub enum CheckKind {
     /// The joint refinement made the validation error worse (on the frames both calibrations
     /// keep).
     ValidationWorse,
+    /// A validation state's MAE exceeds [`MAX_VALIDATION_MAE_MM`].
+    ValidationError,
 }
 
 /// One failed check.
@@ -99,6 +107,24 @@ pub fn coverage_failures(validation: &[ValidationResult], calibration: &'static 
                     v.axis_crossing_views
                 ),
             })
+        })
+        .collect()
+}
+
+/// The validation states of `validation` (of the `calibration` named) whose MAE exceeds
+/// [`MAX_VALIDATION_MAE_MM`].
+pub fn error_failures(validation: &[ValidationResult], calibration: &'static str) -> Vec<CheckFailure> {
+    validation
+        .iter()
+        .filter(|v| v.stats.n > 0 && !(v.stats.mae_mm <= MAX_VALIDATION_MAE_MM))
+        .map(|v| CheckFailure {
+            kind: CheckKind::ValidationError,
+            calibration,
+            subject: v.stage.clone(),
+            message: format!(
+                "system error MAE {:.3} mm over {} frames exceeds {MAX_VALIDATION_MAE_MM} mm: the needle's kinematics and its image through the probe's disagree (detections on another echo, or a wrong stage?)",
+                v.stats.mae_mm, v.stats.n
+            ),
         })
         .collect()
 }
@@ -254,6 +280,27 @@ mod tests {
         assert_eq!(f.len(), 1);
         assert_eq!(f[0].subject, "validation/a");
         assert!(f[0].message.contains("kept 0 of its 33"), "{}", f[0].message);
+    }
+
+    /// A state 2.5 times the paper's error fails, one at it passes; an empty state is not judged.
+    #[test]
+    fn a_state_far_off_fails() {
+        let v = [
+            state("validation/a", &[0.8; 10], 0),
+            state("validation/b", &[3.0, 1.5], 0),
+            state("validation/c", &[], 4),
+        ];
+        let f = error_failures(&v, "sequential");
+        assert_eq!(f.len(), 1);
+        assert_eq!(
+            (f[0].kind, f[0].subject.as_str()),
+            (CheckKind::ValidationError, "validation/b")
+        );
+        assert!(
+            f[0].message.contains("MAE 2.250 mm over 2 frames"),
+            "{}",
+            f[0].message
+        );
     }
 
     /// The MAE over the frames both keep: frames only one calibration keeps do not count.

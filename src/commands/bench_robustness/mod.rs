@@ -140,6 +140,11 @@ fn bench_one(
         Ok(out) => {
             warnings = out.warnings.iter().map(ToString::to_string).collect();
             result.measure_calibration(&out.run, &report);
+            // a calibration that fails its checks is not counted as calibrated (calibrate
+            // exits 2 on it)
+            if let Some(f) = out.run.failures.first() {
+                result.failed(&format!("{} failed check(s): {f}", out.run.failures.len()));
+            }
         }
         Err(e) => {
             result.failed(&e.to_string());
