@@ -275,6 +275,17 @@ pub fn register_known_spacing(
     })
 }
 
+/// The indices of all the pairs a minimal solver takes: `None` if the lengths differ, fewer
+/// than 3 pairs are given or a value is not finite.
+fn minimal_set(pixels: &[(f64, f64)], points_in_flange_mm: &[Point3<f64>]) -> Option<Vec<usize>> {
+    let finite = pixels.iter().all(|p| p.0.is_finite() && p.1.is_finite())
+        && points_in_flange_mm
+            .iter()
+            .all(|p| p.coords.iter().all(|x| x.is_finite()));
+    (pixels.len() == points_in_flange_mm.len() && pixels.len() >= 3 && finite)
+        .then(|| (0..pixels.len()).collect())
+}
+
 /// Closed-form `L_T_img(0, 0)` of all the given pixel / flange-point pairs with known spacing
 /// (least squares, no rejection): the minimal solver of a robust search over candidate pixels
 /// (three pairs upward). `None` if the lengths differ, fewer than 3 pairs are given or a value
@@ -284,14 +295,7 @@ pub fn rigid_image_to_flange(
     points_in_flange_mm: &[Point3<f64>],
     spacing: &PixelSpacing,
 ) -> Option<ImageToFlange> {
-    let finite = pixels.iter().all(|p| p.0.is_finite() && p.1.is_finite())
-        && points_in_flange_mm
-            .iter()
-            .all(|p| p.coords.iter().all(|x| x.is_finite()));
-    if pixels.len() != points_in_flange_mm.len() || pixels.len() < 3 || !finite {
-        return None;
-    }
-    let idx: Vec<usize> = (0..pixels.len()).collect();
+    let idx = minimal_set(pixels, points_in_flange_mm)?;
     Some(ImageToFlange(rigid_fit(
         pixels,
         points_in_flange_mm,
@@ -308,14 +312,7 @@ pub fn affine_image_to_flange(
     pixels: &[(f64, f64)],
     points_in_flange_mm: &[Point3<f64>],
 ) -> Option<(ImageToFlange, PixelSpacing)> {
-    let finite = pixels.iter().all(|p| p.0.is_finite() && p.1.is_finite())
-        && points_in_flange_mm
-            .iter()
-            .all(|p| p.coords.iter().all(|x| x.is_finite()));
-    if pixels.len() != points_in_flange_mm.len() || pixels.len() < 3 || !finite {
-        return None;
-    }
-    let idx: Vec<usize> = (0..pixels.len()).collect();
+    let idx = minimal_set(pixels, points_in_flange_mm)?;
     let (r, t, sx, sy) = affine_init(pixels, points_in_flange_mm, &idx).ok()?;
     let iso = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&r));
     Some((ImageToFlange(iso), PixelSpacing::new(sx, sy).ok()?))

@@ -10,7 +10,8 @@ use rayon::prelude::*;
 use truscal_detect::stage_clock::MAX_STAGES;
 use truscal_detect::{
     s_tip_candidates_near, s_tip_candidates_with_evidence, t_spot_candidates_near,
-    t_spot_candidates_with_evidence, with_thread_scratch, SScratch, STipOptions, TScratch, TSpotOptions,
+    t_spot_candidates_with_evidence, with_thread_scratch, SScratch, STipCandidate, STipOptions,
+    SpotCandidate, TScratch, TSpotOptions,
 };
 use truscal_geometry::Plane;
 
@@ -325,6 +326,24 @@ fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<
     Ok(out)
 }
 
+/// An S-plane candidate as the association takes it (its contrast: the shaft's level).
+fn s_candidate(c: &STipCandidate) -> Candidate {
+    Candidate {
+        uv: (c.tip.u, c.tip.v),
+        score: c.tip.score,
+        contrast: c.evidence.z_shaft,
+    }
+}
+
+/// A T-plane candidate as the association takes it (its contrast: the spot's peak).
+fn t_candidate(c: &SpotCandidate) -> Candidate {
+    Candidate {
+        uv: (c.spot.u, c.spot.v),
+        score: c.spot.score,
+        contrast: c.evidence.z_contrast,
+    }
+}
+
 /// One frame's candidates (pixels, best first, whatever their score: every candidate line's tip
 /// in S, every separated spot in T; in multi-spot mode the spots scoring at least the threshold,
 /// at most `max_spots`), those the imaging region masks out removed (and counted), and the
@@ -342,11 +361,7 @@ fn detect_frame(
             ss.take_stage_ns();
             let mut found = s_tip_candidates_with_evidence(img, &opts.s, ss)
                 .iter()
-                .map(|c| Candidate {
-                    uv: (c.tip.u, c.tip.v),
-                    score: c.tip.score,
-                    contrast: c.evidence.z_shaft,
-                })
+                .map(s_candidate)
                 .collect();
             let masked = mask_candidates(&mut found, region, &opts.mask);
             ((found, masked), ss.take_stage_ns())
@@ -355,11 +370,7 @@ fn detect_frame(
             ts.take_stage_ns();
             let mut found: Vec<Candidate> = t_spot_candidates_with_evidence(img, &opts.t, ts)
                 .iter()
-                .map(|c| Candidate {
-                    uv: (c.spot.u, c.spot.v),
-                    score: c.spot.score,
-                    contrast: c.evidence.z_contrast,
-                })
+                .map(t_candidate)
                 .collect();
             let masked = mask_candidates(&mut found, region, &opts.mask);
             if opts.t.max_spots > 1 {
@@ -384,22 +395,14 @@ fn search_near(job: &DetectJob, p: (f64, f64), gate: f64, opts: &DetectOptions) 
         let mut found: Vec<Candidate> = with_thread_scratch(|ss, ts| match job.plane {
             Plane::S => s_tip_candidates_near(img, &opts.s, ss, p, gate)
                 .iter()
-                .map(|c| Candidate {
-                    uv: (c.tip.u, c.tip.v),
-                    score: c.tip.score,
-                    contrast: c.evidence.z_shaft,
-                })
+                .map(s_candidate)
                 .collect(),
             Plane::T => {
                 // the peak is the echo, a radius off the axis point
                 let radius = gate + opts.t.axis_offset_px.abs();
                 t_spot_candidates_near(img, &opts.t, ts, p, radius, NEAR_NOISE_LEVELS)
                     .iter()
-                    .map(|c| Candidate {
-                        uv: (c.spot.u, c.spot.v),
-                        score: c.spot.score,
-                        contrast: c.evidence.z_contrast,
-                    })
+                    .map(t_candidate)
                     .collect()
             }
         });
