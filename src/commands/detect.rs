@@ -343,7 +343,9 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let (tracks, w, stats) = match &session {
             Some(s) => {
                 let (t, w, st, assoc) = detect_session_jobs_with(s, &jobs, &opts, &bar);
-                print!("{}", super::association::table(&assoc));
+                if !args.shared.quiet {
+                    print!("{}", super::association::table(&assoc));
+                }
                 (t, w, st)
             }
             None => detect_jobs(&jobs, &opts, &bar),
@@ -373,7 +375,7 @@ pub fn run(args: &Args) -> anyhow::Result<ExitCode> {
     if args.shared.stats {
         println!("{}", summary::detect_stats(&stats));
     }
-    if let Some(r) = &stats.region {
+    if let (Some(r), false) = (&stats.region, args.shared.quiet) {
         print!("{}", summary::region_lines(r, stats.masked));
     }
     println!(
