@@ -17,9 +17,13 @@ use std::process::Command;
 
 use region_common::{fixture, regions_without_apex, wire_points};
 use truscal_detect::imaging_region::RegionShape;
+use truscal_geometry::Plane;
+use truscal_pipeline::detection::{detect_session_jobs_with, session_jobs, DetectOptions, NoProgress};
 use truscal_pipeline::region::{
-    estimate_sequence_region, ApexSource, RegionEstimateOptions, RegionMaskOptions,
+    estimate_sequence_region, prepare_regions, ApexSource, RegionEstimateOptions, RegionMaskOptions,
+    RegionReport,
 };
+use truscal_pipeline::session::load_session;
 use truscal_pipeline::tracks::Tracks;
 use truscal_sim::{AppearanceMode, SimOptions, StageOptions};
 
@@ -236,4 +240,121 @@ fn random_looks_give_the_fan_apex_within_2_px() {
         );
         assert!(n > 0 && nearest >= margin, "seed {seed}: {nearest:.2} px");
     }
+}
+
+/// Copies the session at `from` to `to` with every S frame put into a black screen frame
+/// (`left`, `top` pixels of margin before the image, `right`, `bottom` after it; depth ticks
+/// in the left margin, as a screen capture shows them).
+fn framed_copy(from: &Path, to: &Path, (left, top, right, bottom): (u32, u32, u32, u32)) {
+    for entry in walk(from) {
+        let rel = entry.strip_prefix(from).expect("inside");
+        let dest = to.join(rel);
+        std::fs::create_dir_all(dest.parent().expect("a parent")).expect("mkdir");
+        let in_s = rel.parent().is_some_and(|p| p.ends_with("S"));
+        if in_s && rel.extension().is_some_and(|e| e == "png") {
+            let img = image::open(&entry).expect("a frame").to_luma8();
+            let (w, h) = img.dimensions();
+            let mut framed = image::GrayImage::new(left + w + right, top + h + bottom);
+            image::imageops::replace(&mut framed, &img, i64::from(left), i64::from(top));
+            for k in 0..h / 50 {
+                for x in left / 3..left / 2 {
+                    framed.put_pixel(x, top + 50 * k, image::Luma([220]));
+                }
+            }
+            framed.save(&dest).expect("save");
+        } else {
+            std::fs::copy(&entry, &dest).expect("copy");
+        }
+    }
+}
+
+/// Every file under `dir`.
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).expect("read_dir") {
+        let p = e.expect("entry").path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
+
+/// Points by (stage, image), pixels.
+type Points = std::collections::BTreeMap<(String, String), (f64, f64)>;
+
+/// S detections of the session at `dir` (as `calibrate` makes them: regions estimated, the
+/// association on) by (stage, image): the point, pixels.
+fn s_points(dir: &Path) -> (Points, RegionReport) {
+    let session = load_session(dir).expect("load");
+    let jobs = session_jobs(&session, Some(Plane::S));
+    let mut opts = DetectOptions::for_session(&session.config);
+    let report = prepare_regions(
+        &jobs,
+        &mut opts,
+        dir,
+        &RegionEstimateOptions::default(),
+        &mut Vec::new(),
+    )
+    .expect("estimated");
+    let (tracks, ..) = detect_session_jobs_with(&session, &jobs, &opts, &NoProgress);
+    let points = tracks
+        .points()
+        .iter()
+        .filter_map(|p| Some(((p.stage.clone(), p.image.clone()), p.uv?)))
+        .collect();
+    (points, report)
+}
+
+#[test]
+fn a_screen_frame_around_the_s_image_changes_no_detection() {
+    // A screen capture puts the linear array's image into black margins: the needle then
+    // enters from the margin's edge, not the frame's, and the margin's black is no tissue past
+    // a tip. Detected in the imaging region, the framed frames give the same points (moved by
+    // the margin) as the image alone.
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (plain, framed) = (tmp.path().join("plain"), tmp.path().join("framed"));
+    let sim = SimOptions {
+        seed: 5151,
+        stages: StageOptions::scaled(0.4),
+        ..SimOptions::default()
+    };
+    truscal_sim::simulate_session(&sim, &plain).expect("simulate");
+    let (left, top) = (130, 60);
+    framed_copy(&plain, &framed, (left, top, 70, 40));
+    let (a, _) = s_points(&plain);
+    let (b, report) = s_points(&framed);
+    let region = report.regions.s.as_ref().expect("an S region");
+    assert!(
+        matches!(region.shape, RegionShape::Rect(_)),
+        "not a rectangle: {region}"
+    );
+    let (mut same, mut lost) = (0, Vec::new());
+    for (key, p) in &a {
+        match b.get(key) {
+            Some(q) if (q.0 - p.0 - f64::from(left)).hypot(q.1 - p.1 - f64::from(top)) <= 0.5 => same += 1,
+            other => lost.push((key.clone(), *p, other.copied())),
+        }
+    }
+    eprintln!(
+        "{} S points alone, {} framed, {same} the same within 0.5 px; differing: {lost:?}",
+        a.len(),
+        b.len()
+    );
+    assert!(a.len() >= 30, "too few S points to show anything: {}", a.len());
+    // (a point may move where the association's refit moves its gate by a hair)
+    assert!(
+        lost.len() * 50 <= a.len(),
+        "{} of {} S points differ",
+        lost.len(),
+        a.len()
+    );
+    assert!(
+        b.len() + 1 >= a.len(),
+        "{} framed against {} alone",
+        b.len(),
+        a.len()
+    );
 }

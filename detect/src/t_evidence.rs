@@ -196,7 +196,7 @@ fn band_contrast(
 
 /// Evidence of a needle's acoustic shadow starting at a spot centred at `c` (pixels), beams
 /// along the unit `d` (away from the apex), noise levels of the blurred frame `g`; `None` below
-/// `min` (or where the window leaves the frame).
+/// `min` (or where the window leaves the frame), see [`ShadowEvidence`].
 ///
 /// The needle blocks the beam across its diameter: below it a dark streak one diameter wide
 /// runs radially to the bottom of the fan. Its darkening (see [`band_contrast`]) is averaged
@@ -208,6 +208,41 @@ fn band_contrast(
 /// first diameters of its shadow; a calcification's shadow starts at its far edge), when
 /// positive, is subtracted.
 pub(crate) fn needle_shadow(
+    g: &Plane,
+    c: (f64, f64),
+    d: (f64, f64),
+    win: ShadowWindow,
+    noise: f64,
+    min: f64,
+) -> ShadowEvidence {
+    let Some(streak) = shadow_streak(g, c, d, win, noise, min) else {
+        return ShadowEvidence::default();
+    };
+    let r = win.radius_px;
+    let above = band_contrast(g, c, d, r, (-4.0 * r, -r), noise).unwrap_or(0.0);
+    let top = band_contrast(g, c, d, r, (1.5 * r, 4.0 * r), noise).unwrap_or(0.0);
+    let at_least = |z: f64| (z >= min).then_some(z);
+    ShadowEvidence {
+        beyond_tail: at_least(streak - above.max(top).max(0.0)),
+        from_spot: at_least(streak - above.max(0.0)),
+    }
+}
+
+/// What [`needle_shadow`] measures below a spot, noise levels (`None` below its `min`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct ShadowEvidence {
+    /// The streak starting beyond the spot's first radii (where a comet tail fills the first
+    /// diameters of a needle's shadow; a calcification's shadow starts at its far edge).
+    pub beyond_tail: Option<f64>,
+    /// The streak without that test: a needle without a comet tail shadows the beam from right
+    /// under its wall, as a calcification does, which a frame alone cannot tell apart but the
+    /// robot's motion over a stage can (the association's evidence).
+    pub from_spot: Option<f64>,
+}
+
+/// The darkening of the window's streak averaged over its [`SHADOW_SECTIONS`], noise levels;
+/// `None` where a section stays below `min / 2`, leaves the frame, or the window is degenerate.
+fn shadow_streak(
     g: &Plane,
     c: (f64, f64),
     d: (f64, f64),
@@ -232,10 +267,7 @@ pub(crate) fn needle_shadow(
         }
         streak += z / SHADOW_SECTIONS as f64;
     }
-    let above = band_contrast(g, c, d, r, (-4.0 * r, -r), noise).unwrap_or(0.0);
-    let top = band_contrast(g, c, d, r, (1.5 * r, 4.0 * r), noise).unwrap_or(0.0);
-    let z = streak - above.max(top).max(0.0);
-    (z >= min).then_some(z)
+    Some(streak)
 }
 
 #[cfg(test)]
@@ -351,7 +383,7 @@ mod tests {
             start_radii: 6.0,
             length_radii: 12.0,
         };
-        let z = |p: &Plane, win: ShadowWindow| needle_shadow(p, c, d, win, 10.0, 1.2);
+        let z = |p: &Plane, win: ShadowWindow| needle_shadow(p, c, d, win, 10.0, 1.2).beyond_tail;
         let needle = plane(&|u, v| (u - 100.0).abs() <= 5.0 && v >= 71.0);
         let zs = z(&needle, win).expect("needle shadow");
         assert!((zs - 6.0).abs() < 1e-9, "{zs}");
@@ -359,6 +391,12 @@ mod tests {
         // above it (the spot lies inside a streak)
         let calc = plane(&|u, v| (u - 100.0).abs() <= 5.0 && v >= 55.0);
         assert_eq!(z(&calc, win), None);
+        // which the association's evidence takes (a needle without a comet tail), as it
+        // takes the needle's, but not a spot inside a streak
+        let below = |p: &Plane| needle_shadow(p, c, d, win, 10.0, 1.2).from_spot;
+        assert!((below(&calc).expect("shadow from the spot") - 6.0).abs() < 1e-9);
+        assert!((below(&needle).expect("needle shadow") - 6.0).abs() < 1e-9);
+        assert_eq!(below(&plane(&|u, _| (u - 100.0).abs() <= 5.0)), None);
         let inside = plane(&|u, _| (u - 100.0).abs() <= 5.0);
         assert_eq!(z(&inside, win), None);
         // (also when the spot's own tail brightens the streak just below it)
@@ -380,7 +418,10 @@ mod tests {
             .for_each(|x| *x = 85.0);
         assert!((z(&faint, win).expect("faint") - 1.5).abs() < 1e-6);
         // the window running out of the frame (spot near the bottom) and degenerate windows
-        assert_eq!(needle_shadow(&needle, (100.0, 250.0), d, win, 10.0, 1.2), None);
+        assert_eq!(
+            needle_shadow(&needle, (100.0, 250.0), d, win, 10.0, 1.2),
+            ShadowEvidence::default()
+        );
         for (r, start, len) in [
             (0.5, 6.0, 12.0),
             (5.0, 6.0, f64::NAN),

@@ -451,28 +451,31 @@ fn evaluate_in(
     // the needle's acoustic shadow, measured where it may stand in for a weak echo's tail: a
     // compact spot, thin along the beam (a wall echo is one pulse long), without a continuous
     // tail, off lines
-    let z_shadow = if opts.shadow_weight > 0.0
-        && needle
-        && !on_line
-        && !tail_continuous
-        && compact
-        && axial_sd <= opts.max_shadowed_axial_sd_px
-    {
-        let win = ShadowWindow {
-            radius_px: opts.axis_offset_px,
-            start_radii: opts.shadow_start_radii,
-            length_radii: opts.shadow_length_radii,
-        };
+    // (measured below every spot, for the association, which judges a candidate by what it
+    // shows rather than by its frame-alone score)
+    let win = ShadowWindow {
+        radius_px: opts.axis_offset_px,
+        start_radii: opts.shadow_start_radii,
+        length_radii: opts.shadow_length_radii,
+    };
+    // (measured below every spot: the association judges a candidate by what it shows near
+    // where the robot puts the needle rather than by its frame-alone score)
+    let shadow = if opts.shadow_weight > 0.0 && needle {
         needle_shadow(g, (cu, cv), (du, dv), win, noise, opts.min_shadow_contrast)
     } else {
-        None
+        Default::default()
     };
+    let z_shadow = shadow
+        .beyond_tail
+        .filter(|_| !on_line && !tail_continuous && compact && axial_sd <= opts.max_shadowed_axial_sd_px);
+    let shadow_below = shadow.from_spot;
     let ev = TSpotEvidence {
         z_contrast,
         z_background: z_back,
         z_tail,
         z_below,
         z_shadow,
+        z_shadow_below: shadow_below.unwrap_or(0.0),
         elongation: elong,
         clutter,
         blur_ratio: smooth_ratio,
@@ -511,6 +514,11 @@ pub struct TSpotEvidence {
     /// The needle's acoustic shadow below the spot, noise levels, where measured (see
     /// [`TSpotOptions::shadow_weight`]).
     pub z_shadow: Option<f64>,
+    /// The needle's acoustic shadow below the spot whatever the spot's shape (a streak of the
+    /// needle's diameter starting under it, darker than the beam beside it), noise levels; 0
+    /// where there is none or no needle radius is known. The score uses it only as
+    /// [`TSpotEvidence::z_shadow`]; the association adds it to the spot's contrast.
+    pub z_shadow_below: f64,
     /// Ratio of the principal axes of the spot's low-level region.
     pub elongation: f64,
     /// Fraction of the annulus around the spot as bright as the spot (other structures).

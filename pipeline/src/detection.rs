@@ -16,11 +16,11 @@ use truscal_detect::{
 use truscal_geometry::Plane;
 
 use crate::associate::{
-    associate_session, independent_picks, Association, AssociationOptions, Candidate, Chosen, Pick,
+    associate_session, independent_picks, Along, Association, AssociationOptions, Candidate, Chosen, Pick,
 };
 use crate::error::{PipelineError, Warning};
 use crate::frame_io::{load_frame_with, FrameBuffers};
-use crate::region::{mask_candidates, PlaneRegions, RegionMaskOptions, RegionReport};
+use crate::region::{detect_in_rect, mask_candidates, PlaneRegions, RegionMaskOptions, RegionReport};
 use crate::session::{Session, SessionConfig};
 use crate::tracks::{image_key, TrackPoint, Tracks};
 
@@ -326,31 +326,35 @@ fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<
     Ok(out)
 }
 
-/// An S-plane candidate as the association takes it (its contrast: the shaft's level).
-fn s_candidate(c: &STipCandidate) -> Candidate {
+/// An S-plane candidate as the association takes it (its contrast: the shaft's level; less
+/// certain along its line by `along_factor`, see [`AssociationOptions::s_along_factor`]).
+fn s_candidate(c: &STipCandidate, along_factor: f64) -> Candidate {
+    let a = c.angle_deg.to_radians();
     Candidate {
-        uv: (c.tip.u, c.tip.v),
-        score: c.tip.score,
-        contrast: c.evidence.z_shaft,
+        along: Some(Along {
+            dir_px: (a.cos(), a.sin()),
+            factor: along_factor.max(1.0),
+        }),
+        ..Candidate::at((c.tip.u, c.tip.v), c.tip.score, c.evidence.z_shaft)
     }
 }
 
-/// A T-plane candidate as the association takes it (its contrast: the spot's peak).
-fn t_candidate(c: &SpotCandidate) -> Candidate {
-    Candidate {
-        uv: (c.spot.u, c.spot.v),
-        score: c.spot.score,
-        contrast: c.evidence.z_contrast,
-    }
+/// A T-plane candidate as the association takes it (its contrast: the spot's peak, plus the
+/// needle's acoustic shadow below it, which for a weak echo is the plainer evidence).
+fn t_candidate(c: &SpotCandidate, shadow_weight: f64) -> Candidate {
+    let e = &c.evidence;
+    let contrast = e.z_contrast + shadow_weight.max(0.0) * e.z_shadow_below;
+    Candidate::at((c.spot.u, c.spot.v), c.spot.score, contrast)
 }
 
 /// One frame's candidates (pixels, best first, whatever their score: every candidate line's tip
-/// in S, every separated spot in T; in multi-spot mode the spots scoring at least the threshold,
+/// in S, every separated spot in T; S inside a rectangular imaging region where `kinematics`
+/// (the association) will judge them; in multi-spot mode the spots scoring at least the threshold,
 /// at most `max_spots`), those the imaging region masks out removed (and counted), and the
 /// detector's time per stage (nanoseconds).
 fn detect_frame(
     img: &image::GrayImage,
-    plane: Plane,
+    (plane, kinematics): (Plane, bool),
     opts: &DetectOptions,
     ss: &mut SScratch,
     ts: &mut TScratch,
@@ -359,10 +363,16 @@ fn detect_frame(
     match plane {
         Plane::S => {
             ss.take_stage_ns();
-            let mut found = s_tip_candidates_with_evidence(img, &opts.s, ss)
-                .iter()
-                .map(s_candidate)
-                .collect();
+            // where the robot's kinematics judge the candidates, the S image is read inside its
+            // rectangle (see `detect_in_rect`); frames judged alone read the whole frame: there a
+            // tissue layer reaching the rectangle's edge would read as a needle entering it
+            let rect = region.filter(|_| kinematics);
+            let mut found = detect_in_rect(img, rect, |view, _| {
+                s_tip_candidates_with_evidence(view, &opts.s, ss)
+                    .iter()
+                    .map(|c| s_candidate(c, opts.associate.s_along_factor))
+                    .collect()
+            });
             let masked = mask_candidates(&mut found, region, &opts.mask);
             ((found, masked), ss.take_stage_ns())
         }
@@ -370,7 +380,7 @@ fn detect_frame(
             ts.take_stage_ns();
             let mut found: Vec<Candidate> = t_spot_candidates_with_evidence(img, &opts.t, ts)
                 .iter()
-                .map(t_candidate)
+                .map(|c| t_candidate(c, opts.t.shadow_weight))
                 .collect();
             let masked = mask_candidates(&mut found, region, &opts.mask);
             if opts.t.max_spots > 1 {
@@ -393,16 +403,18 @@ const NEAR_NOISE_LEVELS: f64 = 2.0;
 fn search_near(job: &DetectJob, p: (f64, f64), gate: f64, opts: &DetectOptions) -> Vec<Candidate> {
     with_frame(&job.path, |img| {
         let mut found: Vec<Candidate> = with_thread_scratch(|ss, ts| match job.plane {
-            Plane::S => s_tip_candidates_near(img, &opts.s, ss, p, gate)
-                .iter()
-                .map(s_candidate)
-                .collect(),
+            Plane::S => detect_in_rect(img, opts.regions.get(job.plane), |view, (x, y)| {
+                s_tip_candidates_near(view, &opts.s, ss, (p.0 - x, p.1 - y), gate)
+                    .iter()
+                    .map(|c| s_candidate(c, opts.associate.s_along_factor))
+                    .collect()
+            }),
             Plane::T => {
                 // the peak is the echo, a radius off the axis point
                 let radius = gate + opts.t.axis_offset_px.abs();
                 t_spot_candidates_near(img, &opts.t, ts, p, radius, NEAR_NOISE_LEVELS)
                     .iter()
-                    .map(t_candidate)
+                    .map(|c| t_candidate(c, opts.t.shadow_weight))
                     .collect()
             }
         });
@@ -445,7 +457,8 @@ pub fn detect_session_jobs_with(
     opts: &DetectOptions,
     progress: &dyn Progress,
 ) -> (Tracks, Vec<Warning>, DetectStats, Association) {
-    let (outcomes, mut warnings, mut stats) = detect_candidates(jobs, opts, progress);
+    let kinematics = opts.associate.enabled;
+    let (outcomes, mut warnings, mut stats) = detect_candidates(jobs, opts, kinematics, progress);
     let started = Instant::now();
     let cands: Vec<Option<Vec<Candidate>>> = outcomes
         .iter()
@@ -548,19 +561,20 @@ pub fn detect_jobs(
     opts: &DetectOptions,
     progress: &dyn Progress,
 ) -> (Tracks, Vec<Warning>, DetectStats) {
-    let (outcomes, warnings, mut stats) = detect_candidates(jobs, opts, progress);
+    let (outcomes, warnings, mut stats) = detect_candidates(jobs, opts, false, progress);
     let cands: Vec<Option<Vec<Candidate>>> = outcomes.iter().map(|o| o.cands.clone()).collect();
     let picks = independent_picks(&cands, |i| plane_min_score(opts, jobs[i].plane));
     let tracks = build_tracks(jobs, &outcomes, &picks, opts, &mut stats);
     (tracks, warnings, stats)
 }
 
-/// Every job's candidates (see [`detect_frame`]), in job order, with the warnings of frames
-/// that cannot be read or have another size than their plane's, and the run's figures (all
-/// but `found`).
+/// Every job's candidates (see [`detect_frame`]; `kinematics`: the association will judge
+/// them), in job order, with the warnings of frames that cannot be read or have another size
+/// than their plane's, and the run's figures (all but `found`).
 fn detect_candidates(
     jobs: &[DetectJob],
     opts: &DetectOptions,
+    kinematics: bool,
     progress: &dyn Progress,
 ) -> (Vec<JobOutcome>, Vec<Warning>, DetectStats) {
     progress.start(jobs.len());
@@ -588,7 +602,7 @@ fn detect_candidates(
                 let frame = with_frame(&job.path, |img| {
                     decoded = Some(Instant::now());
                     let clock = if job.plane == Plane::S { &s_clock } else { &t_clock };
-                    let found = clock.run(img, || detect_frame(img, job.plane, opts, ss, ts));
+                    let found = clock.run(img, || detect_frame(img, (job.plane, kinematics), opts, ss, ts));
                     (found, img.dimensions())
                 });
                 let decode_end = decoded.unwrap_or_else(Instant::now);
@@ -730,7 +744,7 @@ pub fn detect_sequence(
             .with_max_len(1)
             .map(|img| {
                 let r = clock.run(img, || {
-                    with_thread_scratch(|ss, ts| detect_frame(img, plane, opts, ss, ts))
+                    with_thread_scratch(|ss, ts| detect_frame(img, (plane, false), opts, ss, ts))
                 });
                 progress.tick();
                 r

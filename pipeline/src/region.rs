@@ -5,6 +5,7 @@
 use std::path::Path;
 use std::time::Instant;
 
+use image::GrayImage;
 use rayon::prelude::*;
 use serde::Serialize;
 use truscal_detect::imaging_region::{ImagingRegion, RegionAccumulator, RegionOptions, RegionShape};
@@ -73,6 +74,50 @@ pub fn mask_candidates(
     cands.retain(|c| r.distance_inside_px(c.uv.0, c.uv.1) >= opts.margin_px);
     before - cands.len()
 }
+
+/// Runs `detect` on the rectangle of `img` that a rectangular imaging region (a linear array's
+/// image inside a screen capture's margins) covers, given the rectangle's corner in `img`
+/// (pixels), and returns its candidates in `img`'s pixels; on the whole frame (corner `(0, 0)`) where the region is not a rectangle (a fan, the whole frame, none).
+/// The detector then sees the image as the scanner made it: the region's edges are the
+/// image's borders (a needle entering from the side enters from the border) and the margin's
+/// black is not read as the background past a tip.
+pub(crate) fn detect_in_rect(
+    img: &GrayImage,
+    region: Option<&ImagingRegion>,
+    detect: impl FnOnce(&GrayImage, (f64, f64)) -> Vec<Candidate>,
+) -> Vec<Candidate> {
+    let Some((x, y, w, h)) = region.and_then(|r| rect_crop(r, img.width(), img.height())) else {
+        return detect(img, (0.0, 0.0));
+    };
+    let view = image::imageops::crop_imm(img, x, y, w, h).to_image();
+    let mut cands = detect(&view, (f64::from(x), f64::from(y)));
+    for c in &mut cands {
+        c.uv = (c.uv.0 + f64::from(x), c.uv.1 + f64::from(y));
+    }
+    cands
+}
+
+/// The pixels `(x, y, width, height)` of a rectangular region inside a `width x height` frame,
+/// `None` where the region is not a rectangle or covers the whole frame.
+fn rect_crop(region: &ImagingRegion, width: u32, height: u32) -> Option<(u32, u32, u32, u32)> {
+    let RegionShape::Rect(r) = region.shape else {
+        return None;
+    };
+    if region.width_px != width || region.height_px != height {
+        return None;
+    }
+    let lo = |a: f64| a.ceil().max(0.0) as u32;
+    let (x0, y0) = (lo(r.x0), lo(r.y0));
+    let x1 = (r.x1.floor().max(0.0) as u32).min(width.saturating_sub(1));
+    let y1 = (r.y1.floor().max(0.0) as u32).min(height.saturating_sub(1));
+    let (w, h) = ((x1 + 1).saturating_sub(x0), (y1 + 1).saturating_sub(y0));
+    // (a region too small to detect in, or the whole frame: the frame as it is)
+    let whole = w == width && h == height;
+    (w >= MIN_CROP_PX && h >= MIN_CROP_PX && !whole).then_some((x0, y0, w, h))
+}
+
+/// The smallest rectangle detected in on its own, pixels a side.
+const MIN_CROP_PX: u32 = 16;
 
 /// Where the T detector's fan apex comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -342,6 +387,41 @@ mod tests {
         PlaneRegions {
             s: Some(ImagingRegion::full(800, 600, 32, "no constant margin")),
             t: Some(fan_region(apex)),
+        }
+    }
+
+    #[test]
+    fn a_rectangle_is_detected_in_alone_and_its_candidates_come_back_in_frame_pixels() {
+        use truscal_detect::imaging_region::Rect;
+        let img = GrayImage::new(800, 600);
+        let rect = ImagingRegion {
+            shape: RegionShape::Rect(Rect {
+                x0: 154.6,
+                y0: 74.0,
+                x1: 954.0,
+                y1: 673.2,
+            }),
+            ..ImagingRegion::full(800, 600, 32, "")
+        };
+        // (the frame cuts the rectangle at its right and bottom edges)
+        let mut seen = None;
+        let got = detect_in_rect(&img, Some(&rect), |view, corner| {
+            seen = Some((view.dimensions(), corner));
+            vec![Candidate::at((10.0, 20.5), 0.9, 4.0)]
+        });
+        assert_eq!(seen, Some(((645, 526), (155.0, 74.0))));
+        assert_eq!(got[0].uv, (165.0, 94.5));
+        // a fan, the whole frame or no region: the frame as it is
+        for region in [
+            Some(fan_region((320.0, -80.0))),
+            Some(ImagingRegion::full(800, 600, 1, "")),
+            None,
+        ] {
+            let got = detect_in_rect(&img, region.as_ref(), |view, corner| {
+                assert_eq!((view.dimensions(), corner), ((800, 600), (0.0, 0.0)));
+                vec![Candidate::at((10.0, 20.5), 0.9, 4.0)]
+            });
+            assert_eq!(got[0].uv, (10.0, 20.5));
         }
     }
 

@@ -73,6 +73,50 @@ pub struct Candidate {
     /// The echo over the local speckle, noise levels (S: the shaft's median level; T: the
     /// spot's peak).
     pub contrast: f64,
+    /// Where the point is less certain along one direction than across it (S: along the
+    /// needle, where the echo's end lies), that direction and how much less; `None`: equally
+    /// certain every way (T).
+    pub along: Option<Along>,
+}
+
+/// A candidate's direction of lesser certainty: distances along `dir_px` count `1 / factor` of
+/// their length (see [`Candidate::distance_px`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Along {
+    /// Unit vector in the image, `(u, v)`.
+    pub dir_px: (f64, f64),
+    /// How many times less certain the point is along `dir_px` than across it (at least 1).
+    pub factor: f64,
+}
+
+impl Candidate {
+    /// A candidate equally certain every way (see [`Candidate::along`]).
+    pub fn at(uv: (f64, f64), score: f64, contrast: f64) -> Self {
+        Candidate {
+            uv,
+            score,
+            contrast,
+            along: None,
+        }
+    }
+
+    /// The distance of the candidate from a predicted point `p` (pixels) that the association's
+    /// gates compare: the Euclidean distance, its component along [`Candidate::along`]'s
+    /// direction divided by that factor.
+    pub fn distance_px(&self, p: (f64, f64)) -> f64 {
+        let (du, dv) = (self.uv.0 - p.0, self.uv.1 - p.1);
+        match self.along {
+            Some(Along {
+                dir_px: (a, b),
+                factor,
+            }) if factor > 1.0 => {
+                let t = du * a + dv * b;
+                let n = dv * a - du * b;
+                n.hypot(t / factor)
+            }
+            _ => du.hypot(dv),
+        }
+    }
 }
 
 /// How a frame's point was chosen (`tracks.csv`'s `chosen` column).
@@ -151,6 +195,12 @@ pub struct AssociationOptions {
     pub draw_from: usize,
     /// Hypotheses per search at most (default 20000).
     pub max_hypotheses: usize,
+    /// How many times farther from the prediction an S-plane candidate may lie along its
+    /// needle line than across it, within the gate (default 3: across the needle the whole
+    /// shaft fixes the line to about a pixel; along it the echo's end is where the tip's bevel
+    /// fades, up to 1.5 mm, 15 px at 0.1 mm, before the tip, and a weak echo's end spreads over
+    /// several pixels). 1: a round gate.
+    pub s_along_factor: f64,
 }
 
 impl Default for AssociationOptions {
@@ -166,6 +216,7 @@ impl Default for AssociationOptions {
             anchor_px: 20.0,
             draw_from: 8,
             max_hypotheses: 20000,
+            s_along_factor: 3.0,
         }
     }
 }
@@ -575,4 +626,40 @@ fn run_group(
         return k;
     }
     r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_candidate_is_farther_across_its_needle_than_along_it() {
+        // a needle at 30 degrees: along it (cos 30, sin 30), across it (-sin 30, cos 30)
+        let a = 30f64.to_radians();
+        let (t, n) = ((a.cos(), a.sin()), (-a.sin(), a.cos()));
+        let s = Candidate {
+            along: Some(Along {
+                dir_px: t,
+                factor: 3.0,
+            }),
+            ..Candidate::at((100.0, 50.0), 0.5, 2.0)
+        };
+        let from = |k: f64, d: (f64, f64)| (100.0 - k * d.0, 50.0 - k * d.1);
+        assert!((s.distance_px(from(15.0, t)) - 5.0).abs() < 1e-9);
+        assert!((s.distance_px(from(5.0, n)) - 5.0).abs() < 1e-9);
+        // 9 px along and 4 across: hypot(3, 4)
+        let p = (100.0 - 9.0 * t.0 - 4.0 * n.0, 50.0 - 9.0 * t.1 - 4.0 * n.1);
+        assert!((s.distance_px(p) - 5.0).abs() < 1e-9);
+        // equally certain every way (T), or a factor of 1: the Euclidean distance
+        let round = Candidate { along: None, ..s };
+        assert!((round.distance_px(from(15.0, t)) - 15.0).abs() < 1e-9);
+        let one = Candidate {
+            along: Some(Along {
+                dir_px: t,
+                factor: 1.0,
+            }),
+            ..s
+        };
+        assert!((one.distance_px(from(15.0, t)) - 15.0).abs() < 1e-9);
+    }
 }

@@ -76,10 +76,6 @@ impl SplitMix {
     }
 }
 
-fn dist((a, b): (f64, f64), (c, d): (f64, f64)) -> f64 {
-    (a - c).hypot(b - d)
-}
-
 /// Each frame's nearest candidate to `model`'s prediction within `gate` (index, distance).
 pub(crate) fn nearest<M: StageModel>(
     model: &M,
@@ -92,7 +88,7 @@ pub(crate) fn nearest<M: StageModel>(
             o.candidates
                 .iter()
                 .enumerate()
-                .map(|(j, c)| (j, dist(c.uv, p)))
+                .map(|(j, c)| (j, c.distance_px(p)))
                 .filter(|&(_, d)| d <= gate)
                 .min_by(|a, b| a.1.total_cmp(&b.1))
         })
@@ -117,7 +113,7 @@ fn cost_below<M: StageModel>(model: &M, obs: &[Observation<M::Input>], gate: f64
                 .candidates
                 .iter()
                 .map(|c| {
-                    let d = dist(c.uv, p);
+                    let d = c.distance_px(p);
                     d * d
                 })
                 .fold(g2, f64::min),
@@ -306,19 +302,11 @@ mod tests {
             .map(|k| {
                 let d = 5.0 * k as f64;
                 let mut candidates: Vec<Candidate> = (0..5)
-                    .map(|_| Candidate {
-                        uv: (800.0 * unit(), 600.0 * unit()),
-                        score: 0.5 + 0.5 * unit(),
-                        contrast: 5.0,
-                    })
+                    .map(|_| Candidate::at((800.0 * unit(), 600.0 * unit()), 0.5 + 0.5 * unit(), 5.0))
                     .collect();
                 if k % 5 != 3 {
                     let p = truth.predict(d).unwrap_or_default();
-                    candidates.push(Candidate {
-                        uv: (p.0 + unit() - 0.5, p.1 + unit() - 0.5),
-                        score: 0.2,
-                        contrast: 3.0,
-                    });
+                    candidates.push(Candidate::at((p.0 + unit() - 0.5, p.1 + unit() - 0.5), 0.2, 3.0));
                 }
                 Observation { input: d, candidates }
             })
@@ -397,11 +385,7 @@ mod tests {
                 let off = |x: u64| 8.0 * (x as f64 / 1000.0 - 0.5);
                 Observation {
                     input: d,
-                    candidates: vec![Candidate {
-                        uv: (p.0 + off(a), p.1 + off(b)),
-                        score: 0.5,
-                        contrast: 4.0,
-                    }],
+                    candidates: vec![Candidate::at((p.0 + off(a), p.1 + off(b)), 0.5, 4.0)],
                 }
             })
             .collect();

@@ -154,7 +154,7 @@ fn nearest_usable(
     cands
         .into_iter()
         .filter(|c| may_take(c, sf.plane, sf.own_score, o))
-        .map(|c| (c, (c.uv.0 - p.0).hypot(c.uv.1 - p.1)))
+        .map(|c| (c, c.distance_px(p)))
         .filter(|&(_, d)| d <= gate)
         .min_by(|a, b| a.1.total_cmp(&b.1))
 }
@@ -353,11 +353,7 @@ mod tests {
     use super::*;
 
     fn cand(score: f64) -> Candidate {
-        Candidate {
-            uv: (0.0, 0.0),
-            score,
-            contrast: 3.0,
-        }
+        Candidate::at((0.0, 0.0), score, 3.0)
     }
 
     /// A track counts the frames whose picked candidate the detector takes by itself, not
