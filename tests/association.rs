@@ -107,12 +107,11 @@ fn association_beats_frames_judged_alone_against_labels() {
     // the decoys must have cost the frames judged alone something, or this shows nothing
     let cost: usize = without.iter().map(|f| f.2 + f.3).sum();
     assert!(cost > 0, "decoys fooled no frame judged alone");
-    let gain: usize = without
-        .iter()
-        .zip(&with)
-        .map(|(a, b)| (a.2 + a.3) - (b.2 + b.3))
-        .sum();
-    assert!(gain > 0, "association removed no gross error or false positive");
+    let errors = |f: &[(Plane, usize, usize, usize)]| f.iter().map(|x| x.2 + x.3).sum::<usize>();
+    assert!(
+        errors(&with) < errors(&without),
+        "association removed no gross error or false positive"
+    );
     // the stages' figures are consistent with the picks
     for st in &assoc.stages {
         assert!(

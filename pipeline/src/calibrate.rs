@@ -759,6 +759,7 @@ pub(crate) fn calibrate_tracks(
         "sequential"
     };
     failures.extend(crate::checks::error_failures(&validation, adopted));
+    failures.extend(crate::checks::plane_failures(&validation, adopted));
     Ok(CalibrationRun {
         calibration: final_calibration,
         stages,

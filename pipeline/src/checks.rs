@@ -53,6 +53,11 @@ pub const MAX_VALIDATION_WORSENING: f64 = 0.03;
 /// another echo, a wrong motion parameter), however well each stage fitted its own points.
 pub const MAX_VALIDATION_MAE_MM: f64 = 2.0;
 
+/// A calibrated plane with at least this many validation frames must have at least this many
+/// of them compared (found, and showing the tip): fewer do not confirm its image-to-flange
+/// transform (6: the least number of frames the association trusts a model on).
+pub const MIN_VALIDATED_FRAMES: usize = 6;
+
 /// Which check failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub enum CheckKind {
@@ -65,6 +70,9 @@ pub enum CheckKind {
     ValidationWorse,
     /// A validation state's MAE exceeds [`MAX_VALIDATION_MAE_MM`].
     ValidationError,
+    /// A calibrated plane is compared in fewer than [`MIN_VALIDATED_FRAMES`] validation frames
+    /// (of at least that many).
+    PlaneUnvalidated,
 }
 
 /// One failed check.
@@ -107,6 +115,34 @@ pub fn coverage_failures(validation: &[ValidationResult], calibration: &'static 
                     v.axis_crossing_views
                 ),
             })
+        })
+        .collect()
+}
+
+/// The calibrated planes that the validation states of `validation` (of the `calibration`
+/// named) compare in fewer than [`MIN_VALIDATED_FRAMES`] frames, of at least that many: where the
+/// needle is not found in a plane's validation frames, or found only where the calibration does
+/// not put it, the system error says nothing of that plane, however small it is.
+pub fn plane_failures(validation: &[ValidationResult], calibration: &'static str) -> Vec<CheckFailure> {
+    let mut per_plane: BTreeMap<Plane, (usize, usize)> = BTreeMap::new();
+    for v in validation {
+        for &(plane, n) in &v.images {
+            per_plane.entry(plane).or_default().0 += n;
+        }
+        for p in &v.points {
+            per_plane.entry(p.plane).or_default().1 += 1;
+        }
+    }
+    per_plane
+        .into_iter()
+        .filter(|&(_, (images, compared))| images >= MIN_VALIDATED_FRAMES && compared < MIN_VALIDATED_FRAMES)
+        .map(|(plane, (images, compared))| CheckFailure {
+            kind: CheckKind::PlaneUnvalidated,
+            calibration,
+            subject: format!("plane {plane}"),
+            message: format!(
+                "compared in {compared} of its {images} validation frames (at least {MIN_VALIDATED_FRAMES} needed): its image-to-flange transform is not confirmed (the needle not found in its frames, or found only where the calibration does not put it)"
+            ),
         })
         .collect()
 }
@@ -266,7 +302,31 @@ mod tests {
             stats: error_stats(errors),
             points,
             axis_crossing_views: left_out,
+            images: vec![(Plane::T, errors.len() + left_out)],
         }
+    }
+
+    /// A plane compared in 1 of 33 validation frames fails (seed 24269 of the robustness
+    /// benchmark: T found in 13 % of its frames, its image-to-flange 105 mm off, the system error
+    /// over the S states 0.39 mm); 6 of 33 passes; a plane with fewer than 6 validation frames
+    /// is not judged.
+    #[test]
+    fn a_plane_the_validation_hardly_sees_fails() {
+        let mut v = [state("validation/a", &[0.4], 0), state("validation/b", &[], 0)];
+        v[1].images = vec![(Plane::T, 32), (Plane::S, 20)];
+        let f = plane_failures(&v, "sequential");
+        assert_eq!(f.len(), 2, "{f:?}");
+        assert_eq!(f[0].subject, "plane S");
+        assert_eq!(f[1].subject, "plane T");
+        assert!(
+            f[1].message.contains("compared in 1 of its 33"),
+            "{}",
+            f[1].message
+        );
+        let v = [state("validation/a", &[0.4; 6], 27)];
+        assert!(plane_failures(&v, "sequential").is_empty());
+        let v = [state("validation/a", &[0.4], 4)];
+        assert!(plane_failures(&v, "sequential").is_empty());
     }
 
     /// A state that keeps 0 of 33 frames fails; one that keeps 30 of 33 passes.

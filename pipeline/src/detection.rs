@@ -10,14 +10,14 @@ use rayon::prelude::*;
 use truscal_detect::stage_clock::MAX_STAGES;
 use truscal_detect::{
     s_tip_candidates_near, s_tip_candidates_with_evidence, t_spot_candidates_near,
-    t_spot_candidates_with_evidence, with_thread_scratch, SScratch, STipCandidate, STipOptions,
-    SpotCandidate, TScratch, TSpotOptions,
+    t_spot_candidates_with_evidence, with_thread_scratch, SScratch, STipOptions, TScratch, TSpotOptions,
 };
 use truscal_geometry::Plane;
 
 use crate::associate::{
-    associate_session, independent_picks, Along, Association, AssociationOptions, Candidate, Chosen, Pick,
+    associate_session, independent_picks, Association, AssociationOptions, Candidate, Chosen, Pick,
 };
+use crate::candidates::{s_candidate, t_candidate};
 use crate::error::{PipelineError, Warning};
 use crate::frame_io::{load_frame_with, FrameBuffers};
 use crate::region::{detect_in_rect, mask_candidates, PlaneRegions, RegionMaskOptions, RegionReport};
@@ -324,27 +324,6 @@ fn with_frame<R>(path: &Path, f: impl FnOnce(&image::GrayImage) -> R) -> Result<
     let out = f(&img);
     FRAME_BUFFERS.with_borrow_mut(|b| b.recycle(img));
     Ok(out)
-}
-
-/// An S-plane candidate as the association takes it (its contrast: the shaft's level; less
-/// certain along its line by `along_factor`, see [`AssociationOptions::s_along_factor`]).
-fn s_candidate(c: &STipCandidate, along_factor: f64) -> Candidate {
-    let a = c.angle_deg.to_radians();
-    Candidate {
-        along: Some(Along {
-            dir_px: (a.cos(), a.sin()),
-            factor: along_factor.max(1.0),
-        }),
-        ..Candidate::at((c.tip.u, c.tip.v), c.tip.score, c.evidence.z_shaft)
-    }
-}
-
-/// A T-plane candidate as the association takes it (its contrast: the spot's peak, plus the
-/// needle's acoustic shadow below it, which for a weak echo is the plainer evidence).
-fn t_candidate(c: &SpotCandidate, shadow_weight: f64) -> Candidate {
-    let e = &c.evidence;
-    let contrast = e.z_contrast + shadow_weight.max(0.0) * e.z_shadow_below;
-    Candidate::at((c.spot.u, c.spot.v), c.spot.score, contrast)
 }
 
 /// One frame's candidates (pixels, best first, whatever their score: every candidate line's tip

@@ -9,6 +9,7 @@ pub mod atomic;
 pub mod calibrate;
 mod calibrate_error;
 mod calibrate_json;
+mod candidates;
 pub mod checks;
 pub mod config;
 pub mod consistency;

@@ -47,6 +47,8 @@ pub struct ValidationResult {
     /// Frames left out because the kinematic tip lies more than [`MAX_TIP_ELEVATION_MM`] off
     /// the imaged plane (the needle's axis crossing is seen there, not its tip).
     pub axis_crossing_views: usize,
+    /// The state's frames with an image, per calibrated plane (found or not).
+    pub images: Vec<(Plane, usize)>,
 }
 
 /// The system error of every validation state.
@@ -60,10 +62,15 @@ pub(crate) fn run_validation(
     for stage in session.stages_of(StageKind::Validation) {
         let mut points = Vec::new();
         let mut skipped = 0;
+        let mut images = Vec::new();
         for plane in Plane::ALL {
             let Some(pc) = cal.planes.get(&plane) else {
                 continue;
             };
+            images.push((
+                plane,
+                stage.rows.iter().filter(|r| r.image(plane).is_some()).count(),
+            ));
             let (_, obs) = observations(stage, tracks, plane, &[], warnings);
             for o in obs {
                 let motors = o.row.motors.state();
@@ -100,6 +107,7 @@ pub(crate) fn run_validation(
             stats: error_stats(&errors),
             points,
             axis_crossing_views: skipped,
+            images,
         });
     }
     out

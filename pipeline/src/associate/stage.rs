@@ -143,6 +143,21 @@ type Decisions = Vec<(Option<(Candidate, f64)>, Option<(f64, f64)>)>;
 /// index, predicted point and search radius (pixels) to the candidates found there.
 pub type Research<'a> = dyn Fn(usize, (f64, f64), f64) -> Vec<Candidate> + Sync + 'a;
 
+/// Whether `c` lies within `gate` of the prediction `p` (pixels) only by its tolerance along
+/// the needle (see [`Candidate::along`]), farther than `gate` in the image.
+fn taken_along_only(c: &Candidate, p: (f64, f64), gate: f64) -> bool {
+    c.along.is_some() && (c.uv.0 - p.0).hypot(c.uv.1 - p.1) > gate
+}
+
+/// Of a frame's first pick and its second look's, the one nearer the prediction (the first on
+/// a tie), or whichever there is.
+fn nearer(first: Option<(Candidate, f64)>, again: Option<(Candidate, f64)>) -> Option<(Candidate, f64)> {
+    match (first, again) {
+        (Some(a), Some(b)) if b.1 < a.1 => Some(b),
+        (a, b) => a.or(b),
+    }
+}
+
 /// The nearest of `cands` to `p` within `gate` that a model may take.
 fn nearest_usable(
     cands: Vec<Candidate>,
@@ -182,13 +197,18 @@ fn apply(
             .with_max_len(1)
             .map(|(&(j, _), (pick, predicted))| match (pick, predicted) {
                 (None, Some(p)) => nearest_usable(research(j, *p, gate), *p, gate, sf, opts),
+                // a point taken by its tolerance along the needle only: the end read again
+                // where the model puts it (the echo's fall nearest there, if there is one)
+                (Some((c, _)), Some(p)) if taken_along_only(c, *p, gate) => {
+                    nearest_usable(research(j, *p, gate), *p, gate, sf, opts)
+                }
                 _ => None,
             })
             .collect()
     };
     for ((&(j, row), (pick, predicted)), second) in sf.jobs.iter().zip(decisions).zip(again) {
         let own = out.picks[j];
-        let pick = pick.or(second);
+        let pick = nearer(pick, second);
         if let Some((cand, d)) = pick {
             sq += d * d;
             figures.explained += 1;
@@ -354,6 +374,32 @@ mod tests {
 
     fn cand(score: f64) -> Candidate {
         Candidate::at((0.0, 0.0), score, 3.0)
+    }
+
+    /// A point 15 px along its needle from the prediction is within a 6 px gate only by its
+    /// tolerance along the needle, and is read again; one 5 px off, or a T spot, is not; the
+    /// second look's point replaces the first only when nearer the prediction.
+    #[test]
+    fn points_taken_along_the_needle_only_are_read_again_and_the_nearer_kept() {
+        let along = Some(super::super::Along {
+            dir_px: (1.0, 0.0),
+            factor: 3.0,
+        });
+        let s = |u: f64| Candidate {
+            along,
+            ..Candidate::at((u, 50.0), 0.2, 2.0)
+        };
+        let p = (100.0, 50.0);
+        assert!(taken_along_only(&s(85.0), p, 6.0));
+        assert!(!taken_along_only(&s(95.0), p, 6.0));
+        assert!(!taken_along_only(&Candidate::at((85.0, 50.0), 0.2, 2.0), p, 6.0));
+        let first = Some((s(85.0), 5.0));
+        let again = Some((s(98.0), 2.0));
+        assert_eq!(nearer(first, again), again);
+        assert_eq!(nearer(again, first), again);
+        assert_eq!(nearer(first, None), first);
+        assert_eq!(nearer(None, again), again);
+        assert_eq!(nearer(first, Some((s(115.0), 5.0))), first);
     }
 
     /// A track counts the frames whose picked candidate the detector takes by itself, not
