@@ -77,10 +77,11 @@ pub fn mask_candidates(
 
 /// Runs `detect` on the rectangle of `img` that a rectangular imaging region (a linear array's
 /// image inside a screen capture's margins) covers, given the rectangle's corner in `img`
-/// (pixels), and returns its candidates in `img`'s pixels; on the whole frame (corner `(0, 0)`) where the region is not a rectangle (a fan, the whole frame, none).
-/// The detector then sees the image as the scanner made it: the region's edges are the
-/// image's borders (a needle entering from the side enters from the border) and the margin's
-/// black is not read as the background past a tip.
+/// (pixels), and returns its candidates in `img`'s pixels; on the whole frame (corner
+/// `(0, 0)`) where the region is not a rectangle (a fan, the whole frame, none). The detector
+/// then sees the image as the scanner made it: the region's edges are the image's borders (a
+/// needle entering from the side enters from the border) and the margin's black is not read as
+/// the background past a tip.
 pub(crate) fn detect_in_rect(
     img: &GrayImage,
     region: Option<&ImagingRegion>,
