@@ -448,18 +448,15 @@ fn evaluate_in(
             .sqrt()
     };
     let compact = outer.eig.0.sqrt() <= opts.compact_radius_px;
-    // the needle's acoustic shadow, measured where it may stand in for a weak echo's tail: a
-    // compact spot, thin along the beam (a wall echo is one pulse long), without a continuous
-    // tail, off lines
-    // (measured below every spot, for the association, which judges a candidate by what it
-    // shows rather than by its frame-alone score)
+    // the needle's acoustic shadow below every spot (the association judges a candidate by
+    // what it shows near where the robot puts the needle, not by its frame-alone score); the
+    // score takes it where it may stand in for a weak echo's tail: a compact spot, thin along
+    // the beam (a wall echo is one pulse long), without a continuous tail, off lines
     let win = ShadowWindow {
         radius_px: opts.axis_offset_px,
         start_radii: opts.shadow_start_radii,
         length_radii: opts.shadow_length_radii,
     };
-    // (measured below every spot: the association judges a candidate by what it shows near
-    // where the robot puts the needle rather than by its frame-alone score)
     let shadow = if opts.shadow_weight > 0.0 && needle {
         needle_shadow(g, (cu, cv), (du, dv), win, noise, opts.min_shadow_contrast)
     } else {
