@@ -15,15 +15,13 @@ mod region_common;
 use std::path::Path;
 use std::process::Command;
 
-use region_common::{fixture, regions_without_apex, wire_points};
+use region_common::{estimated_regions, fixture, regions_without_apex, wire_points};
 use truscal_detect::imaging_region::RegionShape;
 use truscal_geometry::Plane;
-use truscal_pipeline::detection::{detect_session_jobs_with, session_jobs, DetectOptions, NoProgress};
+use truscal_pipeline::detection::{detect_session_jobs_with, session_jobs, NoProgress};
 use truscal_pipeline::region::{
-    estimate_sequence_region, prepare_regions, ApexSource, RegionEstimateOptions, RegionMaskOptions,
-    RegionReport,
+    estimate_sequence_region, ApexSource, RegionEstimateOptions, RegionMaskOptions, RegionReport,
 };
-use truscal_pipeline::session::load_session;
 use truscal_pipeline::tracks::Tracks;
 use truscal_sim::{AppearanceMode, SimOptions, StageOptions};
 
@@ -288,17 +286,8 @@ type Points = std::collections::BTreeMap<(String, String), (f64, f64)>;
 /// S detections of the session at `dir` (as `calibrate` makes them: regions estimated, the
 /// association on) by (stage, image): the point, pixels.
 fn s_points(dir: &Path) -> (Points, RegionReport) {
-    let session = load_session(dir).expect("load");
+    let (session, opts, _, report) = estimated_regions(dir, Some(Plane::S), true);
     let jobs = session_jobs(&session, Some(Plane::S));
-    let mut opts = DetectOptions::for_session(&session.config);
-    let report = prepare_regions(
-        &jobs,
-        &mut opts,
-        dir,
-        &RegionEstimateOptions::default(),
-        &mut Vec::new(),
-    )
-    .expect("estimated");
     let (tracks, ..) = detect_session_jobs_with(&session, &jobs, &opts, &NoProgress);
     let points = tracks
         .points()

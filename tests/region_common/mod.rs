@@ -42,11 +42,24 @@ pub fn regions_without_apex(
     dir: &Path,
     plane: Option<Plane>,
 ) -> (Session, DetectOptions, bool, RegionReport) {
+    estimated_regions(dir, plane, false)
+}
+
+/// The session in `dir` (frames of `plane`, or both), its detector options (the T apex of
+/// `session.toml` kept or taken away, and whether it gave one), then the regions estimated into
+/// those options.
+pub fn estimated_regions(
+    dir: &Path,
+    plane: Option<Plane>,
+    keep_apex: bool,
+) -> (Session, DetectOptions, bool, RegionReport) {
     let session = load_session(dir).expect("load");
     let jobs = session_jobs(&session, plane);
     let mut opts = DetectOptions::for_session(&session.config);
     let in_toml = opts.t.apex_px.is_some();
-    opts.t.apex_px = None;
+    if !keep_apex {
+        opts.t.apex_px = None;
+    }
     let report = prepare_regions(
         &jobs,
         &mut opts,
